@@ -22,7 +22,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tensegrity_qd"))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tensegrity_qd import bag_io
+from tensegrity_qd.io import bag_io
 
 RBA = "tensegrity_msgs/msg/RigidBodyArray"
 

@@ -76,12 +76,10 @@ def load_records(exp_dir: Path) -> list[dict[str, Any]]:
 @pytest.mark.integration
 @pytest.mark.slow
 def test_paper_experiment_end_to_end(graph: Graph, tmp_path: Path) -> None:
-    from tensegrity_qd.archive import GridSpec
-    from tensegrity_qd.bag_io import read_trial_bag, read_with_mcap
-    from tensegrity_qd.protocol import Experiment, TrialRecordData, archives_from_records
-    from tensegrity_qd.report import table_one
-    from tensegrity_qd.report_cli import main as report_main
-    from tensegrity_qd.report_cli import records_from_bags
+    from tensegrity_qd.analysis import table_one
+    from tensegrity_qd.cli.report import main as report_main
+    from tensegrity_qd.core import Experiment, GridSpec, TrialRecordData, archives_from_records
+    from tensegrity_qd.io import read_trial_bag, read_with_mcap, records_from_bags
 
     results = tmp_path / "results"
     params, bus = write_params(tmp_path, results, "e2e")
@@ -132,7 +130,7 @@ def test_paper_experiment_end_to_end(graph: Graph, tmp_path: Path) -> None:
     rows_records = table_one(records, GridSpec(), "paper")
     rows_bags = table_one(from_bags, GridSpec(), "paper")
     assert rows_records == rows_bags
-    from tensegrity_qd.report import read_table_csv
+    from tensegrity_qd.analysis import read_table_csv
 
     csv_rows = read_table_csv(tmp_path / "report" / "table1.csv")
     assert len(csv_rows) == len(rows_records)
@@ -146,7 +144,7 @@ def test_paper_experiment_end_to_end(graph: Graph, tmp_path: Path) -> None:
 def test_planner_sigkill_resumes_without_losing_or_duplicating(
     graph: Graph, tmp_path: Path
 ) -> None:
-    from tensegrity_qd.bag_io import read_trial_bag
+    from tensegrity_qd.io import read_trial_bag
 
     results = tmp_path / "results"
     params, bus = write_params(tmp_path, results, "crash", duration=4.0)
@@ -186,7 +184,7 @@ def test_planner_sigkill_resumes_without_losing_or_duplicating(
 
 
 def _bag_status(bag_dir: Path) -> int | None:
-    from tensegrity_qd.bag_io import BagError, read_trial_bag
+    from tensegrity_qd.io import BagError, read_trial_bag
 
     try:
         return read_trial_bag(bag_dir).status

@@ -16,19 +16,20 @@ from typing import Any
 
 import numpy as np
 
-from tensegrity_qd import bag_io
-from tensegrity_qd.checkpoint import save_experiment
-from tensegrity_qd.descriptor import Frames, compute_behavior, quaternion_to_matrix
-from tensegrity_qd.protocol import (
+from tensegrity_qd.analysis import write_report
+from tensegrity_qd.core import (
     STATUS_OK,
     STATUS_TRACKING_LOST,
     Experiment,
     ExperimentConfig,
+    Frames,
     TrialOutcome,
     TrialRecordData,
     TrialSpec,
+    compute_behavior,
+    quaternion_to_matrix,
 )
-from tensegrity_qd.report import write_report
+from tensegrity_qd.io import bag_io, save_experiment
 
 RBA = "tensegrity_msgs/msg/RigidBodyArray"
 TRIAL = "tensegrity_msgs/msg/TrialRecord"

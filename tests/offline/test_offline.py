@@ -13,20 +13,17 @@ from typing import Any
 import pytest
 from offline.synth import make_experiment
 
-from tensegrity_qd import bag_io
-from tensegrity_qd.archive import GridSpec
-from tensegrity_qd.offline import (
+from tensegrity_qd.analysis import (
     RebuildError,
-    bag_offsets,
-    collect_bags,
-    playlist,
     rebuild_experiment,
     recompute_behavior,
     summarize,
     summary_text,
 )
-from tensegrity_qd.offline_cli import rebuild_main, summary_main
-from tensegrity_qd.protocol import STATUS_OK, STATUS_TRACKING_LOST
+from tensegrity_qd.cli.rebuild import main as rebuild_main
+from tensegrity_qd.cli.summary import main as summary_main
+from tensegrity_qd.core import STATUS_OK, STATUS_TRACKING_LOST, GridSpec
+from tensegrity_qd.io import bag_io, bag_offsets, collect_bags, playlist
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +89,7 @@ def test_coarser_grid_is_consistent_and_smaller(experiment: Path, tmp_path: Path
     coarse_spec = GridSpec(bins=(6, 6, 3))
     coarse = rebuild_experiment(experiment, tmp_path / "coarse", coarse_spec, figures=False)
     assert coarse.spec.bins == (6, 6, 3)
-    from tensegrity_qd.report import rebuild_archives
+    from tensegrity_qd.analysis import rebuild_archives
 
     fine_arch = rebuild_archives(fine.records, fine.spec, "paper")
     coarse_arch = rebuild_archives(coarse.records, coarse.spec, "paper")

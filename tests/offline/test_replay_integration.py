@@ -11,7 +11,7 @@ import pytest
 from harness import Graph, wait_until
 from offline.synth import make_experiment
 
-from tensegrity_qd.offline import collect_bags
+from tensegrity_qd.io import collect_bags
 
 pytestmark = pytest.mark.integration
 RATE = "0.25"

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from tensegrity_qd.protocol import STATUS_OK, ExperimentConfig, TrialOutcome, TrialSpec
+from tensegrity_qd.core import STATUS_OK, ExperimentConfig, TrialOutcome, TrialSpec
 
 
 def fake_robot(spec: TrialSpec) -> TrialOutcome:

@@ -7,8 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from tensegrity_qd.archive import Archive, GridSpec, fitness
-from tensegrity_qd.variation import below_threshold, mutate, random_parameters
+from tensegrity_qd.core import (
+    Archive,
+    GridSpec,
+    below_threshold,
+    fitness,
+    mutate,
+    random_parameters,
+)
 
 
 def test_fitness_terms_normalised_and_clipped() -> None:

@@ -9,14 +9,14 @@ from pathlib import Path
 import pytest
 from qd.qd_fakes import fake_robot, small
 
-from tensegrity_qd.checkpoint import (
+from tensegrity_qd.core import Experiment, run_outcomes
+from tensegrity_qd.io import (
     CheckpointError,
     load_experiment,
     load_json,
     save_experiment,
     save_json_atomic,
 )
-from tensegrity_qd.protocol import Experiment, run_outcomes
 
 
 def test_round_trip_and_no_temp_files(tmp_path: Path) -> None:

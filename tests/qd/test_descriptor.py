@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from tensegrity_qd.descriptor import (
+from tensegrity_qd.core import (
     Frames,
     PoseBuffer,
     compute_behavior,

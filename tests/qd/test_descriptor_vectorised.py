@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tensegrity_qd.descriptor import quaternion_to_matrix, quaternions_to_matrices
+from tensegrity_qd.core import quaternion_to_matrix, quaternions_to_matrices
 
 
 def test_vectorised_quaternions_match_scalar_conversion() -> None:

@@ -8,15 +8,16 @@ import math
 import pytest
 from qd.qd_fakes import fake_robot, small
 
-from tensegrity_qd.archive import Archive, GridSpec
-from tensegrity_qd.protocol import (
+from tensegrity_qd.core import (
     STATUS_ABORTED,
     STATUS_DRIVER_FAULT,
     STATUS_OK,
     STATUS_SKIPPED,
     STATUS_TRACKING_LOST,
+    Archive,
     Experiment,
     ExperimentConfig,
+    GridSpec,
     TrialOutcome,
     TrialRecordData,
     TrialSpec,

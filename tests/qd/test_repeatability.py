@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from tensegrity_qd.archive import Archive, GridSpec
-from tensegrity_qd.repeatability import (
+from tensegrity_qd.analysis import (
     RepeatOutcome,
     circular_std,
     same_bin_probability,
     study,
     study_markdown,
 )
+from tensegrity_qd.core import Archive, GridSpec
 
 NOISE = {5.0: 0.05, 10.0: 0.004, 15.0: 0.03}  # metres (and the same in radians x 10)
 

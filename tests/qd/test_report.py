@@ -9,23 +9,24 @@ from pathlib import Path
 import pytest
 from qd.qd_fakes import fake_robot, small
 
-from tensegrity_qd.archive import GridSpec, fitness
-from tensegrity_qd.protocol import (
-    STATUS_DRIVER_FAULT,
-    STATUS_OK,
-    STATUS_SKIPPED,
-    STATUS_TRACKING_LOST,
-    Experiment,
-    TrialRecordData,
-    run_outcomes,
-)
-from tensegrity_qd.report import (
+from tensegrity_qd.analysis import (
     coverage_curves,
     read_table_csv,
     rebuild_archives,
     rebuild_records,
     table_one,
     write_report,
+)
+from tensegrity_qd.core import (
+    STATUS_DRIVER_FAULT,
+    STATUS_OK,
+    STATUS_SKIPPED,
+    STATUS_TRACKING_LOST,
+    Experiment,
+    GridSpec,
+    TrialRecordData,
+    fitness,
+    run_outcomes,
 )
 
 # (trial, phase, arm, status, behaviour)

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from tensegrity_qd import bag_io
+from tensegrity_qd.io import bag_io
 
 RBA = "tensegrity_msgs/msg/RigidBodyArray"
 TRIAL = "tensegrity_msgs/msg/TrialRecord"

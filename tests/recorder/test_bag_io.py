@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from recorder.bagmaker import RBA, rigid_body_array, write_trial_bag
 
-from tensegrity_qd import bag_io
+from tensegrity_qd.io import bag_io
 
 
 def test_typestore_registers_nested_custom_types() -> None:

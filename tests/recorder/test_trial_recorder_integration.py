@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 from harness import Graph, NodeProcess, wait_until
 
-from tensegrity_qd import bag_io
+from tensegrity_qd.io import bag_io
 
 pytestmark = pytest.mark.integration
 
@@ -291,7 +291,7 @@ def test_shipped_config_matches_defaults(graph: Graph) -> None:
     import yaml
     from ament_index_python.packages import get_package_share_directory
 
-    from tensegrity_qd import trial_recorder_node as trn
+    from tensegrity_qd.nodes import recorder as trn
 
     config = Path(get_package_share_directory("tensegrity_qd")) / "config" / "trial_recorder.yaml"
     params = yaml.safe_load(config.read_text())["trial_recorder"]["ros__parameters"]

@@ -7,8 +7,13 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from tensegrity_qd.protocol import STATUS_OK, TrialOutcome, TrialRecordData, TrialSpec
-from tensegrity_qd.repeatability_protocol import RepeatabilityStudy
+from tensegrity_qd.core import (
+    STATUS_OK,
+    RepeatabilityStudy,
+    TrialOutcome,
+    TrialRecordData,
+    TrialSpec,
+)
 
 # Repeat noise (std of dX = std of dY in m, std of dPsi in rad) per trial length.
 NOISE: dict[float, tuple[float, float]] = {

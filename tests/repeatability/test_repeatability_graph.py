@@ -31,10 +31,10 @@ def write_params(tmp_path: Path, results: Path, exp_id: str) -> tuple[Path, Path
 @pytest.mark.integration
 @pytest.mark.slow
 def test_repeatability_study_through_the_graph(graph: Graph, tmp_path: Path) -> None:
-    from tensegrity_qd.bag_io import read_trial_bag
-    from tensegrity_qd.protocol import TrialRecordData
-    from tensegrity_qd.repeatability_protocol import RepeatabilityStudy
-    from tensegrity_qd.repeatability_report import analyse, main, read_csv
+    from tensegrity_qd.analysis import analyse, read_csv
+    from tensegrity_qd.cli.repeatability_report import main
+    from tensegrity_qd.core import RepeatabilityStudy, TrialRecordData
+    from tensegrity_qd.io import read_trial_bag
 
     results = tmp_path / "results"
     params, bus = write_params(tmp_path, results, "rep")

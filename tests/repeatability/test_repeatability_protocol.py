@@ -9,25 +9,23 @@ from pathlib import Path
 import pytest
 from repeatability.rep_fakes import run, toy_robot
 
-from tensegrity_qd.checkpoint import CheckpointError, load_scheduler, save_experiment
-from tensegrity_qd.protocol import (
+from tensegrity_qd.core import (
+    ARM_REPEAT,
+    PHASE_REPEAT,
     STATUS_ABORTED,
     STATUS_OK,
     STATUS_TRACKING_LOST,
     Experiment,
     ExperimentConfig,
-    TrialOutcome,
-)
-from tensegrity_qd.repeatability_protocol import (
-    ARM_REPEAT,
-    PHASE_REPEAT,
     RepeatabilityConfig,
     RepeatabilityStudy,
+    TrialOutcome,
+    below_threshold,
     make_config,
     new_scheduler,
     scheduler_from_dict,
 )
-from tensegrity_qd.variation import below_threshold
+from tensegrity_qd.io import CheckpointError, load_scheduler, save_experiment
 
 
 def small(**kw: object) -> RepeatabilityConfig:

@@ -10,17 +10,21 @@ import numpy as np
 import pytest
 from repeatability.rep_fakes import NOISE, run, toy_robot
 
-from tensegrity_qd.archive import GridSpec
-from tensegrity_qd.protocol import STATUS_TRACKING_LOST, TrialRecordData
-from tensegrity_qd.repeatability_protocol import RepeatabilityConfig, RepeatabilityStudy
-from tensegrity_qd.repeatability_report import (
+from tensegrity_qd.analysis import (
     DEFAULT_CANDIDATES,
     analyse,
-    main,
     pair_same_bin_1d,
     parse_bins,
     read_csv,
     write_study_report,
+)
+from tensegrity_qd.cli.repeatability_report import main
+from tensegrity_qd.core import (
+    STATUS_TRACKING_LOST,
+    GridSpec,
+    RepeatabilityConfig,
+    RepeatabilityStudy,
+    TrialRecordData,
 )
 
 TARGET = 0.5

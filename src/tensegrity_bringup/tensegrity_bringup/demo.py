@@ -185,11 +185,11 @@ def run_demo(
         raise SystemExit(code)
     print("\ndemo: rebuilding the report from the trial bags alone\n", flush=True)
     if study:
-        from tensegrity_qd.repeatability_report import main as study_report_main
+        from tensegrity_qd.cli.repeatability_report import main as study_report_main
 
         study_report_main([str(exp_dir)])
     else:
-        from tensegrity_qd.report_cli import main as report_main
+        from tensegrity_qd.cli.report import main as report_main
 
         report_main([str(exp_dir)])
     print(f"\ndemo: done. Resume or extend with --experiment-id {exp_id}")

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tensegrity_qd.archive import Archive, GridSpec
+from tensegrity_qd.core import Archive, GridSpec
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@
 ``K`` parameter sets (``n_sets``; chosen at random among those NOT below the speed threshold,
 distinct, or given as ``parameter_sets``) are each run ``R`` times (``repeats``) at every trial
 length in ``durations`` (paper: 15 sets x 30 runs, 10 each at 5, 10 and 15 s). The scheduler has
-the same interface as :class:`tensegrity_qd.protocol.Experiment` (``ask``, ``tell``,
+the same interface as :class:`tensegrity_qd.core.schedulers.experiment.Experiment` (``ask``, ``tell``,
 ``skipped_outcome``, ``pending``, ``done``, ``records``, ``archives``, ``config``,
 ``experiment_id``, ``slots_done``, ``to_dict``/``from_dict``), so the planner node runs it trial
 by trial through the graph like any protocol, and its bags replay like any other.
@@ -19,7 +19,7 @@ on the seed and the slot counter, and a resumed study continues exactly as an un
 Records: phase ``repeat``, arm ``repeatability``, ``duration`` = the trial's own length. OK
 trials also go into one :class:`Archive` (``archives["repeatability"]``, the config's grid) for
 compatibility with the planner's status, query and checkpoint code; the study itself is analysed
-by :mod:`tensegrity_qd.repeatability_report`. Retry policy as in :mod:`tensegrity_qd.protocol`:
+by :mod:`tensegrity_qd.analysis.study_report`. Retry policy as in :mod:`tensegrity_qd.core.schedulers.experiment`:
 a failed trial is retried under the next trial id up to ``max_retries`` times, an aborted one
 without counting against the limit.
 """
@@ -33,20 +33,18 @@ from typing import Any
 
 import numpy as np
 
-from tensegrity_qd.archive import Archive, GridSpec
-from tensegrity_qd.protocol import (
+from tensegrity_qd.core.archive import Archive, GridSpec
+from tensegrity_qd.core.records import (
     STATUS_ABORTED,
     STATUS_OK,
     STATUS_SKIPPED,
     STATUS_TRACKING_LOST,
-    Experiment,
-    ExperimentConfig,
     TrialOutcome,
     TrialRecordData,
     TrialSpec,
-    check_outcome,
 )
-from tensegrity_qd.variation import P_MAX, P_MIN, below_threshold, random_parameters
+from tensegrity_qd.core.schedulers.experiment import Experiment, ExperimentConfig, check_outcome
+from tensegrity_qd.core.variation import P_MAX, P_MIN, below_threshold, random_parameters
 
 PROTOCOL = "repeatability"
 PHASE_REPEAT = "repeat"

@@ -15,29 +15,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from tensegrity_qd.archive import GridSpec
-from tensegrity_qd.bag_io import BagError, TrialBag, iter_experiment_bags
-from tensegrity_qd.protocol import STATUS_NAMES, TrialRecordData
-from tensegrity_qd.records import record_from_message_dict
-
-
-def records_from_bags(
-    folder: Path, err: object = sys.stderr
-) -> tuple[list[TrialRecordData], list[TrialBag]]:
-    """Trial records of every readable bag (sorted by trial id); problems printed to `err`."""
-    records: dict[int, TrialRecordData] = {}
-    bags: list[TrialBag] = []
-    for item in iter_experiment_bags(folder):
-        if isinstance(item, BagError):
-            print(f"report: skipping {item}", file=err)  # type: ignore[call-overload]
-            continue
-        bags.append(item)
-        if item.trial_record is None:
-            print(f"report: skipping {item.path}: no TrialRecord in the bag", file=err)  # type: ignore[call-overload]
-            continue
-        record = record_from_message_dict(item.trial_record)
-        records[record.trial_id] = record
-    return [records[k] for k in sorted(records)], bags
+from tensegrity_qd.core import STATUS_NAMES, GridSpec
+from tensegrity_qd.io import BagError, records_from_bags
 
 
 def grid_of(folder: Path) -> tuple[GridSpec, str | None]:
@@ -57,10 +36,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, help="report folder (default EXPERIMENT/report)")
     parser.add_argument("--summary", action="store_true", help="print a per-trial summary too")
     args = parser.parse_args(argv)
-    from tensegrity_qd.report import table_markdown, table_one, write_report
+    from tensegrity_qd.analysis import table_markdown, table_one, write_report
 
     if grid_of(args.experiment)[1] == "repeatability":  # a study, not a repertoire
-        from tensegrity_qd.repeatability_report import main as study_main
+        from tensegrity_qd.cli.repeatability_report import main as study_main
 
         study_main([str(args.experiment)] + (["--out", str(args.out)] if args.out else []))
         return

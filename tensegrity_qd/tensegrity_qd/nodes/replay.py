@@ -41,8 +41,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
-from tensegrity_qd.bag_io import TrialBag
-from tensegrity_qd.offline import collect_bags, playlist
+from tensegrity_qd.io import TrialBag, collect_bags, playlist
 
 NODE_NAME = "replay"
 CLOCK_TOPIC = "/clock"

@@ -11,14 +11,12 @@ Units on the command line are the paper's: millimetres and degrees.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from tensegrity_qd.archive import FITNESS_MODES, GridSpec
-from tensegrity_qd.descriptor import DEFAULT_BODIES
+from tensegrity_qd.core import DEFAULT_BODIES, FITNESS_MODES, GridSpec
 
 REBUILD_DESCRIPTION = (
     "Rebuild the archive(s), trial records and the whole report (Table I, Fig. 5, Fig. 6, "
@@ -85,10 +83,15 @@ def rebuild_parser() -> argparse.ArgumentParser:
     return p
 
 
-def rebuild_main(argv: Sequence[str] | None = None) -> None:
+def main(argv: Sequence[str] | None = None) -> None:
     """Entry point of `rebuild`."""
-    from tensegrity_qd.offline import RebuildError, read_experiment_config, rebuild_experiment
-    from tensegrity_qd.report import table_markdown, table_one
+    from tensegrity_qd.analysis import (
+        RebuildError,
+        read_experiment_config,
+        rebuild_experiment,
+        table_markdown,
+        table_one,
+    )
 
     args = rebuild_parser().parse_args(argv)
     try:
@@ -131,33 +134,3 @@ def rebuild_main(argv: Sequence[str] | None = None) -> None:
     print(f"written to {result.out}:")
     for path in result.report_files:
         print(f"  {path}")
-
-
-def summary_parser() -> argparse.ArgumentParser:
-    """Flags of `summary`."""
-    p = argparse.ArgumentParser(prog="summary", description=SUMMARY_DESCRIPTION)
-    p.add_argument("paths", type=Path, nargs="+", help="bag, experiment folder or folder of bags")
-    p.add_argument("--quick", action="store_true",
-                   help="metadata only (no full read, no integrity check)")  # fmt: skip
-    p.add_argument("--json", action="store_true", help="print JSON instead of text")
-    return p
-
-
-def summary_main(argv: Sequence[str] | None = None) -> None:
-    """Entry point of `summary`."""
-    from tensegrity_qd.offline import summarize, summary_json, summary_text
-
-    args = summary_parser().parse_args(argv)
-    summary = summarize(args.paths, deep=not args.quick)
-    if args.json:
-        print(json.dumps(summary_json(summary), indent=1))
-    else:
-        print(summary_text(summary))
-    if not summary.bags:
-        raise SystemExit(2)
-    if summary.problems:
-        raise SystemExit(1)
-
-
-if __name__ == "__main__":
-    rebuild_main()

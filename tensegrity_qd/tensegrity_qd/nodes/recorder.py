@@ -10,7 +10,7 @@ A bag still open is closed as aborted (status TrialRecord.STATUS_ABORTED = 4, re
 `abort_reason`) when a new OPEN arrives, when no CLOSE came within `max_trial_seconds` (steady
 clock, so an accelerated or stalled sim clock cannot hide a dead planner), when the node
 `planner_node` leaves the ROS graph after it was seen during the trial, or when the recorder shuts
-down (SIGINT/SIGTERM). Writing and metadata live in the ROS-free `tensegrity_qd.bag_io`.
+down (SIGINT/SIGTERM). Writing and metadata live in the ROS-free `tensegrity_qd.io.bag_io`.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ from rclpy.task import Future
 
 from tensegrity_msgs.msg import TrialRecord
 from tensegrity_msgs.srv import RecordTrial
-from tensegrity_qd import bag_io
+from tensegrity_qd.io import bag_io
 
 NODE_NAME = "trial_recorder"
 TRIAL_TOPIC = bag_io.TRIAL_TOPIC

@@ -13,7 +13,7 @@ and writes to EXPERIMENT_DIR/repeatability (or --out):
 * ``spreads.csv``, ``same_bin.csv``, ``recommendation.json``;
 * ``repeatability.png``: spreads versus trial length, and same-bin probability versus bin size.
 
-The recommendation is :func:`tensegrity_qd.repeatability.study`'s rule: the finest candidate
+The recommendation is :func:`tensegrity_qd.analysis.repeatability.study`'s rule: the finest candidate
 grid whose measured same-bin probability reaches ``target`` at some length, with the length
 where it is most repeatable (ties: the shorter trial).
 
@@ -26,11 +26,9 @@ measured probabilities (the measured value also depends on where the means fall 
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import math
-import sys
 from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -39,10 +37,14 @@ from typing import Any
 
 import numpy as np
 
-from tensegrity_qd.archive import GridSpec
-from tensegrity_qd.protocol import STATUS_OK, TrialRecordData
-from tensegrity_qd.repeatability import RepeatOutcome, SpreadRow, StudyResult, study
-from tensegrity_qd.repeatability_protocol import PHASE_REPEAT, RepeatabilityConfig
+from tensegrity_qd.analysis.repeatability import RepeatOutcome, SpreadRow, StudyResult, study
+from tensegrity_qd.core import (
+    PHASE_REPEAT,
+    STATUS_OK,
+    GridSpec,
+    RepeatabilityConfig,
+    TrialRecordData,
+)
 
 RecordLike = TrialRecordData | Mapping[str, Any]
 Bins = tuple[int, int, int]
@@ -439,60 +441,3 @@ def log_study_report(
         logger.info(f"report written: {paths.markdown.parent}")
     except Exception as exc:
         logger.error(f"repeatability report failed: {type(exc).__name__}: {exc}")
-
-
-def _load_records(folder: Path, from_records: bool) -> list[TrialRecordData]:
-    if from_records:
-        checkpoint = folder / "checkpoint.json"
-        if not checkpoint.is_file():
-            raise ValueError(f"no checkpoint.json in {folder}")
-        data = json.loads(checkpoint.read_text())
-        return [TrialRecordData.from_mapping(r) for r in data["records"]]
-    from tensegrity_qd.report_cli import records_from_bags
-
-    records, _ = records_from_bags(folder, err=sys.stderr)
-    return records
-
-
-def _base_grid(folder: Path) -> GridSpec:
-    config = folder / "config.json"
-    if config.is_file():
-        grid = json.loads(config.read_text()).get("config", {}).get("grid")
-        if grid:
-            return GridSpec.from_mapping(grid)
-    return GridSpec()
-
-
-def main(argv: Sequence[str] | None = None) -> None:
-    """Entry point (exit code 2 on bad input or no usable repeats)."""
-    parser = argparse.ArgumentParser(prog="repeatability_report",
-                                     description=__doc__.split("\n\n")[0])  # fmt: skip
-    parser.add_argument("experiment", type=Path, help="study folder (holds bags/)")
-    parser.add_argument("--out", type=Path, help="report folder (default EXPERIMENT/repeatability)")
-    parser.add_argument("--from-records", action="store_true",
-                        help="read the planner's checkpoint.json instead of the bags")  # fmt: skip
-    parser.add_argument("--bins", default=None,
-                        help="candidate grids, e.g. 6x6x3,12x12x6,24x24x12 (default "
-                        + ",".join(f"{a}x{b}x{c}" for a, b, c in DEFAULT_CANDIDATES) + ")")  # fmt: skip
-    parser.add_argument("--target", type=float, default=DEFAULT_TARGET,
-                        help=f"same-bin probability to reach (default {DEFAULT_TARGET})")  # fmt: skip
-    args = parser.parse_args(argv)
-    try:
-        candidates = parse_bins(args.bins) if args.bins else DEFAULT_CANDIDATES
-        records = _load_records(args.experiment, args.from_records)
-        out = args.out or args.experiment / "repeatability"
-        rep, paths = write_study_report(
-            records, out, _base_grid(args.experiment), candidates, args.target
-        )
-    except Exception as exc:  # bad folder, bags, grid or target: one clear line
-        print(f"repeatability_report: {type(exc).__name__}: {exc}", file=sys.stderr)
-        raise SystemExit(2) from exc
-    print(study_report_markdown(rep))
-    for label, value in (("report", paths.markdown), ("spreads", paths.spreads_csv),
-                         ("same-bin", paths.same_bin_csv), ("figure", paths.figure),
-                         ("recommendation", paths.recommendation)):  # fmt: skip
-        print(f"  {label}: {value}")
-
-
-if __name__ == "__main__":
-    main()

@@ -1,6 +1,6 @@
 """`map_elites` node: the planner. Runs an experiment protocol trial by trial through the graph.
 
-Per trial: ask the scheduler (:class:`tensegrity_qd.protocol.Experiment`) for ``p``, checkpoint,
+Per trial: ask the scheduler (:class:`tensegrity_qd.core.schedulers.experiment.Experiment`) for ``p``, checkpoint,
 open the trial's bag (``/recorder/trial``), drive the motors (``/motors/drive`` action), compute
 the behavior between the actual on/off stamps (``/behavior/compute``), tell the scheduler,
 publish the trial record (``/qd/trial``) and archive status (``/qd/archive_status``), checkpoint
@@ -41,26 +41,25 @@ from std_msgs.msg import String
 from tensegrity_msgs.action import DriveMotors
 from tensegrity_msgs.msg import ArchiveStatus, Elite, MotorState, RigidBodyArray, TrialRecord
 from tensegrity_msgs.srv import ComputeBehavior, QueryArchive, RecordTrial
-from tensegrity_qd.archive import EliteEntry, GridSpec
-from tensegrity_qd.checkpoint import CheckpointError, load_scheduler, save_experiment
-from tensegrity_qd.protocol import (
+from tensegrity_qd.core import (
     STATUS_ABORTED,
     STATUS_DRIVER_FAULT,
     STATUS_NAMES,
     STATUS_OK,
     STATUS_SIM_FAULT,
     STATUS_TRACKING_LOST,
+    EliteEntry,
     ExperimentConfig,
+    GridSpec,
+    RepeatabilityConfig,
+    Scheduler,
     TrialOutcome,
     TrialRecordData,
     TrialSpec,
-)
-from tensegrity_qd.repeatability_protocol import (
-    RepeatabilityConfig,
-    Scheduler,
     make_config,
     new_scheduler,
 )
+from tensegrity_qd.io import CheckpointError, load_scheduler, save_experiment
 
 PACKAGE_VERSION = "0.1.0"
 CHECKPOINT = "checkpoint.json"
@@ -651,13 +650,13 @@ class MapElitesNode(Node):
     def write_report(self) -> None:
         """Table I and figures from the trial records (the `report` command redoes it from bags)."""
         if isinstance(self.config, RepeatabilityConfig):
-            from tensegrity_qd.repeatability_report import log_study_report
+            from tensegrity_qd.analysis import log_study_report
 
             log_study_report(self.experiment.records, self.exp_dir / "report", self.config,
                              self.get_logger())  # fmt: skip
             return
         try:
-            from tensegrity_qd.report import table_markdown, table_one, write_report
+            from tensegrity_qd.analysis import table_markdown, table_one, write_report
 
             paths = write_report(
                 self.experiment.records, self.exp_dir / "report", self.config.grid,

@@ -1,7 +1,7 @@
 """`behavior_descriptor` node: buffers the rigid-body stream and serves the behavior of a window.
 
 Subscribes ``/mocap/rigid_bodies`` (tensegrity_msgs/RigidBodyArray, sensor-data QoS), keeps a
-time-indexed buffer (:class:`tensegrity_qd.descriptor.PoseBuffer`) and serves
+time-indexed buffer (:class:`tensegrity_qd.core.descriptor.PoseBuffer`) and serves
 ``/behavior/compute`` (tensegrity_msgs/ComputeBehavior): ``b = (dX, dY, dPsi)`` between the
 request's start and end stamps, in the robot frame at the start, with tracking quality. Each
 computed behavior is also published on ``/behavior`` (tensegrity_msgs/Behavior).
@@ -25,7 +25,7 @@ from rclpy.time import Time
 
 from tensegrity_msgs.msg import Behavior, RigidBodyArray, TrialRecord
 from tensegrity_msgs.srv import ComputeBehavior
-from tensegrity_qd.descriptor import FITTED, Frames, compute_behavior, quaternions_to_matrices
+from tensegrity_qd.core import FITTED, Frames, compute_behavior, quaternions_to_matrices
 
 
 def stamp_to_seconds(stamp: Any) -> float:
@@ -39,7 +39,7 @@ def seconds_to_stamp(seconds: float) -> Any:
 
 
 class BehaviorDescriptorNode(Node):
-    """Thin ROS shell around :func:`tensegrity_qd.descriptor.compute_behavior`."""
+    """Thin ROS shell around :func:`tensegrity_qd.core.descriptor.compute_behavior`."""
 
     def __init__(self) -> None:
         super().__init__("behavior_descriptor")

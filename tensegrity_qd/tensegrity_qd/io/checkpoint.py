@@ -9,8 +9,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from tensegrity_qd.protocol import Experiment
-from tensegrity_qd.repeatability_protocol import Scheduler, scheduler_from_dict
+from tensegrity_qd.core import Experiment, Scheduler, scheduler_from_dict
 
 
 class CheckpointError(RuntimeError):

@@ -27,19 +27,22 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from tensegrity_qd.archive import PAPER_GRID, Archive, GridSpec, fitness
-from tensegrity_qd.protocol import (
+from tensegrity_qd.core import (
     ARM_MAP_ELITES,
     ARM_RANDOM,
     ARM_SHARED,
+    PAPER_GRID,
     PHASE_MUTATION,
     PHASE_RANDOM,
     PHASE_SHARED,
     STATUS_OK,
     STATUS_SKIPPED,
+    Archive,
+    GridSpec,
     TrialRecordData,
     archives_from_records,
     arms_of,
+    fitness,
 )
 
 RecordLike = TrialRecordData | Mapping[str, Any]

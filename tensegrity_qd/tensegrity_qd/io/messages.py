@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
-from tensegrity_qd.protocol import TrialRecordData
+from tensegrity_qd.core.records import TrialRecordData
+from tensegrity_qd.io.bag_io import BagError, TrialBag, iter_experiment_bags
 
 
 def stamp_seconds(stamp: Any) -> float:
@@ -52,3 +55,22 @@ def record_from_message_dict(d: Mapping[str, Any]) -> TrialRecordData:
         "motors_off": stamp_seconds(d.get("motors_off")),
     }
     return TrialRecordData.from_mapping(flat)
+
+
+def records_from_bags(
+    folder: Path, err: object = sys.stderr
+) -> tuple[list[TrialRecordData], list[TrialBag]]:
+    """Trial records of every readable bag (sorted by trial id); problems printed to `err`."""
+    records: dict[int, TrialRecordData] = {}
+    bags: list[TrialBag] = []
+    for item in iter_experiment_bags(folder):
+        if isinstance(item, BagError):
+            print(f"report: skipping {item}", file=err)  # type: ignore[call-overload]
+            continue
+        bags.append(item)
+        if item.trial_record is None:
+            print(f"report: skipping {item.path}: no TrialRecord in the bag", file=err)  # type: ignore[call-overload]
+            continue
+        record = record_from_message_dict(item.trial_record)
+        records[record.trial_id] = record
+    return [records[k] for k in sorted(records)], bags

@@ -1,0 +1,1 @@
+"""Command-line tools: report, rebuild, summary, repeatability_report."""

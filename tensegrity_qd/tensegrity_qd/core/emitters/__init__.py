@@ -1,0 +1,31 @@
+"""Emitters: where MAP-Elites proposals come from (the paper's is ``gaussian``).
+
+Add an emitter by writing a class that satisfies :class:`Emitter` and registering its factory
+in :data:`EMITTERS`; the schedulers and the planner node pick it by name.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from tensegrity_qd.core.emitters.base import Emitter
+from tensegrity_qd.core.emitters.gaussian import GaussianEmitter
+
+EMITTERS: dict[str, Callable[..., Emitter]] = {
+    "gaussian": GaussianEmitter,
+}
+
+
+def make_emitter(name: str, **options: Any) -> Emitter:
+    """The emitter registered as ``name`` built with ``options`` (ValueError names the problem)."""
+    factory = EMITTERS.get(name)
+    if factory is None:
+        raise ValueError(f"unknown emitter {name!r}; valid emitters: {sorted(EMITTERS)}")
+    try:
+        return factory(**options)
+    except TypeError as exc:
+        raise ValueError(f"emitter {name!r}: bad options {sorted(options)}: {exc}") from exc
+
+
+__all__ = ["EMITTERS", "Emitter", "GaussianEmitter", "make_emitter"]

@@ -1,0 +1,145 @@
+"""Trial records, specs and outcomes, and the status / phase / arm names; ROS-free."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+STATUS_OK = 0
+STATUS_SKIPPED = 1
+STATUS_TRACKING_LOST = 2
+STATUS_DRIVER_FAULT = 3
+STATUS_ABORTED = 4
+STATUS_SIM_FAULT = 5
+STATUS_NAMES = {
+    STATUS_OK: "ok",
+    STATUS_SKIPPED: "skipped",
+    STATUS_TRACKING_LOST: "tracking lost",
+    STATUS_DRIVER_FAULT: "driver fault",
+    STATUS_ABORTED: "aborted",
+    STATUS_SIM_FAULT: "sim fault",
+}
+
+PROTOCOLS = ("paper", "map_elites", "random")
+PHASE_SHARED = "shared_random"
+PHASE_MUTATION = "mutation"
+PHASE_RANDOM = "random_control"
+ARM_SHARED = "shared"
+ARM_MAP_ELITES = "map_elites"
+ARM_RANDOM = "random"
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """What the planner must run next."""
+
+    trial_id: int
+    phase: str
+    arm: str
+    parameters: tuple[int, int, int]
+    skip: bool
+    parent_trial_id: int | None
+    attempt: int = 0  # 0 for the first try of a budget slot, then retries
+    slot: int = 0  # budget slot (0..total_slots-1)
+    duration: float = 10.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready mapping."""
+        d = asdict(self)
+        d["parameters"] = list(self.parameters)
+        return d
+
+    @classmethod
+    def from_mapping(cls, d: Mapping[str, Any]) -> TrialSpec:
+        """Inverse of ``to_dict``."""
+        kw = dict(d)
+        kw["parameters"] = tuple(int(v) for v in kw["parameters"])
+        return cls(**kw)
+
+
+@dataclass(frozen=True)
+class TrialOutcome:
+    """What happened when a spec was run (status codes of tensegrity_msgs/TrialRecord)."""
+
+    trial_id: int
+    status: int
+    dx: float = 0.0
+    dy: float = 0.0
+    dpsi: float = 0.0
+    tracking_quality: float = 0.0
+    status_detail: str = ""
+    frames: int = 0
+    motors_on: float = math.nan  # seconds, ROS clock
+    motors_off: float = math.nan
+
+
+def _nan_to_none(v: float) -> float | None:
+    return None if isinstance(v, float) and math.isnan(v) else v
+
+
+def _none_to_nan(v: Any) -> float:
+    return math.nan if v is None else float(v)
+
+
+@dataclass(frozen=True)
+class TrialRecordData:
+    """Everything a tensegrity_msgs/TrialRecord holds, plus scheduler bookkeeping."""
+
+    experiment_id: str
+    trial_id: int
+    protocol: str
+    phase: str
+    arm: str
+    parameters: tuple[int, int, int]
+    duration: float
+    status: int
+    status_detail: str = ""
+    dx: float = 0.0
+    dy: float = 0.0
+    dpsi: float = 0.0
+    tracking_quality: float = 0.0
+    frames: int = 0
+    fitness: float = math.nan  # NaN unless status is OK
+    bin: int = -1
+    bin_index: tuple[int, ...] = ()
+    out_of_bounds: bool = False
+    new_elite: bool = False
+    motors_on: float = math.nan
+    motors_off: float = math.nan
+    parent_trial_id: int | None = None
+    attempt: int = 0
+    slot: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready mapping (NaN as null)."""
+        d = {name: getattr(self, name) for name in _RECORD_FIELDS}
+        d["parameters"] = list(self.parameters)
+        d["bin_index"] = list(self.bin_index)
+        for k in ("fitness", "motors_on", "motors_off"):
+            d[k] = _nan_to_none(d[k])
+        return d
+
+    @classmethod
+    def from_mapping(cls, d: Mapping[str, Any]) -> TrialRecordData:
+        """From ``to_dict`` output or any mapping with the same keys (extra keys ignored)."""
+        names = {f.name for f in fields(cls)}
+        kw = {k: v for k, v in d.items() if k in names}
+        try:
+            kw["parameters"] = tuple(int(v) for v in kw["parameters"])
+            kw["bin_index"] = tuple(int(v) for v in kw.get("bin_index", ()))
+            for k in ("fitness", "motors_on", "motors_off"):
+                if k in kw:
+                    kw[k] = _none_to_nan(kw[k])
+            return cls(**kw)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"malformed trial record {dict(d)!r}: {exc}") from exc
+
+    @classmethod
+    def coerce(cls, r: TrialRecordData | Mapping[str, Any]) -> TrialRecordData:
+        """Accept a record or a mapping."""
+        return r if isinstance(r, TrialRecordData) else cls.from_mapping(r)
+
+
+_RECORD_FIELDS = tuple(f.name for f in fields(TrialRecordData))

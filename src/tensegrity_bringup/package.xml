@@ -11,6 +11,7 @@
   <exec_depend>mocap_bridge</exec_depend>
   <exec_depend>tensegrity_qd</exec_depend>
   <exec_depend>tensegrity_sim</exec_depend>
+  <exec_depend>tensegrity_live</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

@@ -17,6 +17,10 @@ trial_recorder:
       - /qd/archive_status:tensegrity_msgs/msg/ArchiveStatus
       - /behavior:tensegrity_msgs/msg/Behavior
       - /diagnostics:diagnostic_msgs/msg/DiagnosticArray
+      # visualisation topics of tensegrity_live's viz_publisher (a bag shows the live picture)
+      - /viz/markers:visualization_msgs/msg/MarkerArray
+      - /viz/struts:geometry_msgs/msg/PoseArray
+      - /viz/archive_image:sensor_msgs/msg/CompressedImage
     # Subscribed best-effort (sensor-data style; matches reliable and best-effort publishers).
     # Every other topic is subscribed reliable (needs a reliable publisher).
     best_effort_topics:

@@ -19,6 +19,7 @@ PACKAGES = [
     "tensegrity_qd",
     "tensegrity_sim",
     "tensegrity_bringup",
+    "tensegrity_live",
 ]
 EXECUTABLES = [
     ("tensegrity_driver", "motor_driver", "motor_driver"),
@@ -27,6 +28,8 @@ EXECUTABLES = [
     ("tensegrity_qd", "map_elites", "map_elites"),
     ("tensegrity_qd", "trial_recorder", "trial_recorder"),
     ("tensegrity_sim", "sim_lab", "sim_lab"),
+    ("tensegrity_live", "live_view", "live_view"),
+    ("tensegrity_live", "viz_publisher", "viz_publisher"),
 ]
 
 

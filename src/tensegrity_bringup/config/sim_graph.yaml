@@ -11,4 +11,7 @@ nodes:
   - {name: qtm_bridge, package: mocap_bridge, executable: qtm_bridge}
   - {name: behavior_descriptor, package: tensegrity_qd, executable: behavior_descriptor}
   - {name: trial_recorder, package: tensegrity_qd, executable: trial_recorder}
+  - {name: viz_publisher, package: tensegrity_live, executable: viz_publisher}
+  # Foxglove WebSocket server (ws://127.0.0.1:8765); optional: `demo --no-live-view` drops it
+  - {name: live_view, package: tensegrity_live, executable: live_view}
   - {name: map_elites, package: tensegrity_qd, executable: map_elites, wait: true}

@@ -34,6 +34,14 @@ trial_recorder:
   ros__parameters:
     use_sim_time: true
     close_timeout: 10.0
+viz_publisher:
+  ros__parameters:
+    use_sim_time: true
+live_view:
+  ros__parameters:
+    use_sim_time: true
+    host: 127.0.0.1
+    port: 8765
 map_elites:
   ros__parameters:
     use_sim_time: true

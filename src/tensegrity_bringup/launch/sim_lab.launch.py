@@ -1,6 +1,7 @@
 """Launch the simulated lab and the whole Tensegrity QD graph (full ROS 2 installs with launch_ros).
 
     ros2 launch tensegrity_bringup sim_lab.launch.py [protocol:=paper] [n_shared:=100] [n_arm:=400]
+        [live_view:=false]
 
 Mirrors config/sim_graph.yaml, which the `graph` executable runs where `launch` is absent.
 """
@@ -10,6 +11,7 @@ import os
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
+from launch.conditions import IfCondition
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
@@ -17,7 +19,7 @@ from launch_ros.actions import Node
 
 
 def generate_launch_description() -> LaunchDescription:
-    """The graph: sim_lab, motor_driver, qtm_bridge, behavior_descriptor, trial_recorder, map_elites."""
+    """The graph (live_view unless live_view:=false), one process per node."""
     params = os.path.join(
         get_package_share_directory("tensegrity_bringup"), "config", "sim_lab.yaml"
     )
@@ -42,6 +44,7 @@ def generate_launch_description() -> LaunchDescription:
             DeclareLaunchArgument("protocol", default_value="paper"),
             DeclareLaunchArgument("n_shared", default_value="100"),
             DeclareLaunchArgument("n_arm", default_value="400"),
+            DeclareLaunchArgument("live_view", default_value="true"),
             Node(
                 package="tensegrity_sim",
                 executable="sim_lab",
@@ -77,6 +80,21 @@ def generate_launch_description() -> LaunchDescription:
                 name="trial_recorder",
                 output="screen",
                 parameters=[params],
+            ),
+            Node(
+                package="tensegrity_live",
+                executable="viz_publisher",
+                name="viz_publisher",
+                output="screen",
+                parameters=[params],
+            ),
+            Node(
+                package="tensegrity_live",
+                executable="live_view",
+                name="live_view",
+                output="screen",
+                parameters=[params],
+                condition=IfCondition(LaunchConfiguration("live_view")),
             ),
             planner,
             RegisterEventHandler(

@@ -60,6 +60,10 @@ DEFAULT_TOPICS = [
     "/qd/archive_status:tensegrity_msgs/msg/ArchiveStatus",
     "/behavior:tensegrity_msgs/msg/Behavior",
     "/diagnostics:diagnostic_msgs/msg/DiagnosticArray",
+    # visualisation topics of tensegrity_live's viz_publisher (a bag shows the live picture)
+    "/viz/markers:visualization_msgs/msg/MarkerArray",
+    "/viz/struts:geometry_msgs/msg/PoseArray",
+    "/viz/archive_image:sensor_msgs/msg/CompressedImage",
 ]
 DEFAULT_BEST_EFFORT = [
     "/mocap/rigid_bodies",

@@ -1,0 +1,193 @@
+"""The shipped Foxglove / Lichtblick layout (``layouts/tensegrity_qd.json``), built in code.
+
+The JSON is the classic layout format both Foxglove and Lichtblick import ("Import layout"):
+``configById`` (panel id → panel config), ``layout`` (the react-mosaic split tree),
+``globalVariables``, ``userNodes``, ``playbackConfig``. Panels:
+
+* ``3D``: the struts (``/viz/markers`` cylinders and ``/viz/struts`` poses), the centroid trail
+  of the current trial and the start frame axes, in the mocap frame;
+* ``Image``: ``/viz/archive_image``, the Fig. 5-style heatmaps of each arm;
+* ``Plot`` x 3: dX / dY / dPsi of every trial, coverage and QD score per arm;
+* ``RawMessages``: the latest ``/qd/trial``.
+
+``live_layout [FILE]`` prints (or writes) it; a unit test checks the shipped file is this output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+MARKERS_TOPIC = "/viz/markers"
+STRUTS_TOPIC = "/viz/struts"
+ARCHIVE_IMAGE_TOPIC = "/viz/archive_image"
+TRIAL_TOPIC = "/qd/trial"
+STATUS_TOPIC = "/qd/archive_status"
+ARMS = ("map_elites", "random")
+FIXED_FRAME = "mocap"
+
+THREE_D = "3D!tensegrity"
+IMAGE = "Image!archive"
+PLOT_BEHAVIOR = "Plot!behavior"
+PLOT_COVERAGE = "Plot!coverage"
+PLOT_QD = "Plot!qdscore"
+RAW = "RawMessages!trial"
+
+
+def _series(path: str, label: str) -> dict[str, Any]:
+    return {"value": path, "enabled": True, "timestampMethod": "receiveTime", "label": label}
+
+
+def _plot(title: str, paths: list[dict[str, Any]]) -> dict[str, Any]:
+    return {
+        "title": title,
+        "paths": paths,
+        "showXAxisLabels": True,
+        "showYAxisLabels": True,
+        "showLegend": True,
+        "legendDisplay": "floating",
+        "showPlotValuesInLegend": True,
+        "isSynced": True,
+        "xAxisVal": "timestamp",
+        "sidebarDimension": 240,
+    }
+
+
+def build_layout() -> dict[str, Any]:
+    """The layout as a JSON-ready dict."""
+    three_d = {
+        "cameraState": {
+            "distance": 2.2,
+            "perspective": True,
+            "phi": 55.0,
+            "thetaOffset": 35.0,
+            "target": [0.0, 0.0, 0.0],
+            "targetOffset": [0.0, 0.0, 0.0],
+            "targetOrientation": [0.0, 0.0, 0.0, 1.0],
+            "fovy": 45.0,
+            "near": 0.01,
+            "far": 1000.0,
+        },
+        "followMode": "follow-none",
+        "followTf": FIXED_FRAME,
+        "scene": {"transforms": {"showLabel": False}, "backgroundColor": "#15171c"},
+        "transforms": {},
+        "topics": {
+            MARKERS_TOPIC: {"visible": True},
+            STRUTS_TOPIC: {"visible": True, "type": "axis", "axisScale": 0.6},
+        },
+        "layers": {
+            "grid": {
+                "visible": True,
+                "frameLocked": True,
+                "label": "Grid (0.1 m)",
+                "instanceId": "grid",
+                "layerId": "foxglove.Grid",
+                "frameId": FIXED_FRAME,
+                "size": 2,
+                "divisions": 20,
+                "lineWidth": 1,
+                "color": "#248eff",
+                "position": [0, 0, 0],
+                "rotation": [0, 0, 0],
+            }
+        },
+        "publish": {
+            "type": "point",
+            "poseTopic": "/move_base_simple/goal",
+            "pointTopic": "/clicked_point",
+            "poseEstimateTopic": "/initialpose",
+            "poseEstimateXDeviation": 0.5,
+            "poseEstimateYDeviation": 0.5,
+            "poseEstimateThetaDeviation": 0.26179939,
+        },
+        "imageMode": {},
+    }
+    image = {"imageMode": {"imageTopic": ARCHIVE_IMAGE_TOPIC}, "cameraTopic": ARCHIVE_IMAGE_TOPIC}
+    behavior = _plot(
+        "Behavior of each trial (m, m, rad)",
+        [
+            _series(f"{TRIAL_TOPIC}.behavior.dx", "dX (m)"),
+            _series(f"{TRIAL_TOPIC}.behavior.dy", "dY (m)"),
+            _series(f"{TRIAL_TOPIC}.behavior.dpsi", "dPsi (rad)"),
+        ],
+    )
+    coverage = _plot(
+        "Coverage per arm",
+        [_series(f'{STATUS_TOPIC}{{arm=="{arm}"}}.coverage', arm) for arm in ARMS],
+    )
+    qd = _plot(
+        "QD score per arm",
+        [_series(f'{STATUS_TOPIC}{{arm=="{arm}"}}.qd_score', arm) for arm in ARMS],
+    )
+    raw = {
+        "topicPath": TRIAL_TOPIC,
+        "diffEnabled": False,
+        "diffMethod": "custom",
+        "diffTopicPath": "",
+        "showFullMessageForDiff": False,
+        "expansion": "all",
+    }
+    tree = {
+        "direction": "row",
+        "splitPercentage": 58,
+        "first": {"direction": "column", "splitPercentage": 68, "first": THREE_D, "second": IMAGE},
+        "second": {
+            "direction": "column",
+            "splitPercentage": 66,
+            "first": {
+                "direction": "column",
+                "splitPercentage": 40,
+                "first": PLOT_BEHAVIOR,
+                "second": {"direction": "row", "first": PLOT_COVERAGE, "second": PLOT_QD},
+            },
+            "second": RAW,
+        },
+    }
+    return {
+        "configById": {
+            THREE_D: three_d,
+            IMAGE: image,
+            PLOT_BEHAVIOR: behavior,
+            PLOT_COVERAGE: coverage,
+            PLOT_QD: qd,
+            RAW: raw,
+        },
+        "globalVariables": {},
+        "userNodes": {},
+        "linkedGlobalVariables": [],
+        "playbackConfig": {"speed": 1.0},
+        "layout": tree,
+    }
+
+
+def layout_json() -> str:
+    """The layout file's exact text."""
+    return json.dumps(build_layout(), indent=2, sort_keys=False) + "\n"
+
+
+def panel_ids(tree: Any) -> list[str]:
+    """Every panel id of a mosaic tree, left to right."""
+    if isinstance(tree, str):
+        return [tree]
+    return panel_ids(tree["first"]) + panel_ids(tree["second"])
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Entry point of ``live_layout``: print the layout, or write it to FILE."""
+    parser = argparse.ArgumentParser(prog="live_layout", description=__doc__.split("\n\n")[0])
+    parser.add_argument("file", nargs="?", type=Path, help="write here instead of stdout")
+    args = parser.parse_args(argv)
+    if args.file is None:
+        sys.stdout.write(layout_json())
+    else:
+        args.file.write_text(layout_json())
+        print(f"live_layout: wrote {args.file}")
+
+
+if __name__ == "__main__":
+    main()

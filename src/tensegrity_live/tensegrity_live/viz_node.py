@@ -1,0 +1,215 @@
+"""`viz_publisher` node: standard visualisation topics of the robot and the archive.
+
+Publishes (all reliable, so the trial recorder records them and a bag opened in Foxglove or
+Lichtblick shows the same picture offline):
+
+* ``/viz/markers`` (visualization_msgs/MarkerArray): the tracked struts as cylinders at their
+  mocap poses, the robot's centroid trail since the motors of the current trial turned on, the
+  robot frame at trial start (x red, y green, z blue) and a trial label;
+* ``/viz/struts`` (geometry_msgs/PoseArray): the struts' poses;
+* ``/viz/archive_image`` (sensor_msgs/CompressedImage, PNG): Fig. 5-style heatmaps of every arm,
+  rebuilt after each ``/qd/trial`` and re-sent every ``image_period`` s of the ROS clock.
+
+Frames come from the mocap message's ``frame_id`` (no TF: there is no tf2 wheel). The mocap stream
+is sampled at ``marker_rate`` Hz of the steady clock from a depth-1 subscription on a helper node
+no executor spins, so the 300 Hz stream costs ``marker_rate`` wake-ups per second. The drawing is
+done by the ROS-free :mod:`tensegrity_live.markers` and :mod:`tensegrity_live.heatmap`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import rclpy
+from builtin_interfaces.msg import Duration
+from geometry_msgs.msg import Point, Pose, PoseArray
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import CompressedImage
+from std_msgs.msg import ColorRGBA, Header
+from visualization_msgs.msg import Marker, MarkerArray
+
+from tensegrity_live import heatmap
+from tensegrity_live.markers import DELETEALL, BodyPose, MarkerSpec, TrialTrail, strut_markers
+from tensegrity_msgs.msg import MotorState, RigidBodyArray, TrialRecord
+
+NODE_NAME = "viz_publisher"
+MARKERS_TOPIC = "/viz/markers"
+STRUTS_TOPIC = "/viz/struts"
+IMAGE_TOPIC = "/viz/archive_image"
+
+
+def bodies_of(msg: Any) -> list[BodyPose]:
+    """RigidBodyArray → BodyPose list."""
+    out = []
+    for body in msg.bodies:
+        p, q = body.pose.position, body.pose.orientation
+        out.append(BodyPose(body.name, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w), bool(body.tracked)))
+    return out
+
+
+def to_marker(spec: MarkerSpec, header: Header) -> Marker:
+    """MarkerSpec → visualization_msgs/Marker."""
+    m = Marker()
+    m.header = header
+    m.ns, m.id, m.type, m.action = spec.ns, spec.id, spec.type, spec.action
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = spec.position
+    o = m.pose.orientation
+    o.x, o.y, o.z, o.w = spec.orientation
+    m.scale.x, m.scale.y, m.scale.z = spec.scale
+    m.color = ColorRGBA(r=spec.colour[0], g=spec.colour[1], b=spec.colour[2], a=spec.colour[3])
+    m.points = [Point(x=p[0], y=p[1], z=p[2]) for p in spec.points]
+    m.text = spec.text
+    m.lifetime = Duration()
+    return m
+
+
+def pose_array(bodies: Sequence[BodyPose], header: Header) -> PoseArray:
+    """The finite body poses as a PoseArray."""
+    msg = PoseArray()
+    msg.header = header
+    for b in bodies:
+        if not all(math.isfinite(v) for v in (*b.position, *b.orientation)):
+            continue
+        pose = Pose()
+        pose.position.x, pose.position.y, pose.position.z = b.position
+        o = pose.orientation
+        o.x, o.y, o.z, o.w = b.orientation
+        msg.poses.append(pose)
+    return msg
+
+
+class VizPublisher(Node):
+    """Markers, strut poses and the archive picture."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        d = self.declare_parameter
+        mocap_topic = str(d("mocap_topic", "/mocap/rigid_bodies").value)
+        self.marker_rate = float(d("marker_rate", 20.0).value)
+        self.strut_length = float(d("strut_length", 0.25).value)
+        self.strut_radius = float(d("strut_radius", 0.008).value)
+        yaw_reference = str(d("yaw_reference", "strut_1").value)
+        shape = [int(v) for v in d("grid_shape", [12, 12, 6]).value]
+        fitness_max = float(d("fitness_max", 3.0).value)
+        image_period = float(d("image_period", 1.0).value)
+        if self.marker_rate <= 0 or image_period <= 0:
+            raise ValueError("marker_rate and image_period must be > 0")
+        if self.strut_length <= 0 or self.strut_radius <= 0:
+            raise ValueError("strut_length and strut_radius must be > 0 (metres)")
+        if len(shape) != 3:
+            raise ValueError(f"grid_shape must have 3 entries (dX, dY, dPsi bins), got {shape}")
+        self.view = heatmap.ArchiveView(
+            shape=(shape[0], shape[1], shape[2]), fitness_max=fitness_max
+        )
+        self.trail = TrialTrail(yaw_reference=yaw_reference)
+        self._reset_markers = True
+        self._driving = False
+        self.image: CompressedImage | None = None
+
+        self.marker_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, 10)
+        self.struts_pub = self.create_publisher(PoseArray, STRUTS_TOPIC, 10)
+        self.image_pub = self.create_publisher(CompressedImage, IMAGE_TOPIC, 2)
+        latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.create_subscription(TrialRecord, "/qd/trial", self._on_trial, latched)
+        self.create_subscription(MotorState, "/motors/state", self._on_motor_state, 10)
+        self.sampler = rclpy.create_node(f"{NODE_NAME}_sampler", context=self.context)
+        sensor = QoSProfile(depth=1, reliability=qos_profile_sensor_data.reliability)
+        self._mocap = self.sampler.create_subscription(
+            RigidBodyArray, mocap_topic, lambda _: None, sensor
+        )
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0 / self.marker_rate, self._tick, clock=steady)
+        self.create_timer(image_period, self._republish_image)
+        self._publish_image(self.get_clock().now().to_msg())
+        self.get_logger().info(
+            f"viz_publisher: {MARKERS_TOPIC}, {STRUTS_TOPIC} at {self.marker_rate:g} Hz from "
+            f"{mocap_topic}; {IMAGE_TOPIC} after every trial and every {image_period:g} s"
+        )
+
+    def _on_motor_state(self, msg: Any) -> None:
+        driving = bool(msg.driving)
+        if driving and not self._driving:
+            self.trail.start(f"trial {self.view.last_trial_id + 1}")
+            self._reset_markers = True
+        self._driving = driving
+
+    def _on_trial(self, msg: Any) -> None:
+        self.view.add(
+            msg.experiment_id,
+            msg.protocol,
+            msg.arm,
+            int(msg.trial_id),
+            int(msg.status),
+            list(msg.bin_index),
+            float(msg.fitness),
+        )
+        self._publish_image(msg.header.stamp)
+
+    def _publish_image(self, stamp: Any) -> None:
+        img = CompressedImage()
+        img.header.stamp = stamp
+        img.header.frame_id = "archive"
+        img.format = "png"
+        img.data = heatmap.encode_png(heatmap.render(self.view))
+        self.image = img
+        self.image_pub.publish(img)
+
+    def _republish_image(self) -> None:
+        if self.image is not None:
+            self.image.header.stamp = self.get_clock().now().to_msg()
+            self.image_pub.publish(self.image)
+
+    def _tick(self) -> None:
+        newest = None
+        handle = self._mocap.handle
+        with handle:
+            while (taken := handle.take_message(RigidBodyArray, False)) is not None:
+                newest = taken[0]
+        if newest is None:
+            return
+        bodies = bodies_of(newest)
+        self.trail.add(bodies)
+        header = newest.header
+        specs = strut_markers(bodies, self.strut_length, self.strut_radius) + self.trail.markers()
+        markers = MarkerArray()
+        if self._reset_markers:
+            markers.markers.append(to_marker(MarkerSpec("", 0, 0, action=DELETEALL), header))
+            self._reset_markers = False
+        markers.markers += [to_marker(s, header) for s in specs]
+        self.marker_pub.publish(markers)
+        self.struts_pub.publish(pose_array(bodies, header))
+
+    def close(self) -> None:
+        """Destroy the helper node."""
+        self.sampler.destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of the `viz_publisher` executable."""
+    rclpy.init(args=args)
+    node: VizPublisher | None = None
+    try:
+        node = VizPublisher()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(f"viz_publisher: bad parameter: {exc}", flush=True)
+        raise SystemExit(2) from exc
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -99,6 +99,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--verbose", action="store_true", help="show every node's log, not only the planner's"
     )
+    p.add_argument("--no-live-view", action="store_true",
+                   help="do not start live_view (the Foxglove WebSocket server)")  # fmt: skip
+    p.add_argument("--live-view-port", type=int, default=8765,
+                   help="live_view port on 127.0.0.1 (default 8765)")  # fmt: skip
     return p.parse_args(argv)
 
 
@@ -137,6 +141,7 @@ def run_demo(
         "sim_lab": {"ros__parameters": {
             "real_time_factor": args.rtf, "seed": args.seed, "qtm_port": port}},
         "qtm_bridge": {"ros__parameters": {"port": port}},
+        "live_view": {"ros__parameters": {"port": args.live_view_port}},
         "map_elites": {"ros__parameters": {
             "protocol": args.protocol, "n_shared": n_shared, "n_arm": n_arm,
             "seed": args.seed, "duration": args.duration, "cooldown": args.cooldown,
@@ -167,6 +172,13 @@ def run_demo(
     )
     try:
         nodes, variables = load_graph(share_file("tensegrity_bringup", "config", "sim_graph.yaml"))
+        if args.no_live_view:
+            nodes = [n for n in nodes if n.name != "live_view"]
+        else:
+            layout = share_file("tensegrity_live", "layouts", "tensegrity_qd.json")
+            print(f"demo: live view at ws://127.0.0.1:{args.live_view_port} (Foxglove or "
+                  f"Lichtblick: Open connection -> Foxglove WebSocket; layout {layout})",
+                  flush=True)  # fmt: skip
         runner = GraphRunner(
             nodes,
             [share_file("tensegrity_bringup", "config", "sim_lab.yaml"), override_file],

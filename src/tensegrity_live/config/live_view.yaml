@@ -5,7 +5,7 @@ live_view:
     port: 8765                 # Foxglove's default; in use -> logged error, retried, node stays up
     server_name: tensegrity_qd
     allow_topics: [""]         # shell patterns ("/mocap/*"); empty = every topic
-    deny_topics: [/parameter_events]
+    deny_topics: [/parameter_events, "*/_action/*"]  # action internals are not .msg types
     # Per-channel caps for viewing ("/pattern:HZ"); recording is never decimated.
     rate_limits: ["/mocap/rigid_bodies:30", "/sim/rigid_bodies:30", "/mocap/*/pose:30", "/clock:10"]
     default_max_rate: 0.0      # Hz cap of every other topic; 0 = forward every message

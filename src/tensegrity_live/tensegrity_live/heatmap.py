@@ -24,7 +24,7 @@ ARMS_OF_PROTOCOL = {
     "map_elites": ("map_elites",),
     "random": ("random",),
 }
-EMPTY_RGB = (40, 40, 40)
+EMPTY_RGB = (225, 225, 225)
 BACKGROUND_RGB = (255, 255, 255)
 
 RgbImage = npt.NDArray[np.uint8]

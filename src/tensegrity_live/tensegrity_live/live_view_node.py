@@ -50,7 +50,7 @@ DEFAULT_RATE_LIMITS = [
     "/mocap/*/pose:30",
     "/clock:10",
 ]
-DEFAULT_DENY = ["/parameter_events"]
+DEFAULT_DENY = ["/parameter_events", "*/_action/*"]
 VANISHED_CYCLES = 3
 
 

@@ -90,7 +90,7 @@ def test_real_definitions_parse_with_rosbags_and_match_its_fields() -> None:
     """Every installed type we serve: our text parses (rosbags) to the same fields as the store."""
     from rosbags.typesys import get_types_from_msg
 
-    from tensegrity_qd import bag_io
+    from tensegrity_qd.io import bag_io
 
     roots = share_roots()
     assert roots, "AMENT_PREFIX_PATH is not set: source .tqd-env.sh"
@@ -279,7 +279,7 @@ def test_shipped_layout_is_the_generated_one_and_references_our_topics() -> None
     assert "/qd/trial.behavior.dx" in plotted
     assert '/qd/archive_status{arm=="random"}.qd_score' in plotted
     # every plotted field exists in the message definitions
-    from tensegrity_qd import bag_io
+    from tensegrity_qd.io import bag_io
 
     store = bag_io.typestore()
     fields = {name for name, _ in store.fielddefs["tensegrity_msgs/msg/ArchiveStatus"][1]}

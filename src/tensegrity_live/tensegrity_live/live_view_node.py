@@ -1,7 +1,7 @@
 """`live_view` node: the ROS graph over the Foxglove WebSocket protocol (foxglove-sdk).
 
-Every ``discovery_period`` seconds the node lists the graph's topics; each new one that passes
-``allow_topics`` / ``deny_topics`` and has exactly one type is advertised as a Foxglove channel
+Every ``discovery_period`` seconds the node lists the graph's topics; each new one that has a
+publisher, passes ``allow_topics`` / ``deny_topics`` and has exactly one type is advertised as a Foxglove channel
 with its complete ROS 2 message definition (schema encoding ``ros2msg``, the format rosbag2 stores
 in MCAP) and message encoding ``cdr``. A type whose definition or Python class cannot be
 resolved is logged once and skipped. The node subscribes to a topic (raw CDR, QoS matched to the
@@ -183,8 +183,8 @@ class LiveView(Node):
     def _discover(self) -> None:
         present: set[str] = set()
         for topic, types in self.get_topic_names_and_types():
-            if not self.filter.accepts(topic):
-                continue
+            if not self.filter.accepts(topic) or self.count_publishers(topic) == 0:
+                continue  # a topic only subscribed to has nothing to show
             present.add(topic)
             if topic in self.served:
                 continue
@@ -197,8 +197,7 @@ class LiveView(Node):
                 continue
             self._advertise(topic, types[0], key)
         for topic, served in list(self.served.items()):
-            publishers = self.count_publishers(topic) if topic in present else 0
-            served.missing_cycles = 0 if publishers else served.missing_cycles + 1
+            served.missing_cycles = 0 if topic in present else served.missing_cycles + 1
             if served.missing_cycles >= VANISHED_CYCLES:
                 self._remove(served)
 

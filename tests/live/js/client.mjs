@@ -66,9 +66,11 @@ function abuse(rawSocket) {
   rawSocket.send(Buffer.from([0xde, 0xad, 0xbe, 0xef, 0x01, 0x02, 0x03]));
   // A second client that subscribes to everything and is killed mid-stream.
   const victim = new WebSocket(opts.url, SUBPROTOCOLS);
+  let killed = false;
   victim.on("message", (data) => {
     const text = data.toString();
-    if (text.startsWith("{") && text.includes('"advertise"')) {
+    if (!killed && text.startsWith("{") && text.includes('"advertise"')) {
+      killed = true;
       const msg = JSON.parse(text);
       const subs = msg.channels.map((c, i) => ({ id: 1000 + i, channelId: c.id }));
       victim.send(JSON.stringify({ op: "subscribe", subscriptions: subs }));
@@ -94,6 +96,15 @@ function start() {
     emit({ event: "serverInfo", name: info.name, capabilities: info.capabilities }),
   );
   client.on("status", (s) => emit({ event: "status", level: s.level, message: s.message }));
+  client.on("unadvertise", (ids) => {
+    for (const [subId, entry] of readers) {
+      if (ids.includes(entry.channelId)) {
+        readers.delete(subId);
+        subscribedTopics.delete(entry.topic);
+        emit({ event: "unadvertise", topic: entry.topic });
+      }
+    }
+  });
   client.on("advertise", (channels) => {
     for (const ch of channels) {
       emit({
@@ -113,7 +124,7 @@ function start() {
         continue;
       }
       const id = client.subscribe(ch.id);
-      readers.set(id, { topic: ch.topic, reader });
+      readers.set(id, { topic: ch.topic, reader, channelId: ch.id });
       subscribedTopics.add(ch.topic);
       emit({ event: "subscribed", topic: ch.topic });
     }

@@ -14,8 +14,10 @@ motor_driver:
     min_effective_speed: 0     # nonzero speeds below this are raised to it (0 = off; e.g. 15)
     kick_speed: 255            # spin-up kick speed when a motor starts from rest
     kick_duration: 0.0         # spin-up kick length in s (0 = no kick; e.g. 0.2 for stiff motors)
+    telemetry_speed_field: 0   # CSV field of the telemetry holding the motor speed (-1 = none)
 
-    # --- per strut: ble_name (default TQD-Strut-<n>) or address (wins when set) ---
+    # --- per strut: ble_name (default TQD-Strut-<n>) or address (wins when set). By name, two
+    #     devices with one strut's name refuse the connect; the chosen address is logged. ---
     struts:
       strut_1: {ble_name: TQD-Strut-1, address: ""}
       strut_2: {ble_name: TQD-Strut-2, address: ""}
@@ -27,6 +29,12 @@ motor_driver:
     write_timeout: 1.0               # s per GATT write
     reconnect_backoff_initial: 0.5   # s, doubled after every failed round
     reconnect_backoff_max: 5.0       # s
+    name_scan_window: 1.0            # s a by-name scan listens for look-alike devices
+
+    # --- strut safety contract (README): firmware watchdog + keep-alives ---
+    firmware_watchdog: true          # the firmware stops a motor without commands (false: UNSAFE)
+    watchdog_timeout: 0.5            # s: the firmware's watchdog timeout
+    keepalive_period: 0.1            # s between keep-alives while a motor runs (<= timeout/2)
 
     # --- interfaces ---
     max_drive_duration: 120.0        # s; longer drive goals are rejected

@@ -7,6 +7,16 @@ socket never fills. When a link drops, every other strut is commanded to 0 from 
 (no ROS round trip), `on_link_lost` is called, and the supervisor reconnects; on every (re)connect
 the strut is first commanded to 0 because its motor state is unknown.
 
+Safety contract (README): while a strut's commanded speed is nonzero, its speed is written again
+every `keepalive_period` (the keep-alive that feeds the firmware watchdog), so a dead driver leaves
+the robot running for at most the firmware's `watchdog_timeout`. Every strut keeps two speeds: the
+commanded one (the driver's intent) and the confirmed one (an acknowledged write, or the speed the
+strut's telemetry reports; unknown after a drop or an unacknowledged write).
+
+Pinning: a configured address wins. A strut configured by name is scanned for at least
+`name_scan_window` seconds; two devices advertising its name refuse the connect (set the address),
+and the address chosen is logged and kept for every reconnect of this session.
+
 The public methods are thread-safe and blocking (they wait on the loop with a timeout).
 """
 
@@ -27,9 +37,16 @@ from bleak.backends.characteristic import BleakGATTCharacteristic
 from bleak.backends.device import BLEDevice
 from bleak.backends.scanner import AdvertisementData
 
-from tensegrity_driver.strut_protocol import StrutConfig, effective_speed, encode_speed, kick_plan
+from tensegrity_driver.strut_protocol import (
+    StrutConfig,
+    effective_speed,
+    encode_speed,
+    kick_plan,
+    parse_telemetry,
+)
 
 LOG = logging.getLogger("tensegrity_driver.ble_link")
+TELEMETRY_GRACE_S = 0.5  # s a telemetry report may lag a new command before it contradicts it
 T = TypeVar("T")
 
 
@@ -54,6 +71,16 @@ class LinkTiming:
     write_timeout: float = 1.0
     backoff_initial: float = 0.5
     backoff_max: float = 5.0
+    keepalive_period: float = 0.1  # s between keep-alive writes while a motor runs (0 = off)
+    name_scan_window: float = 1.0  # s a by-name scan keeps listening for look-alikes
+
+
+class Confirmation(enum.IntEnum):
+    """Where a strut's confirmed speed comes from (values match MotorState CONFIRMED_*)."""
+
+    NONE = 0  # unknown: never confirmed, link down, or an unacknowledged write since
+    ACK = 1  # the strut acknowledged the write of this speed (GATT write request)
+    TELEMETRY = 2  # the strut's own telemetry reported this speed
 
 
 @dataclass
@@ -63,12 +90,15 @@ class StrutStatus:
     name: str
     state: LinkState
     address: str
-    speed: int
+    speed: int  # commanded: the last speed the driver wrote (or is writing)
     writes: int
     write_errors: int
     connects: int
     drops: int
     last_error: str
+    confirmed: int | None = None  # confirmed speed, None when unknown
+    confirmed_by: Confirmation = Confirmation.NONE
+    keepalives: int = 0
 
 
 class _Link:
@@ -81,6 +111,12 @@ class _Link:
         self.command: BleakGATTCharacteristic | None = None
         self.lock = asyncio.Lock()
         self.speed = 0
+        self.confirmed: int | None = None
+        self.confirmed_by = Confirmation.NONE
+        self.last_write = 0.0  # monotonic time of the last successful write
+        self.last_change = 0.0  # monotonic time the commanded speed last changed
+        self.keepalives = 0
+        self.pinned = config.address  # address in use: configured, or chosen by the first scan
         self.generation = 0
         self.writes = 0
         self.write_errors = 0
@@ -131,6 +167,8 @@ class MotorBus:
         self._links = [_Link(i, c) for i, c in enumerate(self.configs)]
         self._wake = asyncio.Event()
         self._supervisor = loop.create_task(self._supervise())
+        if self.timing.keepalive_period > 0:
+            self._tasks.add(loop.create_task(self._keepalive_loop()))
         loop.call_soon(self._started.set)
         try:
             loop.run_forever()
@@ -189,13 +227,16 @@ class MotorBus:
             StrutStatus(
                 link.config.name,
                 link.state,
-                link.device.address if link.device is not None else link.config.address,
+                link.device.address if link.device is not None else link.pinned,
                 link.speed,
                 link.writes,
                 link.write_errors,
                 link.connects,
                 link.drops,
                 link.last_error,
+                link.confirmed,
+                link.confirmed_by,
+                link.keepalives,
             )
             for link in self._links
         ]
@@ -225,8 +266,12 @@ class MotorBus:
         """Write speeds (None = leave that strut alone); no kick. Raises StrutWriteError."""
         return self._submit(self._command(list(speeds)), self.timing.write_timeout * 3)
 
-    def stop_all(self, timeout: float | None = None) -> list[str]:
-        """Command 0 to every connected strut; return the names that could not be stopped."""
+    def stop_all(self, timeout: float | None = None) -> dict[str, str]:
+        """Command 0 to every strut; return {name: reason} of those that did not acknowledge it.
+
+        A strut that is not connected is unreachable and counts as not stopped (its firmware
+        watchdog is what stops it); an empty result means every strut acknowledged its 0.
+        """
         return self._submit(self._stop_all(), timeout or self.timing.write_timeout * 3)
 
     # ------------------------------------------------------------ in-loop
@@ -240,18 +285,37 @@ class MotorBus:
             link.state = state
             self._on_state()
 
-    async def _write(self, link: _Link, speed: int) -> None:
-        """Write one speed to one strut (serialised per strut)."""
+    async def _write(self, link: _Link, speed: int, keepalive: bool = False) -> None:
+        """Write one speed to one strut (serialised per strut).
+
+        A stop (0) is always a write request where the characteristic allows one, so that it is
+        acknowledged. A keep-alive re-writes the current speed and leaves the kick logic alone.
+        """
         payload = encode_speed(speed, link.config.encoding, link.config.terminator)
         async with link.lock:
             client, char = link.client, link.command
             if client is None or char is None or link.state != LinkState.CONNECTED:
                 link.write_errors += 1
-                raise StrutWriteError(f"{link.config.name} is not connected")
-            link.generation += 1
+                reason = link.last_error or "not connected"
+                raise StrutWriteError(f"{link.config.name} is not connected ({reason})")
+            if keepalive and link.speed != speed:
+                return  # a command changed the speed meanwhile: it fed the watchdog already
+            if not keepalive:
+                link.generation += 1
+            response = link.config.write_with_response or (
+                speed == 0 and "write" in char.properties
+            )
+            changed = link.speed != speed
+            link.speed = speed  # commanded
+            if changed:
+                link.last_change = time.monotonic()
+            if changed or not response:
+                link.confirmed, link.confirmed_by = None, Confirmation.NONE
+            if changed:
+                self._on_state()
             try:
                 await asyncio.wait_for(
-                    client.write_gatt_char(char, payload, response=link.config.write_with_response),
+                    client.write_gatt_char(char, payload, response=response),
                     self.timing.write_timeout,
                 )
             except Exception as exc:
@@ -259,18 +323,77 @@ class MotorBus:
                 link.last_error = f"write failed: {exc!r}"
                 raise StrutWriteError(f"{link.config.name}: write failed: {exc!r}") from exc
             link.writes += 1
-            if link.speed != speed:
-                link.speed = speed
-                self._on_state()
+            link.last_write = time.monotonic()
+            if keepalive:
+                link.keepalives += 1
+            if response and link.confirmed_by != Confirmation.TELEMETRY:
+                link.confirmed, link.confirmed_by = speed, Confirmation.ACK
+                if changed:
+                    self._on_state()
 
-    async def _stop_all(self) -> list[str]:
-        targets = [link for link in self._links if link.client is not None]
+    def _motor_stopped_by_strut(self, link: _Link) -> None:
+        """The strut reports 0 while it should run (its watchdog, a reset): stop the rest."""
+        reason = (
+            f"{link.config.name}: the strut reports its motor stopped while commanded "
+            f"{link.speed} (firmware watchdog or reset)"
+        )
+        LOG.error("%s; stopping every strut", reason)
+        self._spawn(self._stop_all())  # the 0 also re-arms a strut stopped by its watchdog
+        try:
+            self._on_link_lost(link.index, reason)
+        except Exception:
+            LOG.exception("on_link_lost callback failed")
+
+    async def _keepalive_loop(self) -> None:
+        """Feed every running strut's firmware watchdog while its motor runs."""
+        period = self.timing.keepalive_period
+        while not self._closing:
+            await asyncio.sleep(period / 2)
+            now = time.monotonic()
+            for link in self._links:
+                if (
+                    link.speed > 0
+                    and link.state == LinkState.CONNECTED
+                    and not link.lock.locked()
+                    and now - link.last_write >= period
+                ):
+                    self._spawn(self._keepalive(link, link.speed))
+
+    async def _keepalive(self, link: _Link, speed: int) -> None:
+        try:
+            await self._write(link, speed, keepalive=True)
+        except StrutWriteError as exc:
+            LOG.error("keep-alive failed: %s; stopping every strut", exc)
+            await self._stop_all()
+            try:
+                self._on_link_lost(link.index, f"{link.config.name}: keep-alive failed: {exc}")
+            except Exception:
+                LOG.exception("on_link_lost callback failed")
+
+    async def _stop_all(self) -> dict[str, str]:
+        failed: dict[str, str] = {}
+        targets = []
+        for link in self._links:
+            if link.client is None or link.state != LinkState.CONNECTED:
+                link.speed = 0  # the intent; unconfirmed: its firmware watchdog must stop it
+                link.confirmed, link.confirmed_by = None, Confirmation.NONE
+                failed[link.config.name] = "unreachable: " + (link.last_error or "not connected")
+            else:
+                targets.append(link)
         results = await asyncio.gather(
             *(self._write(link, 0) for link in targets), return_exceptions=True
         )
-        failed = [link.config.name for link, r in zip(targets, results, strict=True) if r]
+        for link, r in zip(targets, results, strict=True):
+            if isinstance(r, BaseException):
+                failed[link.config.name] = str(r)
+            elif link.confirmed != 0:
+                failed[link.config.name] = (
+                    f"its telemetry reports speed {link.confirmed}"
+                    if link.confirmed_by == Confirmation.TELEMETRY
+                    else "the stop was not acknowledged"
+                )
         if failed:
-            LOG.error("could not command 0 to: %s", ", ".join(failed))
+            LOG.error("not confirmed at 0: %s", "; ".join(f"{k}: {v}" for k, v in failed.items()))
         return failed
 
     async def _all_or_stop(self, writes: list[Coroutine[Any, Any, None]]) -> None:
@@ -322,6 +445,7 @@ class MotorBus:
             return
         link.client = None
         link.command = None
+        link.confirmed, link.confirmed_by = None, Confirmation.NONE
         link.drops += 1
         link.last_error = "link dropped"
         self._set_state(link, LinkState.DISCONNECTED)
@@ -335,42 +459,102 @@ class MotorBus:
         self._wake.set()
 
     async def _scan(self, links: list[_Link]) -> None:
-        """One scan for all missing struts; sets link.device for those found."""
-        pending = {link.index: link for link in links}
+        """One scan for all missing struts; sets link.device for those found unambiguously.
+
+        A pinned address (configured, or chosen earlier this session) matches only that device.
+        A strut looked up by name needs exactly one device with that name during the scan, which
+        lasts at least `name_scan_window` so that a look-alike has the time to show up.
+        """
+        seen: dict[int, dict[str, BLEDevice]] = {link.index: {} for link in links}
         for link in links:
             link.device = None
         done = asyncio.Event()
+        started = time.monotonic()
+        by_name = any(not link.pinned for link in links)
+
+        def complete() -> bool:
+            if not all(seen[link.index] for link in links):
+                return False
+            return not by_name or time.monotonic() - started >= self.timing.name_scan_window
 
         def detected(device: BLEDevice, adv: AdvertisementData) -> None:
             name = adv.local_name or device.name
-            for index, link in list(pending.items()):
-                if link.config.matches(name, device.address):
-                    link.device = device
-                    del pending[index]
-            if not pending:
+            address = device.address.upper()
+            for link in links:
+                if link.pinned:
+                    if address == link.pinned:
+                        seen[link.index][address] = device
+                elif name == link.config.ble_name:
+                    seen[link.index][address] = device
+            if complete():
                 done.set()
 
+        async def wait_complete() -> None:
+            while not complete():
+                with contextlib.suppress(asyncio.TimeoutError):
+                    await asyncio.wait_for(done.wait(), 0.05)
+                done.clear()
+
+        window = max(self.timing.scan_timeout, self.timing.name_scan_window if by_name else 0.0)
         try:
             async with BleakScanner(detection_callback=detected):
                 with contextlib.suppress(asyncio.TimeoutError):
-                    await asyncio.wait_for(done.wait(), self.timing.scan_timeout)
+                    await asyncio.wait_for(wait_complete(), window)
         except Exception as exc:
             for link in links:
                 link.last_error = f"scan failed: {exc!r}"
             LOG.error("scan failed: %r", exc)
             return
-        for link in pending.values():
-            link.last_error = f"not found in a {self.timing.scan_timeout:g} s scan"
+        for link in links:
+            found = seen[link.index]
+            what = link.pinned or f"named {link.config.ble_name!r}"
+            if not found:
+                link.last_error = f"{what}: not found in a {window:g} s scan"
+            elif len(found) > 1:
+                link.last_error = (
+                    f"ambiguous: {len(found)} devices {what} ({', '.join(sorted(found))}); "
+                    f"refusing to connect: set struts.{link.config.name}.address"
+                )
+                LOG.error("%s: %s", link.config.name, link.last_error)
+            else:
+                ((address, device),) = found.items()
+                link.device = device
+                if not link.pinned:
+                    LOG.info(
+                        "%s: %r found at %s; pinned to that address for this session",
+                        link.config.name,
+                        link.config.ble_name,
+                        address,
+                    )
+                    link.pinned = address
 
     async def _connect(self, link: _Link) -> None:
         assert link.device is not None
         cfg = link.config
 
         def on_notify(_: BleakGATTCharacteristic, data: bytearray) -> None:
+            if self._closing or link.client is None:
+                return
+            field_index = cfg.telemetry_speed_field
+            if field_index >= 0:
+                values = parse_telemetry(bytes(data))[1]
+                if field_index < len(values) and 0 <= values[field_index] <= 255:
+                    speed = int(values[field_index])
+                    # A report that disagrees with a fresh command may predate it (in flight):
+                    # it counts only once the command is TELEMETRY_GRACE_S old.
+                    fresh = time.monotonic() - link.last_change < TELEMETRY_GRACE_S
+                    if speed != link.speed and fresh:
+                        pass
+                    elif (speed, Confirmation.TELEMETRY) != (link.confirmed, link.confirmed_by):
+                        link.confirmed, link.confirmed_by = speed, Confirmation.TELEMETRY
+                        self._on_state()
+                        if speed == 0 and link.speed > 0:
+                            self._motor_stopped_by_strut(link)
             try:
                 self._on_telemetry(link.index, bytes(data))
-            except Exception:
-                LOG.exception("telemetry callback failed")
+            except Exception as exc:
+                if not self._closing:
+                    LOG.error("telemetry callback failed: %r", exc)
 
         client = BleakClient(
             link.device,
@@ -404,7 +588,12 @@ class MotorBus:
         except StrutWriteError as exc:
             LOG.error("%s: initial stop failed: %s", cfg.name, exc)
         link.speed = 0
-        LOG.info("%s: connected to %s", cfg.name, link.device.address)
+        LOG.info(
+            "%s: connected to %s%s",
+            cfg.name,
+            link.device.address,
+            " (configured address)" if cfg.address else f" (by name {cfg.ble_name!r})",
+        )
         self._on_state()
 
     async def _supervise(self) -> None:

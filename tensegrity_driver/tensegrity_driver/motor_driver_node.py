@@ -5,6 +5,10 @@ service /motors/stop (std_srvs/Trigger), /motors/state (MotorState, state_rate H
 /motors/telemetry (StrutTelemetry), /diagnostics. Safety: every strut is commanded to 0 at the
 end of a drive, on cancel, on /motors/stop, when a link drops (from inside the BLE loop), on any
 exception and at shutdown (SIGINT/SIGTERM). A drive starts only when every strut is connected.
+While a motor runs the driver sends keep-alives that feed the strut firmware's watchdog, so a
+driver killed with SIGKILL leaves the motors running for at most `watchdog_timeout` (the strut
+safety contract, README). /motors/stop succeeds only when every strut acknowledged its 0, and
+/motors/state separates commanded from confirmed speeds.
 
 The same code runs against real BlueZ and the simulated lab; the sim is reached through
 DBUS_SYSTEM_BUS_ADDRESS only.
@@ -12,6 +16,7 @@ DBUS_SYSTEM_BUS_ADDRESS only.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import threading
 import time
@@ -59,6 +64,7 @@ SHARED_DEFAULTS: dict[str, Any] = {
     "min_effective_speed": 0,
     "kick_speed": MAX_SPEED,
     "kick_duration": 0.0,
+    "telemetry_speed_field": 0,
 }
 FEEDBACK_PERIOD_S = 0.1
 
@@ -81,7 +87,18 @@ class MotorDriverNode(Node):
             write_timeout=float(p("write_timeout", 1.0).value),
             backoff_initial=float(p("reconnect_backoff_initial", 0.5).value),
             backoff_max=float(p("reconnect_backoff_max", 5.0).value),
+            keepalive_period=float(p("keepalive_period", 0.1).value),
+            name_scan_window=float(p("name_scan_window", 1.0).value),
         )
+        self.firmware_watchdog = bool(p("firmware_watchdog", True).value)
+        watchdog_timeout = float(p("watchdog_timeout", 0.5).value)
+        if not (0 < timing.keepalive_period <= watchdog_timeout / 2):
+            raise ConfigError(
+                f"keepalive_period must be in (0, watchdog_timeout/2 = {watchdog_timeout / 2:g}] s,"
+                f" got {timing.keepalive_period:g} s"
+            )
+        if timing.name_scan_window < 0:
+            raise ConfigError(f"name_scan_window must be >= 0, got {timing.name_scan_window}")
         self.max_duration = float(p("max_drive_duration", 120.0).value)
         state_rate = float(p("state_rate", 10.0).value)
         diag_period = float(p("diagnostics_period", 1.0).value)
@@ -92,6 +109,7 @@ class MotorDriverNode(Node):
         self._driving = False
         self._fault: str | None = None
         self._stop_requested = False
+        self._shutting_down = False
         self._wake = threading.Event()
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -131,8 +149,26 @@ class MotorDriverNode(Node):
         self.bus.start()
         self.get_logger().info(
             "motor_driver: struts "
-            + ", ".join(f"{s.name}={s.address or s.ble_name} ({s.encoding})" for s in self.struts)
+            + ", ".join(
+                f"{s.name}={f'address {s.address}' if s.address else f'name {s.ble_name!r}'}"
+                f" ({s.encoding})"
+                for s in self.struts
+            )
         )
+        if self.firmware_watchdog:
+            self.get_logger().info(
+                f"strut firmware watchdog declared: motors stop {watchdog_timeout:g} s after the "
+                f"last command; keep-alive every {timing.keepalive_period:g} s while a motor runs"
+            )
+        else:
+            self.get_logger().warning(
+                "\n" + "!" * 78 + "\n"
+                "UNSAFE: firmware_watchdog is false: the struts' firmware does NOT stop its motor\n"
+                "when keep-alives stop. If this driver dies (crash, SIGKILL, this computer loses\n"
+                "power or Bluetooth) the motors keep running until someone switches the robot\n"
+                "off. Implement the strut safety contract in the firmware (README, 'Strut safety\n"
+                "contract') and set firmware_watchdog: true.\n" + "!" * 78
+            )
 
     # ------------------------------------------------------------ configuration
     def _read_struts(self) -> list[StrutConfig]:
@@ -159,30 +195,39 @@ class MotorDriverNode(Node):
         self._wake.set()
 
     def _on_telemetry(self, index: int, payload: bytes) -> None:
+        if self._shutting_down or not self.context.ok():
+            return  # BLE notifications keep coming while the node shuts down
         text, values = parse_telemetry(payload)
         msg = StrutTelemetry()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.name = self.names[index]
         msg.raw = text
         msg.values = values
-        self.telemetry_pub.publish(msg)
+        with contextlib.suppress(Exception):  # the context may go away between check and publish
+            self.telemetry_pub.publish(msg)
 
     def _stop_nowait(self) -> None:
         """Context shutdown (SIGINT/SIGTERM): wake a running drive, which stops the motors."""
+        self._shutting_down = True
         self._wake.set()
 
     # ------------------------------------------------------------ publishing
     def _publish_state(self) -> None:
+        if self._shutting_down or not self.context.ok():
+            return
         status = self.bus.status()
         msg = MotorState()
-        msg.header.stamp = self.get_clock().now().to_msg()
         msg.names = self.names
         msg.speeds = [s.speed for s in status]
         msg.link_states = [int(s.state) for s in status]
         msg.addresses = [s.address for s in status]
         msg.driving = self._driving
         msg.all_connected = all(s.state == LinkState.CONNECTED for s in status)
+        msg.confirmed_speeds = [-1 if s.confirmed is None else s.confirmed for s in status]
+        msg.confirmed_by = [int(s.confirmed_by) for s in status]
+        msg.firmware_watchdog = self.firmware_watchdog
         try:
+            msg.header.stamp = self.get_clock().now().to_msg()
             self.state_pub.publish(msg)
         except Exception:  # context shutting down
             return
@@ -208,13 +253,17 @@ class MotorDriverNode(Node):
                     ("speed", s.speed),
                     ("writes", s.writes),
                     ("write_errors", s.write_errors),
+                    ("confirmed_speed", "unknown" if s.confirmed is None else s.confirmed),
+                    ("confirmed_by", s.confirmed_by.name.lower()),
+                    ("keepalives", s.keepalives),
                     ("connects", s.connects),
                     ("drops", s.drops),
                     ("driving", self._driving),
                 )
             ]
             arr.status.append(st)
-        self.diag_pub.publish(arr)
+        with contextlib.suppress(Exception):  # context shutting down
+            self.diag_pub.publish(arr)
 
     # ------------------------------------------------------------ manual command / stop
     def _on_command(self, msg: MotorCommand) -> None:
@@ -250,9 +299,19 @@ class MotorDriverNode(Node):
         with self._lock:
             self._stop_requested = self._driving
         self._wake.set()
-        failed = self.bus.stop_all()
+        try:
+            failed = self.bus.stop_all()
+        except Exception as exc:  # the BLE loop is gone or timed out: nothing is confirmed
+            failed = {n: f"stop not confirmed: {exc!r}" for n in self.names}
         response.success = not failed
-        response.message = "all struts commanded to 0" if not failed else f"not stopped: {failed}"
+        if failed:
+            response.message = f"NOT stopped: {len(failed)} of {len(self.names)} struts " + (
+                "unconfirmed: " + "; ".join(f"{n}: {r}" for n, r in failed.items())
+            )
+            self.get_logger().error(f"/motors/stop: {response.message}")
+        else:
+            response.message = "every strut acknowledged 0"
+        self._publish_state()
         return response
 
     # ------------------------------------------------------------ drive action
@@ -292,7 +351,7 @@ class MotorDriverNode(Node):
         try:
             return self._run_drive(goal_handle, speeds, duration, result)
         finally:
-            failed: list[str] = []
+            failed: dict[str, str] = {}
             try:
                 failed = self.bus.stop_all()
             except Exception as exc:  # bus already closed at shutdown
@@ -391,37 +450,62 @@ class MotorDriverNode(Node):
                 self._wake.wait(min(remaining, FEEDBACK_PERIOD_S))
                 self._wake.clear()
 
-    def close(self) -> None:
-        """Stop every motor and disconnect (called at shutdown, also after exceptions)."""
+    def close(self) -> dict[str, str]:
+        """Stop every motor and disconnect (at shutdown, also after exceptions).
+
+        Returns {strut: reason} of the struts that did not acknowledge their 0.
+        """
+        self._shutting_down = True
         self._wake.set()
+        failed: dict[str, str] = {n: "not confirmed (BLE loop gone)" for n in self.names}
+        try:
+            failed = self.bus.stop_all()
+        except Exception as exc:
+            self.get_logger().error(f"final stop failed: {exc!r}")
         self.bus.close()
+        return failed
 
 
 def main(args: list[str] | None = None) -> None:
-    """Start the node; spin until SIGINT/SIGTERM; always leave the motors at 0."""
+    """Start the node; spin until SIGINT/SIGTERM; always leave the motors at 0.
+
+    The ros2/examples idiom on Jazzy's rclpy (whose `init` is not a context manager yet): the
+    default context, rclpy's SIGINT/SIGTERM handlers shutting it down, spin ending in
+    KeyboardInterrupt or ExternalShutdownException, and the motors commanded to 0 before the
+    node and the context go.
+    """
     rclpy.init(args=args)
     node: MotorDriverNode | None = None
-    exit_code = 0
-    executor = MultiThreadedExecutor(num_threads=4)
+    executor: MultiThreadedExecutor | None = None
     try:
         node = MotorDriverNode()
+        executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as exc:
         print(f"motor_driver: bad configuration: {exc}", file=sys.stderr)
-        exit_code = 2
+        rclpy.try_shutdown()
+        sys.exit(2)
     finally:
         if node is not None:
-            node.close()
-            node.get_logger().info("motor_driver stopped; all struts commanded to 0")
-        executor.shutdown(timeout_sec=2.0)
+            failed = node.close()  # motors at 0 before anything else goes
+            if failed:
+                node.get_logger().error(
+                    "motor_driver stopped; NOT confirmed at 0: "
+                    + "; ".join(f"{n}: {r}" for n, r in failed.items())
+                    + (" (their firmware watchdog stops them)" if node.firmware_watchdog else "")
+                )
+            else:
+                node.get_logger().info(
+                    "motor_driver stopped; all struts commanded to 0 and acknowledged"
+                )
+        if executor is not None:
+            executor.shutdown(timeout_sec=2.0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    if exit_code:
-        sys.exit(exit_code)
 
 
 if __name__ == "__main__":

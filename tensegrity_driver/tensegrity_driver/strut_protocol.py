@@ -34,6 +34,8 @@ class StrutConfig:
     `min_effective_speed`: nonzero commands below it are raised to it (0 disables).
     `kick_speed`/`kick_duration`: when a motor starts from rest, write `kick_speed` for
     `kick_duration` seconds first (0 s disables).
+    `telemetry_speed_field`: index of the motor speed in the telemetry CSV (the strut's own report
+    confirms the speed); -1 when the telemetry carries no speed.
     """
 
     name: str
@@ -48,6 +50,7 @@ class StrutConfig:
     min_effective_speed: int = 0
     kick_speed: int = MAX_SPEED
     kick_duration: float = 0.0
+    telemetry_speed_field: int = 0
 
     def validate(self) -> StrutConfig:
         """Return a normalised copy (lower-case UUIDs, upper-case address) or raise ConfigError."""
@@ -74,6 +77,9 @@ class StrutConfig:
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 255:
                 raise ConfigError(f"{where}: {key} must be an integer in 0..255, got {value!r}")
+        tsf = self.telemetry_speed_field
+        if isinstance(tsf, bool) or not isinstance(tsf, int) or not -1 <= tsf <= 31:
+            raise ConfigError(f"{where}: telemetry_speed_field must be in -1..31, got {tsf!r}")
         if not (math.isfinite(self.kick_duration) and 0.0 <= self.kick_duration <= 5.0):
             raise ConfigError(f"{where}: kick_duration must be in 0..5 s, got {self.kick_duration}")
         if self.encoding == "byte" and len(self.terminator.encode()) > 4:

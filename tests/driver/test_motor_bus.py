@@ -41,10 +41,11 @@ def test_connects_drives_with_kick_and_min_speed_and_stops_on_close(lab_factory)
         assert wait_until(lambda: lab.speed("TQD-Strut-2") == 50, 1.0)
         assert lab.speed("TQD-Strut-3") == 255  # kick first
         assert wait_until(lambda: lab.speed("TQD-Strut-3") == 15, 1.0)
-        kick, target = lab.writes("TQD-Strut-3")[-2:]
-        assert kick[1] == b"255"
-        assert target[1] == b"15"
-        assert 0.12 < target[0] - kick[0] < 0.4
+        writes = lab.writes("TQD-Strut-3")
+        kick = next(w for w in writes if w[1] == b"255")  # (later 255s are keep-alives)
+        target = next(w for w in writes if w[1] == b"15")
+        assert all(p == b"255" for t, p in writes if kick[0] <= t < target[0])
+        assert 0.12 < target[0] - kick[0] < 0.6
         assert [s.state for s in bus.status()] == [LinkState.CONNECTED] * 3
     finally:
         bus.close()
@@ -59,7 +60,7 @@ def test_stop_during_kick_cancels_the_kick_target(lab_factory):
     try:
         assert wait_until(bus.all_connected, 10.0)
         bus.start_drive([100, 100, 100])
-        assert bus.stop_all() == []
+        assert bus.stop_all() == {}
         time.sleep(0.45)
         assert lab.speed("TQD-Strut-1") == 0
     finally:

@@ -48,7 +48,7 @@ def test_connect_write_both_types_read_and_notify(lab_factory):
     got = asyncio.run(run())
     assert b"hello,1" in got
     assert b"42,1680" in got
-    assert rec.calls == [(1, 150), (1, 42)]
+    assert rec.calls == [(1, 150), (1, 42), (1, 0)]  # the contract: motor off with the link
     assert [p for _, p in lab.writes("TQD-Strut-2")] == [b"150", b"42"]
     assert not lab.connected("TQD-Strut-2")
 
@@ -74,11 +74,12 @@ def test_byte_encoding_terminator_and_malformed_and_ignored_writes(lab_factory):
     asyncio.run(run())
     assert lab.malformed("TQD-B") == 2
     assert len(lab.writes("TQD-B")) == 4
-    assert rec.calls == [(0, 200)]
+    assert rec.calls == [(0, 200), (0, 0)]  # 0: the link went down
 
 
 def test_peripheral_drop_reaches_disconnected_callback_and_reconnects(lab_factory):
-    lab = lab_factory().lab
+    rec = lab_factory()
+    lab = rec.lab
 
     async def run():
         dev = await BleakScanner.find_device_by_name("TQD-Strut-1", timeout=3.0)
@@ -97,7 +98,8 @@ def test_peripheral_drop_reaches_disconnected_callback_and_reconnects(lab_factor
 
     latency = asyncio.run(run())
     assert latency < 0.5
-    assert lab.speed("TQD-Strut-1") == 9
+    assert (0, 9) in rec.calls  # the write after the reconnect reached the motor
+    assert lab.speed("TQD-Strut-1") == 0  # and the disconnect stopped it
 
 
 def test_absent_strut_is_not_found_until_present(lab_factory):

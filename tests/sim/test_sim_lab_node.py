@@ -91,7 +91,10 @@ def lab() -> Iterator[Lab]:
         graph = Graph(domain, folder / "logs")
         probe: LabProbe | None = None
         try:
-            process, port, sock = start_lab(graph, folder, ground_truth_divisor=1)
+            # The tests drive the struts by hand, without keep-alives: firmware without watchdog.
+            process, port, sock = start_lab(
+                graph, folder, ground_truth_divisor=1, ble_watchdog_timeout=0.0
+            )
             # bleak keeps one bus connection per loop: point it at the lab's bus before any use.
             mp.setenv("DBUS_SYSTEM_BUS_ADDRESS", f"unix:path={sock}")
             probe = LabProbe(domain)

@@ -16,4 +16,5 @@ sim_lab:
     dbus_socket: ""               # "" = /tmp/tensegrity_qd_sim/domain<ROS_DOMAIN_ID>/system_bus_socket
     ble_encoding: ascii
     ble_terminator: ""
+    ble_watchdog_timeout: 0.5     # s: strut motor off without a command/keep-alive (0 = none)
     frame_id: mocap

@@ -14,6 +14,15 @@ optional terminator), ignores malformed payloads (logged, speed unchanged) and r
 speed through `on_speed(strut_index, speed)` from the lab's thread. Fault injection: absent struts,
 peripheral-side link drops, ignored writes. Telemetry "speed,rpm" is notified periodically to
 subscribed centrals. All public methods are thread-safe.
+
+The strut safety contract (README, "Strut safety contract") is implemented here as a lab's
+firmware must implement it: every valid command write (a repeated speed is the keep-alive) feeds a
+watchdog, and the motor stops when no valid command arrived for `watchdog_timeout` seconds
+(0 = a firmware without the watchdog); after such a stop the strut ignores nonzero commands until
+it receives a 0 (re-arm), so a driver that hung and resumes never restarts a motor by a late
+keep-alive; the motor stops when the link drops; when the central that
+connected goes away (its D-Bus connection closes: the driver process died), the strut drops the
+link, stops, and advertises again so a restarted driver can reclaim it.
 """
 
 import asyncio
@@ -25,7 +34,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Annotated, Any
 
-from dbus_fast import BusType, DBusError, Variant
+from dbus_fast import BusType, DBusError, Message, MessageType, Variant
 from dbus_fast.aio import MessageBus
 from dbus_fast.annotations import (
     DBusBool,
@@ -51,6 +60,8 @@ ADAPTER_PATH = "/org/bluez/hci0"
 BLUEZ_NAME = "org.bluez"
 MTU = 247
 ADVERTISE_PERIOD_S = 0.1
+WATCHDOG_TIMEOUT_S = 0.5  # the contract's default: motor off 0.5 s after the last valid command
+WATCHDOG_POLL_S = 0.02
 TELEMETRY_PERIOD_S = 0.1
 RPM_PER_UNIT = 40.0  # telemetry rpm reported for a command unit (emulation only)
 
@@ -69,10 +80,13 @@ class StrutSpec:
     telemetry_uuid: str = TELEMETRY_UUID
     encoding: str = "ascii"
     terminator: str = ""
+    watchdog_timeout: float = WATCHDOG_TIMEOUT_S  # s; 0 = firmware without the watchdog
 
     def __post_init__(self) -> None:
         if self.encoding not in ("ascii", "byte"):
             raise ValueError(f"strut {self.name!r}: encoding must be 'ascii' or 'byte'")
+        if not (0.0 <= self.watchdog_timeout < 3600.0):
+            raise ValueError(f"strut {self.name!r}: watchdog_timeout must be in [0, 3600) s")
         parts = self.address.split(":")
         if len(parts) != 6 or not all(len(p) == 2 for p in parts):
             raise ValueError(f"strut {self.name!r}: bad BLE address {self.address!r}")
@@ -387,6 +401,12 @@ class _Strut:
     speed: int = 0
     writes: list[tuple[float, bytes]] = field(default_factory=list)
     malformed: int = 0
+    last_command: float = 0.0  # monotonic time of the last valid command (watchdog feed)
+    central: str = ""  # D-Bus unique name of the connected central ("" when none)
+    watchdog_trips: int = 0
+    tripped: bool = False  # stopped by the watchdog: nonzero commands ignored until a 0
+    ignored_after_trip: int = 0
+    central_losses: int = 0
 
     @property
     def service_path(self) -> str:
@@ -411,14 +431,20 @@ class BleStrutLab:
         on_speed: Callable[[int, int], None],
         telemetry_period: float = TELEMETRY_PERIOD_S,
     ) -> None:
-        names = [s.name for s in struts]
-        if len(set(names)) != len(names):
-            raise ValueError(f"duplicate strut names: {names}")
+        addresses = [s.address.upper() for s in struts]
+        if len(set(addresses)) != len(addresses):
+            raise ValueError(f"duplicate strut addresses: {addresses}")
         self._struts = [
             _Strut(i, spec, f"{ADAPTER_PATH}/dev_{spec.address.upper().replace(':', '_')}")
             for i, spec in enumerate(struts)
         ]
-        self._by_name = {s.spec.name: s for s in self._struts}
+        # Look-alikes (two devices advertising one name) are allowed: the API takes a name (the
+        # first strut with it) or an address.
+        self._by_name: dict[str, _Strut] = {}
+        for strut in self._struts:
+            self._by_name.setdefault(strut.spec.name, strut)
+            self._by_name[strut.spec.address.upper()] = strut
+        self._by_path = {s.device_path: s for s in self._struts}
         self._bus_address = bus_address
         self._on_speed = on_speed
         self._telemetry_period = telemetry_period
@@ -480,10 +506,25 @@ class BleStrutLab:
             strut.device = _Device(self, strut)
             if not strut.absent:
                 self._export_device(strut)
+        bus.add_message_handler(self._on_message)
+        await bus.call(
+            Message(
+                destination="org.freedesktop.DBus",
+                path="/org/freedesktop/DBus",
+                interface="org.freedesktop.DBus",
+                member="AddMatch",
+                signature="s",
+                body=[
+                    "type='signal',sender='org.freedesktop.DBus',"
+                    "interface='org.freedesktop.DBus',member='NameOwnerChanged'"
+                ],
+            )
+        )
         await bus.request_name(BLUEZ_NAME)
         tasks = [
             asyncio.create_task(self._advertise_loop()),
             asyncio.create_task(self._telemetry_loop()),
+            asyncio.create_task(self._watchdog_loop()),
         ]
         self._ready.set()
         stop_task = asyncio.create_task(self._stopped.wait())
@@ -549,10 +590,55 @@ class BleStrutLab:
         for path in (strut.telemetry_path, strut.command_path, strut.service_path):
             self._bus.unexport(path)
         strut.service = strut.command = strut.telemetry = None
+        strut.central = ""
+        strut.tripped = False  # a new central starts from 0 anyway
+        self._set_speed(strut, 0, "link dropped")  # contract: the motor stops with the link
+
+    def _set_speed(self, strut: "_Strut", speed: int, reason: str = "") -> None:
+        with self._lock:
+            changed = strut.speed != speed
+            strut.speed = speed
+        if strut.command is not None:
+            strut.command.value = str(speed).encode()
+        if changed and reason:
+            LOG.warning("strut %s: motor stopped (%s)", strut.spec.name, reason)
+        try:
+            self._on_speed(strut.index, speed)
+        except Exception:
+            LOG.exception("on_speed callback failed")
+
+    def _on_message(self, msg: Message) -> bool:
+        """Track which central connected each strut, and notice when it goes away."""
+        if (
+            msg.message_type == MessageType.METHOD_CALL
+            and msg.interface == "org.bluez.Device1"
+            and msg.member == "Connect"
+        ):
+            strut = self._by_path.get(msg.path or "")
+            if strut is not None and msg.sender and not (strut.device and strut.device.connected):
+                strut.central = msg.sender
+        elif (
+            msg.message_type == MessageType.SIGNAL
+            and msg.member == "NameOwnerChanged"
+            and msg.sender == "org.freedesktop.DBus"
+        ):
+            name, _old, new = msg.body
+            if not new:
+                for strut in self._struts:
+                    if strut.central and strut.central == name:
+                        LOG.warning(
+                            "strut %s: central %s went away; dropping the link, advertising again",
+                            strut.spec.name,
+                            name,
+                        )
+                        strut.central_losses += 1
+                        self._disconnect(strut)
+        return False
 
     def _on_write(self, strut: "_Strut", payload: bytes) -> None:
+        now = time.monotonic()
         with self._lock:
-            strut.writes.append((time.monotonic(), payload))
+            strut.writes.append((now, payload))
         if strut.ignore_writes:
             return
         speed = decode_command(payload, strut.spec.encoding, strut.spec.terminator)
@@ -560,14 +646,33 @@ class BleStrutLab:
             strut.malformed += 1
             LOG.warning("strut %s: malformed command %r ignored", strut.spec.name, payload)
             return
-        with self._lock:
-            strut.speed = speed
-        if strut.command is not None:
-            strut.command.value = str(speed).encode()
-        try:
-            self._on_speed(strut.index, speed)
-        except Exception:
-            LOG.exception("on_speed callback failed")
+        strut.last_command = now  # a valid command (a repeated speed too) feeds the watchdog
+        if strut.tripped:
+            if speed != 0:
+                strut.ignored_after_trip += 1
+                if strut.ignored_after_trip == 1:
+                    LOG.warning(
+                        "strut %s: ignoring speed %d after a watchdog stop until a 0 re-arms it",
+                        strut.spec.name,
+                        speed,
+                    )
+                return
+            strut.tripped = False
+            strut.ignored_after_trip = 0
+        self._set_speed(strut, speed)
+
+    async def _watchdog_loop(self) -> None:
+        while True:
+            await asyncio.sleep(WATCHDOG_POLL_S)
+            now = time.monotonic()
+            for strut in self._struts:
+                timeout = strut.spec.watchdog_timeout
+                if timeout > 0 and strut.speed > 0 and now - strut.last_command > timeout:
+                    strut.watchdog_trips += 1
+                    strut.tripped = True
+                    self._set_speed(
+                        strut, 0, f"watchdog: no command for {now - strut.last_command:.2f} s"
+                    )
 
     def _advertise_now(self) -> None:
         for strut in self._struts:
@@ -595,8 +700,9 @@ class BleStrutLab:
 
     # ---------------------------------------------------------------- thread-safe API
     def _strut(self, name: str) -> _Strut:
+        """A strut by BLE name (the first with that name) or by address."""
         try:
-            return self._by_name[name]
+            return self._by_name.get(name) or self._by_name[name.upper()]
         except KeyError:
             raise KeyError(f"no simulated strut named {name!r}") from None
 
@@ -660,7 +766,7 @@ class BleStrutLab:
                 strut.writes.clear()
 
     def speed(self, name: str) -> int:
-        """Last decoded speed."""
+        """Current motor speed (last decoded command; 0 after a watchdog trip or link drop)."""
         strut = self._strut(name)
         with self._lock:
             return strut.speed
@@ -673,6 +779,14 @@ class BleStrutLab:
     def malformed(self, name: str) -> int:
         """How many malformed command payloads the firmware ignored."""
         return self._strut(name).malformed
+
+    def watchdog_trips(self, name: str) -> int:
+        """How often the watchdog stopped this strut's motor."""
+        return self._strut(name).watchdog_trips
+
+    def central_losses(self, name: str) -> int:
+        """How often this strut's central went away while connected."""
+        return self._strut(name).central_losses
 
     @property
     def names(self) -> list[str]:

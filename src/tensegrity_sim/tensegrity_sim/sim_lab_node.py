@@ -94,6 +94,8 @@ class SimLabNode(Node):
         )
         encoding = str(d("ble_encoding", "ascii").value)
         terminator = str(d("ble_terminator", "").value)
+        # Strut safety contract: motor off when no valid command for this long (0 = no watchdog).
+        watchdog = float(d("ble_watchdog_timeout", 0.5).value)
         self.frame_id = str(d("frame_id", "mocap").value)
         for name in ("occluded_bodies", "absent_struts", "ignore_writes_struts"):
             d(name, [""])
@@ -146,7 +148,9 @@ class SimLabNode(Node):
             )  # fmt: skip
 
         struts = [
-            StrutSpec(name, address, encoding=encoding, terminator=terminator)
+            StrutSpec(
+                name, address, encoding=encoding, terminator=terminator, watchdog_timeout=watchdog
+            )
             for name, address in zip(ble_names, ble_addresses, strict=True)
         ]
         self.strut_names = ble_names

@@ -5,23 +5,31 @@ qtm_bridge, behavior_descriptor, trial_recorder, map_elites) on accelerated sim 
 `paper` protocol (shared random phase, then MAP-Elites mutation versus random control) with a
 reduced budget by default, shows the planner's progress, then rebuilds Table I and the figures
 from the trial bags alone and prints them.
+
+Every flag is checked before any node starts. Ctrl-C or SIGTERM stops the graph in order (the
+planner cancels the drive, the driver leaves the motors at 0, the recorder closes the bag) and
+exits 130 or 143 with "interrupted after N of M trials; resume with --experiment-id ID".
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import re
 import socket
 import sys
 from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import yaml
 
 from tensegrity_bringup.graph import (
     GraphError,
     GraphRunner,
+    Interrupted,
     load_graph,
     reserve_domain_id,
     run_graph,
@@ -33,6 +41,8 @@ PAPER_SHARED, PAPER_ARM = 100, 400
 # repeatability study (paper section III: 15 sets x 10 repeats x 5, 10 and 15 s)
 DEFAULT_SETS, DEFAULT_REPEATS, PAPER_SETS, PAPER_REPEATS = 4, 4, 15, 10
 PAPER_DURATIONS = (5.0, 10.0, 15.0)
+MAX_TRIAL_DURATION = 120.0  # motor_driver's max_drive_duration: longer drives are rejected
+EXPERIMENT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 
 
 def free_port() -> int:
@@ -55,6 +65,80 @@ def positive_int(text: str) -> int:
     return value
 
 
+def _number(text: str, what: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{what} must be finite, got {text!r}")
+    return value
+
+
+def trial_duration(text: str) -> float:
+    """Argparse type: motor run time per trial, 0 < s <= the driver's maximum."""
+    value = _number(text, "--duration")
+    if not 0 < value <= MAX_TRIAL_DURATION:
+        raise argparse.ArgumentTypeError(
+            f"--duration must be in (0, {MAX_TRIAL_DURATION:g}] s, got {text}"
+        )
+    return value
+
+
+def non_negative(what: str) -> Any:
+    """Argparse type: a finite number >= 0."""
+
+    def parse(text: str) -> float:
+        value = _number(text, what)
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"{what} must be >= 0, got {text}")
+        return value
+
+    return parse
+
+
+def seed_value(text: str) -> int:
+    """Argparse type: a seed, an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seed must be an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"--seed must be >= 0, got {value}")
+    return value
+
+
+def port_number(text: str) -> int:
+    """Argparse type: a TCP port 1..65535."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"port must be an integer, got {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be in 1..65535, got {value}")
+    return value
+
+
+def experiment_id(text: str) -> str:
+    """Argparse type: a plain folder name (no path separators, no '..', no leading dot)."""
+    if not EXPERIMENT_ID.match(text) or ".." in text:
+        raise argparse.ArgumentTypeError(
+            f"--experiment-id must be a plain name (letters, digits, '_', '-', '.'; no '/', "
+            f"no '..', at most 128 characters), got {text!r}"
+        )
+    return text
+
+
+def port_free(port: int) -> bool:
+    """True if nothing listens on 127.0.0.1:port."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
 def durations_list(text: str) -> list[float]:
     """Argparse type: comma-separated trial lengths in seconds, e.g. ``5,10,15``."""
     try:
@@ -63,8 +147,10 @@ def durations_list(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(
             f"durations must be seconds like 5,10,15, got {text!r}"
         ) from None
-    if not values or any(not v > 0 for v in values):
-        raise argparse.ArgumentTypeError(f"durations must be positive seconds, got {text!r}")
+    if not values or any(not 0 < v <= MAX_TRIAL_DURATION for v in values):
+        raise argparse.ArgumentTypeError(
+            f"durations must be seconds in (0, {MAX_TRIAL_DURATION:g}], got {text!r}"
+        )
     return values
 
 
@@ -85,25 +171,47 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help=f"repeatability: repeats per set and length (default {DEFAULT_REPEATS})")  # fmt: skip
     p.add_argument("--durations", type=durations_list, default=list(PAPER_DURATIONS),
                    help="repeatability: trial lengths, s (default 5,10,15)")  # fmt: skip
-    p.add_argument("--seed", type=int, default=0, help="experiment and simulator seed")
+    p.add_argument("--seed", type=seed_value, default=0, help="experiment and simulator seed")
     p.add_argument(
         "--rtf",
-        type=float,
+        type=non_negative("--rtf"),
         default=0.0,
         help="sim real-time factor (0 = as fast as the graph keeps up)",
     )
-    p.add_argument("--duration", type=float, default=10.0, help="motor run time per trial, s")
-    p.add_argument("--cooldown", type=float, default=2.0, help="cooldown between trials, s")
+    p.add_argument("--duration", type=trial_duration, default=10.0,
+                   help="motor run time per trial, s")  # fmt: skip
+    p.add_argument("--cooldown", type=non_negative("--cooldown"), default=2.0,
+                   help="cooldown between trials, s")  # fmt: skip
     p.add_argument("--results", type=Path, default=Path("results"), help="results folder")
-    p.add_argument("--experiment-id", default="", help="resume (or name) an experiment")
+    p.add_argument("--experiment-id", type=experiment_id, default="",
+                   help="resume (or name) an experiment: a plain folder name")  # fmt: skip
     p.add_argument(
         "--verbose", action="store_true", help="show every node's log, not only the planner's"
     )
     p.add_argument("--no-live-view", action="store_true",
                    help="do not start live_view (the Foxglove WebSocket server)")  # fmt: skip
-    p.add_argument("--live-view-port", type=int, default=8765,
+    p.add_argument("--live-view-port", type=port_number, default=8765,
                    help="live_view port on 127.0.0.1 (default 8765)")  # fmt: skip
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if not args.no_live_view and not port_free(args.live_view_port):
+        p.error(
+            f"--live-view-port {args.live_view_port}: 127.0.0.1:{args.live_view_port} is in use "
+            "(pick another port or --no-live-view)"
+        )
+    return args
+
+
+def trials_done(exp_dir: Path) -> int | None:
+    """Budget slots the experiment's checkpoint says are done (None if unreadable)."""
+    checkpoint = exp_dir / "checkpoint.json"
+    if not checkpoint.exists():
+        return 0
+    try:
+        from tensegrity_qd.io import load_scheduler
+
+        return int(load_scheduler(checkpoint).slots_done)
+    except Exception:
+        return None
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -116,6 +224,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     )
     results = args.results.resolve()
     exp_dir = results / exp_id
+    if exp_dir.resolve().parent != results:  # belt and braces after experiment_id()
+        print(f"demo: experiment folder {exp_dir} is outside {results}", file=sys.stderr)
+        raise SystemExit(2)
     try:
         exp_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -188,6 +299,16 @@ def run_demo(
             console_nodes=None if args.verbose else ["map_elites"],
         )
         code = run_graph(runner)
+    except Interrupted as exc:
+        done = trials_done(exp_dir)
+        print(
+            f"\ndemo: {exc} received: every node stopped (motors at 0, bag closed); "
+            f"interrupted after {'?' if done is None else done} of {total} trials; "
+            f"resume with --experiment-id {exp_id}",
+            file=sys.stderr,
+            flush=True,
+        )
+        raise SystemExit(exc.exit_code) from None
     except GraphError as exc:
         print(f"demo: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc

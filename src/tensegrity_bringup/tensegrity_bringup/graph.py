@@ -3,7 +3,15 @@
 Each node is resolved through the ament index exactly as `ros2 run PKG EXE` does
 (`<prefix>/lib/PKG/EXE`) and started with `--ros-args --params-file FILE`. Output is prefixed
 with the node name. On SIGINT/SIGTERM, or when a node marked `wait: true` exits, every node is
-stopped (SIGINT, then SIGTERM, then SIGKILL to its process group), last started first.
+stopped (SIGINT, then SIGTERM, then SIGKILL to its process group), last started first; the exit
+code is then 130 (SIGINT) or 143 (SIGTERM).
+
+Nothing outlives the supervisor: every node gets PR_SET_PDEATHSIG (SIGKILL when the supervisor
+dies, even by SIGKILL; the motor struts' safety contract stops the robot then) and runs in its
+own process group, which is killed when the node is stopped. The ROS domain lock is inherited by
+every node, so the domain stays reserved until the last node is gone. With a log folder, every
+run appends to `<node>.log` after a run header (nothing of an earlier run is lost), and a node
+that exits on its own shows its last lines on the console.
 
 Usage::
 
@@ -24,7 +32,9 @@ environment.
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
+import ctypes
 import fcntl
 import os
 import signal
@@ -44,6 +54,31 @@ import yaml
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGKILL)
 DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "tensegrity_qd_domains"
 DOMAIN_IDS = range(1, 102)
+PR_SET_PDEATHSIG = 1
+TAIL_LINES = 15  # lines of a node's output shown when it exits on its own
+_held_locks: dict[int, int] = {}  # domain -> fd of its lock file, while reserve_domain_id holds it
+
+
+try:  # loaded before any fork: the preexec hook only calls into it
+    _LIBC: ctypes.CDLL | None = ctypes.CDLL("libc.so.6", use_errno=True)
+except OSError:  # not glibc Linux: no parent-death signal, the process-group cleanup remains
+    _LIBC = None
+
+
+def die_with_parent(sig: int = signal.SIGKILL) -> None:
+    """Preexec hook: the kernel sends `sig` to this child when its parent dies (Linux)."""
+    if _LIBC is not None:
+        _LIBC.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+
+
+def domain_lock_fd(domain: int) -> int | None:
+    """The fd holding `domain`'s lock in this process (children inheriting it keep it held)."""
+    return _held_locks.get(domain)
+
+
+def exit_code_for(sig: int) -> int:
+    """Shell convention: 128 + signal number (130 for SIGINT, 143 for SIGTERM)."""
+    return 128 + int(sig)
 
 
 @contextlib.contextmanager
@@ -59,10 +94,12 @@ def reserve_domain_id(start: int | None = None) -> Iterator[int]:
         except BlockingIOError:
             handle.close()
             continue
+        _held_locks[domain] = handle.fileno()
         try:
             yield domain
         finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
+            _held_locks.pop(domain, None)
+            # Closing (not LOCK_UN) keeps the lock held while a child that inherited it runs.
             handle.close()
         return
     raise GraphError("no free ROS domain id in 1..101")
@@ -143,6 +180,10 @@ class Running:
     spec: NodeSpec
     process: subprocess.Popen[bytes]
     pump: threading.Thread
+    tail: collections.deque[str] = field(
+        default_factory=lambda: collections.deque(maxlen=TAIL_LINES)
+    )
+    reported: bool = False
 
 
 class GraphRunner:
@@ -171,6 +212,7 @@ class GraphRunner:
         self.out = out or sys.stdout
         self.log_dir = log_dir
         self.running: list[Running] = []
+        self.stopping = False
         self._write_lock = threading.Lock()
 
     def _expand(self, value: str) -> str:
@@ -180,12 +222,15 @@ class GraphRunner:
         }
         return string.Template(value).safe_substitute({**self.env, **variables})
 
-    def _pump(self, name: str, stream: IO[bytes], log: IO[bytes] | None) -> None:
+    def _pump(
+        self, name: str, stream: IO[bytes], log: IO[bytes] | None, tail: collections.deque[str]
+    ) -> None:
         for raw in iter(stream.readline, b""):
             if log is not None:
                 log.write(raw)
                 log.flush()
             text = raw.decode(errors="replace")
+            tail.append(text)
             shown = self.console_nodes is None or name in self.console_nodes
             if shown or "ERROR" in text or "FATAL" in text or "Traceback" in text:
                 with self._write_lock:
@@ -194,10 +239,40 @@ class GraphRunner:
         if log is not None:
             log.close()
 
+    def _run_header(self, spec: NodeSpec, argv: Sequence[str]) -> bytes:
+        stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        return (
+            f"\n===== run {stamp} supervisor pid {os.getpid()} "
+            f"ROS_DOMAIN_ID={self.env.get('ROS_DOMAIN_ID')} node {spec.name} =====\n"
+            f"===== {' '.join(argv)}\n"
+        ).encode()
+
+    def check(self) -> dict[str, Path]:
+        """Everything that can be checked before a node starts; raises GraphError.
+
+        Returns the resolved executable of every node.
+        """
+        names = [n.name for n in self.nodes]
+        if len(set(names)) != len(names):
+            raise GraphError(f"graph has duplicate node names: {names}")
+        for params in self.params_files:
+            if not params.is_file():
+                raise GraphError(f"params file not found: {params}")
+            try:
+                yaml.safe_load(params.read_text())
+            except yaml.YAMLError as exc:
+                raise GraphError(f"params file {params} is not valid YAML: {exc}") from exc
+        unknown = sorted(set(self.overrides) - set(names))
+        if unknown:
+            raise GraphError(f"-p for node(s) not in the graph: {unknown}; nodes: {names}")
+        return {n.name: resolve_executable(n.package, n.executable) for n in self.nodes}
+
     def start(self) -> None:
-        """Start every node in order."""
+        """Start every node in order (after checking every one of them)."""
+        paths = self.check()
+        lock_fd = domain_lock_fd(int(self.env.get("ROS_DOMAIN_ID", "-1") or -1))
         for spec in self.nodes:
-            path = resolve_executable(spec.package, spec.executable)
+            path = paths[spec.name]
             argv = [str(path), *spec.args, "--ros-args"]
             for params in self.params_files:
                 argv += ["--params-file", str(params)]
@@ -208,17 +283,47 @@ class GraphRunner:
             log = None
             if self.log_dir is not None:
                 self.log_dir.mkdir(parents=True, exist_ok=True)
-                log = (self.log_dir / f"{spec.name}.log").open("wb")
+                log = (self.log_dir / f"{spec.name}.log").open("ab")  # earlier runs are kept
+                log.write(self._run_header(spec, argv))
+                log.flush()
             process = subprocess.Popen(
                 argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
-                start_new_session=True,
+                # preexec only calls prctl (no allocation, no locks): safe beside threads
+                start_new_session=True, preexec_fn=die_with_parent,  # noqa: PLW1509
+                pass_fds=() if lock_fd is None else (lock_fd,),
             )  # fmt: skip
             assert process.stdout is not None
+            tail: collections.deque[str] = collections.deque(maxlen=TAIL_LINES)
             pump = threading.Thread(
-                target=self._pump, args=(spec.name, process.stdout, log), daemon=True
+                target=self._pump, args=(spec.name, process.stdout, log, tail), daemon=True
             )
             pump.start()
-            self.running.append(Running(spec, process, pump))
+            self.running.append(Running(spec, process, pump, tail))
+
+    def _say(self, text: str) -> None:
+        with self._write_lock:
+            self.out.write(f"[graph] {text}\n")
+            self.out.flush()
+
+    def _log(self, r: Running, text: str) -> None:
+        """A supervisor line in a node's own log file."""
+        if self.log_dir is not None:
+            with contextlib.suppress(OSError), (self.log_dir / f"{r.spec.name}.log").open("a") as f:
+                f.write(f"===== [graph] {r.spec.name} {text}\n")
+
+    def report_exit(self, r: Running, code: int) -> None:
+        """Show a node's last output lines when it exited on its own."""
+        if r.reported:
+            return
+        r.reported = True
+        r.pump.join(timeout=1.0)
+        lines = "".join(f"[{r.spec.name}] | {line}" for line in r.tail)
+        where = f"; full log: {self.log_dir / (r.spec.name + '.log')}" if self.log_dir else ""
+        with self._write_lock:
+            self.out.write(
+                f"[graph] {r.spec.name} exited with code {code}; its last lines{where}:\n{lines}"
+            )
+            self.out.flush()
 
     def wait(self, stop: threading.Event) -> int:
         """Block until a `wait: true` node exits (its code is returned), any node dies, or `stop`."""
@@ -229,24 +334,33 @@ class GraphRunner:
                 if code is None:
                     continue
                 if r.spec.wait or not waited:
+                    if code != 0:
+                        self.report_exit(r, code)
                     return code
-                self.out.write(f"[graph] {r.spec.name} exited with code {code}: stopping\n")
+                self.report_exit(r, code)
+                self.out.write(f"[graph] {r.spec.name} exited: stopping the graph\n")
                 return code if code != 0 else 1
             time.sleep(0.1)
         return 0
 
     def stop(self, timeout: float = 10.0) -> None:
         """Stop every node (last started first): SIGINT, SIGTERM, SIGKILL to its group."""
+        self.stopping = True
         for r in reversed(self.running):
+            t0 = time.monotonic()
             for sig in STOP_SIGNALS:
                 if r.process.poll() is not None:
                     break
+                if sig != STOP_SIGNALS[0]:
+                    self._say(f"{r.spec.name} did not stop in {timeout:g} s: {sig.name}")
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(r.process.pid, sig)
                 try:
                     r.process.wait(timeout=timeout)
                 except subprocess.TimeoutExpired:
                     continue
+            if r.process.returncode is not None and time.monotonic() - t0 > 0.01:
+                self._log(r, f"stopped in {time.monotonic() - t0:.2f} s")
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(r.process.pid, signal.SIGKILL)
             r.pump.join(timeout=2)
@@ -264,17 +378,45 @@ def parse_overrides(items: Sequence[str]) -> dict[str, list[str]]:
     return out
 
 
+class Interrupted(Exception):
+    """The supervisor got SIGINT/SIGTERM; the graph was stopped in order."""
+
+    def __init__(self, sig: int) -> None:
+        super().__init__(signal.Signals(sig).name)
+        self.signal = sig
+        self.exit_code = exit_code_for(sig)
+
+
 def run_graph(runner: GraphRunner) -> int:
-    """Start the graph, wait, and always stop it; SIGINT/SIGTERM stop it too."""
+    """Start the graph, wait, and always stop it; SIGINT/SIGTERM stop it too.
+
+    Returns the waited node's exit code; raises Interrupted (after the orderly stop: the planner
+    first, which cancels the drive, the recorder closing its bag, the driver last but sim_lab
+    leaving every motor at 0) when a signal ended the run.
+    """
     stop = threading.Event()
-    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    received: list[int] = []
+
+    def on_signal(sig: int, _frame: Any) -> None:
+        received.append(sig)
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         runner.start()
-        return runner.wait(stop)
+        code = runner.wait(stop)
     finally:
-        runner.stop()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        # A second Ctrl-C must not cut the orderly stop short.
+        for s in previous:
+            signal.signal(s, lambda sig, _f: received.append(sig))
+        try:
+            runner.stop()
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+    if received:
+        raise Interrupted(received[0])
+    return code
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -287,6 +429,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--log-dir", type=Path)
     args = parser.parse_args(argv)
     try:
+        if args.graph is not None and not args.graph.is_file():
+            raise GraphError(f"graph file not found: {args.graph}")
         graph_file = args.graph or share_file("tensegrity_bringup", "config", "sim_graph.yaml")
         nodes, variables = load_graph(graph_file)
         if args.only:
@@ -300,6 +444,9 @@ def main(argv: Sequence[str] | None = None) -> None:
             nodes, params, parse_overrides(args.param), variables, log_dir=args.log_dir
         )
         raise SystemExit(run_graph(runner))
+    except Interrupted as exc:
+        print(f"graph: interrupted ({exc}); every node stopped", file=sys.stderr)
+        raise SystemExit(exc.exit_code) from None
     except GraphError as exc:
         print(f"graph: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc

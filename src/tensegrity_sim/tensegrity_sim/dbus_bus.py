@@ -9,15 +9,29 @@ own/send/receive, and raised limits. Clients reach it through
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import select
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
 from pathlib import Path
 
 DBUS_DAEMON = "dbus-daemon"
+PR_SET_PDEATHSIG = 1
+try:  # loaded before any fork: the preexec hook only calls into it
+    _LIBC: ctypes.CDLL | None = ctypes.CDLL("libc.so.6", use_errno=True)
+except OSError:
+    _LIBC = None
+
+
+def _die_with_parent() -> None:
+    """Preexec hook: the daemon is killed when the lab process dies, even by SIGKILL."""
+    if _LIBC is not None:
+        _LIBC.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+
 
 _CONFIG = """<!DOCTYPE busconfig PUBLIC "-//freedesktop//DTD D-Bus Bus Configuration 1.0//EN"
  "http://www.freedesktop.org/standards/dbus/1.0/busconfig.dtd">
@@ -83,17 +97,16 @@ class DbusDaemon:
         self._process = subprocess.Popen(
             [exe, f"--config-file={config}", "--nofork", "--nopidfile", "--print-address=1"],
             stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,  # an unread pipe could fill and block the daemon
+            preexec_fn=_die_with_parent,  # noqa: PLW1509 (only prctl runs in the child)
         )
         assert self._process.stdout is not None
         ready, _, _ = select.select([self._process.stdout], [], [], timeout)
         line = self._process.stdout.readline().decode().strip() if ready else ""
         if not line.startswith("unix:"):
-            err = b""
-            if self._process.poll() is not None and self._process.stderr is not None:
-                err = self._process.stderr.read()
+            code = self._process.poll()
             self.stop()
-            raise DbusDaemonError(f"dbus-daemon did not start: {line!r} {err.decode()!r}")
+            raise DbusDaemonError(f"dbus-daemon did not start: {line!r} (exit code {code})")
         deadline = time.monotonic() + timeout
         while not self.socket_path.exists() and time.monotonic() < deadline:
             time.sleep(0.01)

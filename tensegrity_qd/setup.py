@@ -32,6 +32,7 @@ setup(
             "rebuild = tensegrity_qd.cli.rebuild:main",
             "summary = tensegrity_qd.cli.summary:main",
             "repeatability_report = tensegrity_qd.cli.repeatability_report:main",
+            "study = tensegrity_qd.cli.study:main",
         ],
     },
 )

@@ -10,10 +10,18 @@ from collections.abc import Callable
 from typing import Any
 
 from tensegrity_qd.core.emitters.base import Emitter
+from tensegrity_qd.core.emitters.bop_elites import BOPElitesEmitter
+from tensegrity_qd.core.emitters.curiosity import CuriosityEmitter
 from tensegrity_qd.core.emitters.gaussian import GaussianEmitter
+from tensegrity_qd.core.emitters.iso_line import IsoLineEmitter
+from tensegrity_qd.core.emitters.surrogate import SurrogateEmitter
 
 EMITTERS: dict[str, Callable[..., Emitter]] = {
     "gaussian": GaussianEmitter,
+    "iso_line": IsoLineEmitter,
+    "curiosity": CuriosityEmitter,
+    "surrogate": SurrogateEmitter,
+    "bop_elites": BOPElitesEmitter,
 }
 
 
@@ -28,4 +36,13 @@ def make_emitter(name: str, **options: Any) -> Emitter:
         raise ValueError(f"emitter {name!r}: bad options {sorted(options)}: {exc}") from exc
 
 
-__all__ = ["EMITTERS", "Emitter", "GaussianEmitter", "make_emitter"]
+__all__ = [
+    "EMITTERS",
+    "BOPElitesEmitter",
+    "CuriosityEmitter",
+    "Emitter",
+    "GaussianEmitter",
+    "IsoLineEmitter",
+    "SurrogateEmitter",
+    "make_emitter",
+]

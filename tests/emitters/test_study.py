@@ -1,0 +1,113 @@
+"""The `study` command: jobs, resume, local processes vs a Dask LocalCluster, report (ROS-free)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tensegrity_qd.cli.study import main
+
+SMALL = ["--world", "analytic", "--protocol", "t:15+15", "--seeds", "0", "1",
+         "--union-trials", "250", "--repro-k", "2", "--workers", "2"]  # fmt: skip
+EMITTERS = ["--emitter", "random", "gaussian", "surrogate"]
+
+
+def _trials(path: Path) -> list[list[Any]]:
+    """Trials without the ask time (wall clock, differs run to run)."""
+    return [t[:7] for t in json.loads(path.read_text())["trials"]]
+
+
+def test_study_writes_one_file_per_job_and_a_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    out = tmp_path / "s"
+    assert main([str(out), *SMALL, *EMITTERS]) == 0
+    md = capsys.readouterr().out
+    for em in ("random", "gaussian", "surrogate"):
+        for seed in (0, 1):
+            arm = out / "arms" / "t" / em / f"seed{seed}.json"
+            assert len(_trials(arm)) == 15
+        assert (out / "repro" / "t" / em / "seed0_k2_n30.json").exists()
+        assert not (out / "repro" / "t" / em / "seed1_k2_n30.json").exists()  # first seed only
+        assert f"| t | {em} | 2 |" in md
+    assert len(json.loads((out / "union" / "chunk0.json").read_text())["trials"]) == 250
+    # every arm of a seed starts from the same shared trials and runs on the same noise seeds
+    shared = json.loads((out / "shared" / "t" / "seed0.json").read_text())["trials"]
+    assert len(shared) == 15
+    rows = list(csv.DictReader((out / "study.csv").open()))
+    assert {r["emitter"] for r in rows} == {"random", "gaussian", "surrogate"}
+    rnd = next(r for r in rows if r["emitter"] == "random")
+    assert float(rnd["new_vs_random_mean"]) == pytest.approx(1.0)
+    assert float(rnd["trials_mean"]) == 30
+    reach = int(rnd["reachable_bins"])
+    assert reach >= max(float(r["bins_final_max"]) for r in rows)
+    for r in rows:
+        assert 0 <= int(r["repro_good"]) <= int(r["repro_tested"]) == int(r["repro_elites"])
+    assert f"**{reach}**" in md
+    for png in ("coverage.png", "trials.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_study_resumes_mid_arm_and_never_recomputes_a_finished_job(tmp_path: Path) -> None:
+    out = tmp_path / "s"
+    args = [str(out), *SMALL, "--emitter", "surrogate", "--seeds", "0", "--repro-k", "0",
+            "--union-trials", "0"]  # fmt: skip
+    assert main(args) == 0
+    arm = out / "arms" / "t" / "surrogate" / "seed0.json"
+    whole = _trials(arm)
+    shared = out / "shared" / "t" / "seed0.json"
+    stamp = shared.stat().st_mtime_ns
+    # a study killed after 10 trials of the arm: its checkpoint holds them, the result does not exist
+    data = json.loads(arm.read_text())
+    arm.with_suffix(".partial.json").write_text(json.dumps({"trials": data["trials"][:10]}))
+    arm.unlink()
+    assert main(args) == 0
+    assert _trials(arm) == whole  # the emitter was rebuilt by replaying tell: same proposals
+    assert not arm.with_suffix(".partial.json").exists()
+    assert shared.stat().st_mtime_ns == stamp
+
+
+def test_dask_cluster_gives_the_same_results_as_local_processes(tmp_path: Path) -> None:
+    distributed = pytest.importorskip("dask.distributed")
+    local, remote = tmp_path / "local", tmp_path / "dask"
+    args = [*SMALL, "--emitter", "random", "gaussian", "--repro-k", "0", "--union-trials", "250"]
+    assert main([str(local), *args]) == 0
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:  # fmt: skip
+        assert main([str(remote), *args, "--dask", cluster.scheduler_address]) == 0
+    files = sorted(p.relative_to(local) for p in local.glob("*/**/*.json"))
+    assert len(files) == 2 + 4 + 1  # shared x2, arms x4, union x1
+    for rel in files:
+        assert _trials(remote / rel) == _trials(local / rel), rel
+
+
+def test_bad_input_is_refused_before_anything_runs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    out = tmp_path / "s"
+    assert main([str(out), "--world", "analytic", "--emitter", "random", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown emitter(s) ['nope']" in err and "surrogate" in err
+    assert not out.exists()
+    assert main([str(out), "--world", "analytic", "--protocol", "t:0+5"]) == 2
+    assert "N1 and N2 must be positive" in capsys.readouterr().err
+    assert main([str(out), "--world", "analytic", "--seeds", "1", "1"]) == 2
+    assert main([str(out), "--world", "analytic", "--threshold", "900"]) == 2
+    small = ["--protocol", "t:3+2", "--emitter", "random", "--seeds", "0", "--union-trials", "0",
+             "--repro-k", "0", "--workers", "1"]  # fmt: skip
+    assert main([str(out), "--world", "analytic", *small]) == 0
+    assert main([str(out), "--world", "analytic", "--threshold", "50", *small]) == 2
+    assert "other settings" in capsys.readouterr().err
+
+
+def test_study_runs_the_simulated_robot(tmp_path: Path) -> None:
+    pytest.importorskip("mujoco")
+    out = tmp_path / "s"
+    args = [str(out), "--protocol", "t:4+3", "--emitter", "random", "gaussian", "--seeds", "0",
+            "--union-trials", "0", "--repro-k", "1", "--workers", "2"]  # fmt: skip
+    assert main(args) == 0
+    trials = json.loads((out / "arms" / "t" / "gaussian" / "seed0.json").read_text())["trials"]
+    shared = json.loads((out / "shared" / "t" / "seed0.json").read_text())["trials"]
+    moved = [t for t in [*shared, *trials] if t[3] == 0]
+    assert moved, "no OK trial"
+    assert any(abs(t[4]) + abs(t[5]) > 0.005 for t in moved)  # the robot moved

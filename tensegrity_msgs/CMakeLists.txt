@@ -22,6 +22,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/QueryArchive.srv"
   "srv/RecordTrial.srv"
   "action/DriveMotors.action"
+  "action/Navigate.action"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs action_msgs
 )
 

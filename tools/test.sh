@@ -9,7 +9,7 @@ cd "$ROOT"
 source .tqd-env.sh
 PACKAGES=(tensegrity_driver/tensegrity_driver mocap_bridge/mocap_bridge tensegrity_qd/tensegrity_qd
           src/tensegrity_sim/tensegrity_sim src/tensegrity_bringup/tensegrity_bringup
-          src/tensegrity_live/tensegrity_live)
+          src/tensegrity_live/tensegrity_live src/tensegrity_nav/tensegrity_nav)
 LINT_ONLY=0
 if [ "${1:-}" = "--lint-only" ]; then LINT_ONLY=1; shift; fi
 

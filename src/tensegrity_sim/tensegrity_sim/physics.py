@@ -20,6 +20,7 @@ from tensegrity_sim.model import ModelSpec, build_mjcf
 
 __all__ = [
     "BodyPose",
+    "Damage",
     "NoiseModel",
     "PhysicsConfig",
     "PhysicsFault",
@@ -86,6 +87,59 @@ class NoiseModel:
     def is_none(self) -> bool:
         """Whether this model adds no noise at all."""
         return self == NoiseModel.none()
+
+
+@dataclass(frozen=True)
+class Damage:
+    """Damage of the robot and the state of its floor: the robot's, so it survives every reset.
+
+    ``motor_gains[k]``: the fraction of its commanded rotor speed that motor ``k`` still reaches
+    (1 = intact, 0 = dead). A vibration motor shakes its strut with the centrifugal force
+    ``m e w**2`` of its eccentric mass (m = 3 g, e = 3 mm here), so a motor at gain ``g`` (worn
+    brushes, a sagging cell, a loose mount) vibrates at ``g`` times the frequency with ``g**2``
+    times the force; below the dead zone's stall frequency (``PhysicsConfig.min_hz``) it stalls.
+    A dead motor (0) never turns, although its strut still accepts commands over BLE.
+
+    ``floor_friction``: factor on the sliding friction coefficient of every strut-floor contact
+    (0.7 at 1.0; e.g. 0.5 polished or dusty floor, 1.5 rubber mat). MuJoCo takes the larger of the
+    two geoms' coefficients for a contact and the floor's own (0.01) is below the struts', so the
+    change is applied to the struts' contact coefficient; torsional and rolling friction stay.
+    """
+
+    motor_gains: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    floor_friction: float = 1.0
+
+    def __post_init__(self) -> None:
+        gains = tuple(self.motor_gains)
+        if len(gains) != 3:
+            msg = f"Damage.motor_gains needs 3 values (one per motor), got {list(gains)!r}"
+            raise ValueError(msg)
+        for k, g in enumerate(gains):
+            if isinstance(g, bool) or not isinstance(g, (int, float)) or not 0 <= g <= 1:
+                msg = f"Damage.motor_gains[{k}] must be a fraction in 0..1, got {g!r}"
+                raise ValueError(msg)
+        object.__setattr__(self, "motor_gains", tuple(float(g) for g in gains))
+        f = self.floor_friction
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0.05 <= f <= 5.0:
+            msg = f"Damage.floor_friction must be a factor in 0.05..5, got {f!r}"
+            raise ValueError(msg)
+        object.__setattr__(self, "floor_friction", float(f))
+
+    @property
+    def intact(self) -> bool:
+        """Whether nothing is damaged or changed."""
+        return self == Damage()
+
+    def describe(self) -> str:
+        """Short human-readable summary, e.g. ``motor 2 at 0.00 (dead), floor friction x0.60``."""
+        parts = [
+            f"motor {k + 1} at {g:.2f}" + (" (dead)" if g == 0 else "")
+            for k, g in enumerate(self.motor_gains)
+            if g != 1.0
+        ]
+        if self.floor_friction != 1.0:
+            parts.append(f"floor friction x{self.floor_friction:.2f}")
+        return ", ".join(parts) or "intact"
 
 
 @dataclass(frozen=True)
@@ -206,9 +260,11 @@ class TensegrityPhysics:
         config: PhysicsConfig = PhysicsConfig(),
         noise: NoiseModel = NoiseModel(),
         seed: int = 0,
+        damage: Damage = Damage(),
     ) -> None:
         self._config = config
         self._noise = noise
+        self._damage = damage
         self._seed_rng = np.random.default_rng(seed)
         self.model = mujoco.MjModel.from_xml_string(build_mjcf(config.model))
         self.model.opt.jacobian = {
@@ -234,6 +290,7 @@ class TensegrityPhysics:
         self._steps_per_sample = max(1, round(config.sample_period / m.opt.timestep))
         self._speeds: tuple[int, int, int] = (0, 0, 0)
         self._speed_factor = np.ones(3)
+        self._friction_noise = np.ones(6)
         self._track_rng = np.random.default_rng(seed)
         self._nsteps = 0
         self._target_time = 0.0
@@ -270,6 +327,25 @@ class TensegrityPhysics:
     def noise(self, value: NoiseModel) -> None:
         self._noise = value
 
+    @property
+    def damage(self) -> Damage:
+        """The robot's damage; setting it takes effect at once and survives :meth:`reset`."""
+        return self._damage
+
+    @damage.setter
+    def damage(self, value: Damage) -> None:
+        if not isinstance(value, Damage):
+            msg = f"damage must be a Damage, got {value!r}"
+            raise ValueError(msg)
+        self._damage = value
+        self._apply_friction()
+        self._apply_ctrl()
+
+    def _apply_friction(self) -> None:
+        self.model.geom_friction[self._strut_geoms, 0] = (
+            self._base_friction * self._friction_noise * self._damage.floor_friction
+        )
+
     def reset(self, seed: int | None = None) -> None:
         """Restore the settled state, motors off, time 0, then apply the noise drawn from ``seed``.
 
@@ -284,21 +360,22 @@ class TensegrityPhysics:
         mujoco.mj_resetData(m, d)
         mujoco.mj_setState(m, d, self._settled, mujoco.mjtState.mjSTATE_INTEGRATION)
         d.time = 0.0
-        m.geom_friction[self._strut_geoms, 0] = self._base_friction
         self._speeds = (0, 0, 0)
         self._speed_factor = np.ones(3)
+        self._friction_noise = np.ones(6)
         self._nsteps = 0
         self._target_time = 0.0
         d.ctrl[:] = 0.0
         rng = np.random.default_rng([seed, 0x7E5E])
         self._track_rng = np.random.default_rng([seed, 0x7AC4])
         self._apply_noise(rng)
+        self._apply_friction()
         mujoco.mj_forward(m, d)
         self._last_yaw = self._ref_yaw()
         self._yaw_unwrapped = self._last_yaw
 
     def _apply_noise(self, rng: np.random.Generator) -> None:
-        noise, m, d = self._noise, self.model, self.data
+        noise, d = self._noise, self.data
         # Draw every variate unconditionally so each noise term has a fixed stream position.
         shift = rng.normal(0.0, 1.0, 2) * noise.pose_jitter_m
         dyaw = rng.normal(0.0, 1.0) * noise.yaw_jitter_rad
@@ -322,7 +399,7 @@ class TensegrityPhysics:
             for a, ph in zip(self._motor_qpos, phases, strict=True):
                 d.qpos[a] = ph
         if noise.friction_spread > 0:
-            m.geom_friction[self._strut_geoms, 0] = self._base_friction * np.clip(fric, 0.3, 3.0)
+            self._friction_noise = np.clip(fric, 0.3, 3.0)
         if noise.motor_speed_spread > 0:
             self._speed_factor = np.clip(speed, 0.5, 1.5)
 
@@ -347,9 +424,18 @@ class TensegrityPhysics:
                 raise ValueError(msg)
             checked.append(int(s))
         self._speeds = (checked[0], checked[1], checked[2])
+        self._apply_ctrl()
+
+    def _apply_ctrl(self) -> None:
+        """Rotor speed targets from the commands, the motors' spread and their damage."""
         senses = self._config.model.spin_senses
         for k in range(3):
-            hz = speed_to_hz(checked[k], self._config) * self._speed_factor[k]
+            hz = speed_to_hz(self._speeds[k], self._config) * self._speed_factor[k]
+            gain = self._damage.motor_gains[k]
+            if gain < 1.0:
+                hz *= gain
+                if hz < self._config.min_hz:  # a weakened motor stalls below the dead zone
+                    hz = 0.0
             self.data.ctrl[k] = senses[k] * 2.0 * math.pi * hz
 
     @property

@@ -6,7 +6,10 @@ One process holds: the MuJoCo robot (:mod:`tensegrity_sim.physics`), a Qualisys 
 (:mod:`tensegrity_sim.dbus_bus`, :mod:`tensegrity_sim.ble_struts`) whose command writes drive
 the motors in the physics. It publishes ``/clock`` (so every node can run with
 ``use_sim_time``), the ground truth (``/sim/robot_pose``, ``/sim/rigid_bodies``) and physics
-faults (``/sim/faults``). Faults of the QTM and BLE side are parameters, settable at runtime.
+faults (``/sim/faults``). Faults of the QTM and BLE side and damage of the robot (``motor_gains``:
+each motor's fraction of its commanded rotor speed, 0 = dead; ``floor_friction``: factor on the
+strut-floor friction; see :class:`tensegrity_sim.physics.Damage`) are parameters, settable at
+start and at runtime.
 """
 
 from __future__ import annotations
@@ -34,7 +37,13 @@ from std_msgs.msg import String
 from tensegrity_msgs.msg import RigidBody, RigidBodyArray
 from tensegrity_sim.ble_struts import BleStrutLab, StrutSpec
 from tensegrity_sim.dbus_bus import DbusDaemon
-from tensegrity_sim.physics import NoiseModel, PhysicsConfig, PhysicsFault, TensegrityPhysics
+from tensegrity_sim.physics import (
+    Damage,
+    NoiseModel,
+    PhysicsConfig,
+    PhysicsFault,
+    TensegrityPhysics,
+)
 from tensegrity_sim.qtm_server import QtmServer
 
 
@@ -65,6 +74,12 @@ def seconds_to_msg(seconds: float) -> TimeMsg:
     """Seconds to builtin_interfaces/Time."""
     ns = round(seconds * 1e9)
     return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def damage_of(motor_gains: Any, floor_friction: Any) -> Damage:
+    """Damage from the ``motor_gains`` and ``floor_friction`` parameters (ValueError names it)."""
+    gains = [float(g) for g in motor_gains]
+    return Damage(motor_gains=tuple(gains), floor_friction=float(floor_friction))  # type: ignore[arg-type]
 
 
 class SimLabNode(Node):
@@ -103,6 +118,8 @@ class SimLabNode(Node):
         d("qtm_measuring", True)
         d("drop_link", "")
         d("qtm_restart", False)
+        d("motor_gains", [1.0, 1.0, 1.0])
+        d("floor_friction", 1.0)
 
         if self.rtf < 0:
             raise ValueError(
@@ -122,7 +139,10 @@ class SimLabNode(Node):
             raise ValueError(f"noise must be 'default' or 'none', got {noise_name!r}")
 
         names = (self.body_names[0], self.body_names[1], self.body_names[2])
-        self.physics = TensegrityPhysics(PhysicsConfig(body_names=names), noise, seed)
+        self.damage = damage_of(
+            self.get_parameter("motor_gains").value, self.get_parameter("floor_friction").value
+        )
+        self.physics = TensegrityPhysics(PhysicsConfig(body_names=names), noise, seed, self.damage)
         self.reset_seed = seed
         self.lock = threading.Lock()
         self.commanded = [0, 0, 0]
@@ -232,12 +252,21 @@ class SimLabNode(Node):
                     self.ble.set_ignore_writes(name, name in value)
             elif p.name == "drop_link" and value:
                 self.ble.drop_link(str(value))
+        gains = next((p.value for p in params if p.name == "motor_gains"), None)
+        friction = next((p.value for p in params if p.name == "floor_friction"), None)
+        if gains is not None or friction is not None:
+            with self.lock:  # the physics thread applies it between two mocap frames
+                self.damage = damage_of(
+                    self.damage.motor_gains if gains is None else gains,
+                    self.damage.floor_friction if friction is None else friction,
+                )
+            self.get_logger().warn(f"robot damage now: {self.damage.describe()}")
 
     def on_parameters(self, params: list[Parameter]) -> SetParametersResult:
         """Runtime fault injection (e.g. `ros2 param set /sim_lab occluded_bodies [strut_2]`)."""
         fault_names = {
             "occluded_bodies", "absent_struts", "ignore_writes_struts", "frame_drop_probability",
-            "qtm_measuring", "drop_link", "qtm_restart",
+            "qtm_measuring", "drop_link", "qtm_restart", "motor_gains", "floor_friction",
         }  # fmt: skip
         others = [p.name for p in params if p.name not in fault_names]
         if others:
@@ -249,6 +278,14 @@ class SimLabNode(Node):
                 return SetParametersResult(
                     successful=False, reason=f"unknown strut {p.value!r}; have {self.strut_names}"
                 )
+            if p.name in ("motor_gains", "floor_friction"):
+                try:
+                    damage_of(
+                        p.value if p.name == "motor_gains" else self.damage.motor_gains,
+                        p.value if p.name == "floor_friction" else self.damage.floor_friction,
+                    )
+                except ValueError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
         self.apply_faults(params)
         return SetParametersResult(successful=True)
 
@@ -278,6 +315,9 @@ class SimLabNode(Node):
         while not self.stop_event.is_set():
             with self.lock:
                 wanted = (self.commanded[0], self.commanded[1], self.commanded[2])
+                damage = self.damage
+            if damage != physics.damage:
+                physics.damage = damage
             if wanted != applied:
                 physics.set_speeds(wanted)
                 applied = wanted

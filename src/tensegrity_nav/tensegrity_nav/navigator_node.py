@@ -1,0 +1,613 @@
+"""`navigator` node: serves ``navigate`` (tensegrity_msgs/action/Navigate) with a repertoire.
+
+A thin shell over :mod:`tensegrity_nav.episode`: each goal runs :func:`run_episode` through a
+:class:`GraphRobot` port. One step: open the step's bag (``/recorder/trial``, episode id and step
+in its metadata), drive the elite's parameters (``/motors/drive``), compute the behavior between
+the driver's on/off stamps (``/behavior/compute``), wait ``cooldown`` on the ROS clock, take the
+pose from ``/mocap/rigid_bodies``, publish the step's TrialRecord (``/qd/trial``) and close the
+bag; the next step is planned from that pose. The GP model of the robot persists across goals
+(the damage is the robot's) unless a goal sets ``reset_adaptation``.
+
+Bad start-up parameters (no experiment folder, no checkpoint, unknown arm, empty archive) stop
+the node with the reason before anything moves. A goal while another runs is rejected; a bad goal
+(outside the arena, out of reach in its budget, no tracked pose) ends REJECTED with the reason and
+nothing moves; a cancel cancels the running drive goal at once (the driver stops the motors).
+
+Process layout: node ``navigator`` (parameters, the action server) on a multi-threaded executor
+(the episode blocks one of its threads; goals and cancels are answered by the others) and node
+``navigator_io`` (driver/descriptor/recorder clients, mocap) on a single-threaded executor in the
+main thread; requests are sent from that executor's thread (see :meth:`GraphRobot.in_executor`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.duration import Duration
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.serialization import deserialize_message
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
+from rclpy.time import Time
+
+from tensegrity_msgs.action import DriveMotors, Navigate
+from tensegrity_msgs.msg import RigidBodyArray, TrialRecord
+from tensegrity_msgs.srv import ComputeBehavior, RecordTrial
+from tensegrity_nav.adaptation import GpSettings
+from tensegrity_nav.episode import (
+    EpisodeResult,
+    NavigationGoal,
+    Navigator,
+    NavStatus,
+    StepOutcome,
+    StepRecord,
+    run_episode,
+)
+from tensegrity_nav.planning import Arena, Plan, PlannerSettings, Pose2D
+from tensegrity_nav.repertoire import RepertoireError, load_repertoire
+
+NAV_PROTOCOL = "navigation"  # TrialRecord.protocol and the bags' "kind" of a navigation step
+
+
+class ConfigurationError(ValueError):
+    """Bad parameters: reported at start-up, before any motor turns."""
+
+
+class StopRequestedError(Exception):
+    """The node shuts down while a step runs."""
+
+
+def stamp_of(seconds: float) -> Any:
+    """Float seconds (NaN = zero stamp) to builtin_interfaces/Time."""
+    if not math.isfinite(seconds):
+        return Time().to_msg()
+    return Time(nanoseconds=round(seconds * 1e9)).to_msg()
+
+
+def seconds_of(stamp: Any) -> float:
+    """builtin_interfaces/Time to float seconds."""
+    return float(stamp.sec) + float(stamp.nanosec) * 1e-9
+
+
+def pose_from_frame(
+    msg: Any, bodies: tuple[str, ...], yaw_reference: str
+) -> tuple[float, Pose2D] | None:
+    """(stamp, pose) of a RigidBodyArray: centroid of ``bodies``, yaw of ``yaw_reference``.
+
+    None unless every body is tracked with a finite pose (the descriptor's valid frame).
+    """
+    found: dict[str, Any] = {b.name: b for b in msg.bodies}
+    pts = []
+    yaw = math.nan
+    for name in bodies:
+        body = found.get(name)
+        if body is None or not body.tracked:
+            return None
+        p, q = body.pose.position, body.pose.orientation
+        if not all(math.isfinite(v) for v in (p.x, p.y, p.z, q.x, q.y, q.z, q.w)):
+            return None
+        pts.append((p.x, p.y))
+        if name == yaw_reference:
+            # ZYX yaw of the body: atan2(R[1,0], R[0,0]) of its rotation matrix.
+            yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+    c = np.mean(np.asarray(pts), axis=0)
+    return seconds_of(msg.header.stamp), Pose2D(float(c[0]), float(c[1]), yaw)
+
+
+class GraphRobot:
+    """The episode's :class:`~tensegrity_nav.episode.Robot` port over the ROS graph."""
+
+    def __init__(self, io: NavigatorIo, node: NavigatorNode) -> None:
+        self.io = io
+        self.node = node
+        self.episode_id = ""
+        self.goal: NavigationGoal | None = None
+        self.cancel = threading.Event()
+        self.pending_step: dict[str, str] = {}
+
+    # -- request plumbing -------------------------------------------------------------------
+    def in_executor(self, request: Callable[[], Future]) -> Future:
+        """Send a request from the I/O executor's thread and return its future.
+
+        rclpy's ActionClient registers a goal's future only after sending the request, so a
+        request sent from another thread can have its answer dropped by the executor in between.
+        """
+        executor = self.io.executor
+        if executor is None:
+            raise StopRequestedError("no executor")
+        task = executor.create_task(request)
+        done = threading.Event()
+        task.add_done_callback(lambda _t: done.set())
+        if not done.wait(10.0):
+            raise TimeoutError("the executor did not run a request within 10 s")
+        future = task.result()
+        if future is None:
+            raise RuntimeError(f"request {request} returned no future: {task.exception()}")
+        return future
+
+    def wait(self, future: Future, timeout: float, what: str, cancelable: bool = False) -> Any:
+        """Wait for a future; raise on shutdown or timeout; return None when canceled."""
+        done = threading.Event()
+        future.add_done_callback(lambda _f: done.set())
+        deadline = time.monotonic() + timeout
+        while not done.wait(0.01):
+            if self.io.stop.is_set():
+                raise StopRequestedError(what)
+            if cancelable and self.cancel.is_set():
+                return None
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{what}: no answer within {timeout:.0f} s")
+        return future.result()
+
+    def record(self, request: RecordTrial.Request) -> None:
+        """Call the recorder; a failed bag is logged, never fatal to the episode."""
+        if not self.node.record:
+            return
+        try:
+            response = self.wait(
+                self.in_executor(lambda: self.io.recorder.call_async(request)), 30.0, "recorder"
+            )
+        except TimeoutError as exc:
+            self.io.get_logger().error(str(exc))
+            return
+        if not response.success:
+            self.io.get_logger().error(f"trial_recorder: {response.message}")
+
+    # -- the port ---------------------------------------------------------------------------
+    def pose(self) -> Pose2D | None:
+        """Newest valid mocap pose at most ``pose_max_age`` old (ROS clock); waits up to 2 s."""
+        deadline = time.monotonic() + 2.0
+        while True:
+            latest = self.io.latest_pose()
+            if latest is not None and self.io.now() - latest[0] <= self.node.pose_max_age:
+                return latest[1]
+            if time.monotonic() > deadline or self.io.stop.is_set():
+                why = (
+                    "no mocap frame with every body tracked"
+                    if latest is None
+                    else f"newest mocap pose is {self.io.now() - latest[0]:.2f} s old"
+                )
+                self.io.get_logger().warning(f"no current pose: {why}")
+                return None
+            time.sleep(0.02)
+
+    def wait_pose_after(self, t: float, timeout: float = 10.0) -> Pose2D | None:
+        """First valid pose stamped at or after ``t`` (ROS clock)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            latest = self.io.latest_pose()
+            if latest is not None and latest[0] >= t:
+                return latest[1]
+            if self.io.stop.is_set():
+                raise StopRequestedError("waiting for mocap")
+            time.sleep(0.01)
+        return None
+
+    def sleep_ros(self, seconds: float) -> None:
+        """Sleep on the ROS clock (sim time too); shutdown and cancel interrupt it."""
+        end = self.io.now() + seconds
+        while self.io.now() < end and not self.cancel.is_set():
+            if self.io.stop.is_set():
+                raise StopRequestedError("cooldown")
+            time.sleep(0.01)
+
+    def execute(self, step: int, parameters: tuple[int, int, int], duration: float) -> StepOutcome:
+        """One step through the graph, recorded to its own bag."""
+        io, node = self.io, self.node
+        assert self.goal is not None
+        bag = node.results_dir / self.episode_id / f"step_{step:03d}"
+        meta = dict(self.pending_step, step=str(step), duration=str(duration))
+        if node.record:
+            bag.parent.mkdir(parents=True, exist_ok=True)
+        self.record(
+            RecordTrial.Request(
+                command=RecordTrial.Request.OPEN, experiment_id=self.episode_id, trial_id=step,
+                bag_path=str(bag), parameters=list(parameters), metadata_json=json.dumps(meta),
+            )
+        )  # fmt: skip
+        outcome = self._drive_and_measure(parameters, duration)
+        status = {
+            None: TrialRecord.STATUS_OK,
+            NavStatus.TRACKING_LOST: TrialRecord.STATUS_TRACKING_LOST,
+            NavStatus.DRIVER_FAULT: TrialRecord.STATUS_DRIVER_FAULT,
+        }.get(outcome.failure, TrialRecord.STATUS_ABORTED)
+        if outcome.failure is None:
+            self.sleep_ros(node.cooldown)  # the settled pose after the step ends up in its bag
+            self.wait_pose_after(io.now() - 1e-3)
+        record = TrialRecord()
+        record.header.stamp = io.get_clock().now().to_msg()
+        record.experiment_id, record.trial_id = self.episode_id, step
+        record.protocol, record.phase, record.arm = NAV_PROTOCOL, "step", node.arm
+        record.parameters = list(parameters)
+        record.duration = float(duration)
+        record.status = status
+        record.status_detail = outcome.message
+        record.behavior.dx, record.behavior.dy, record.behavior.dpsi = outcome.behavior
+        record.behavior.start = stamp_of(outcome.motors_on)
+        record.behavior.end = stamp_of(outcome.motors_off)
+        record.fitness, record.bin = math.nan, -1
+        record.motors_on, record.motors_off = record.behavior.start, record.behavior.end
+        io.trial_pub.publish(record)
+        self.record(
+            RecordTrial.Request(
+                command=RecordTrial.Request.CLOSE, experiment_id=self.episode_id, trial_id=step,
+                bag_path=str(bag), status=status,
+            )
+        )  # fmt: skip
+        return outcome
+
+    def _drive_and_measure(self, parameters: tuple[int, int, int], duration: float) -> StepOutcome:
+        io = self.io
+        if self.cancel.is_set():
+            return StepOutcome(NavStatus.CANCELED, message="canceled before the step")
+        goal = DriveMotors.Goal()
+        goal.speeds = list(parameters)
+        goal.duration = Duration(seconds=duration).to_msg()
+        handle = self.wait(
+            self.in_executor(lambda: io.drive.send_goal_async(goal)), 30.0, "drive goal"
+        )
+        if not handle.accepted:
+            return StepOutcome(NavStatus.DRIVER_FAULT, message="the driver rejected the drive goal")
+        io.active_drive = handle
+        try:
+            response = self.wait(
+                self.in_executor(handle.get_result_async), duration * 50 + 30.0, "drive result",
+                cancelable=True,
+            )  # fmt: skip
+            if response is None:  # canceled: stop the motors now and wait for the driver
+                self.in_executor(handle.cancel_goal_async)
+                self.wait(self.in_executor(handle.get_result_async), 10.0, "drive cancel")
+                return StepOutcome(NavStatus.CANCELED, message="canceled during a step")
+        except StopRequestedError:
+            io.cancel_active_drive()
+            raise
+        finally:
+            io.active_drive = None
+        result = response.result
+        on, off = seconds_of(result.motors_on), seconds_of(result.motors_off)
+        if result.status == DriveMotors.Result.STATUS_CANCELED:
+            return StepOutcome(NavStatus.CANCELED, message=f"driver: {result.message}")
+        if result.status != DriveMotors.Result.STATUS_SUCCEEDED:
+            return StepOutcome(
+                NavStatus.DRIVER_FAULT, message=f"driver: {result.message}", motors_on=on,
+                motors_off=off,
+            )  # fmt: skip
+        request = ComputeBehavior.Request(start=result.motors_on, end=result.motors_off)
+        answer = self.wait(
+            self.in_executor(lambda: io.compute.call_async(request)), 30.0, "behavior compute"
+        )
+        b = answer.behavior
+        if not answer.success:
+            return StepOutcome(
+                NavStatus.TRACKING_LOST, (b.dx, b.dy, b.dpsi), f"descriptor: {answer.message}",
+                on, off,
+            )  # fmt: skip
+        return StepOutcome(None, (b.dx, b.dy, b.dpsi), "", on, off)
+
+
+class NavigatorIo(Node):
+    """Clients of the driver, descriptor and recorder; the mocap pose; the step records."""
+
+    def __init__(
+        self, bodies: tuple[str, ...], yaw_reference: str, mocap_topic: str, use_sim_time: bool
+    ) -> None:
+        super().__init__(
+            "navigator_io", parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)]
+        )
+        self.bodies = bodies
+        self.yaw_reference = yaw_reference
+        self.stop = threading.Event()
+        self.active_drive: Any = None
+        self._raw: bytes | None = None
+        self._lock = threading.Lock()
+        self.drive = ActionClient(self, DriveMotors, "/motors/drive")
+        self.compute = self.create_client(ComputeBehavior, "/behavior/compute")
+        self.recorder = self.create_client(RecordTrial, "/recorder/trial")
+        self.trial_pub = self.create_publisher(TrialRecord, "/qd/trial", QoSProfile(depth=10))
+        self.create_subscription(
+            RigidBodyArray, mocap_topic, self._on_mocap, qos_profile_sensor_data, raw=True
+        )
+
+    def _on_mocap(self, raw: bytes) -> None:
+        with self._lock:  # decoded on demand only: 300 Hz stream, pose needed once per step
+            self._raw = raw
+
+    def latest_pose(self) -> tuple[float, Pose2D] | None:
+        """(stamp, pose) of the newest frame if every body is tracked in it."""
+        with self._lock:
+            raw = self._raw
+        if raw is None:
+            return None
+        msg = deserialize_message(raw, RigidBodyArray)
+        return pose_from_frame(msg, self.bodies, self.yaw_reference)
+
+    def now(self) -> float:
+        """ROS-clock seconds."""
+        return float(self.get_clock().now().nanoseconds) * 1e-9
+
+    def cancel_active_drive(self) -> None:
+        """Cancel the running drive goal (the driver stops every motor)."""
+        handle = self.active_drive
+        if handle is not None:
+            handle.cancel_goal_async()
+
+
+class NavigatorNode(Node):
+    """Parameters and the ``navigate`` action server."""
+
+    def __init__(self) -> None:
+        super().__init__("navigator")
+        d = self.declare_parameter
+        experiment_dir = str(d("experiment_dir", "").value)
+        self.arm = str(d("arm", "map_elites").value)
+        self.adapt = bool(d("adapt", True).value)
+        self.results_dir = Path(str(d("results_dir", "results/navigation").value)).expanduser()
+        self.record = bool(d("record", True).value)
+        radius = float(d("arena_radius", 1.0).value)
+        centre = [float(v) for v in d("arena_centre", [0.0, 0.0]).value]
+        margin = float(d("edge_margin", 0.15).value)
+        self.default_tolerance = float(d("tolerance", 0.10).value)
+        self.default_max_steps = int(d("max_steps", 10).value)
+        self.cooldown = float(d("cooldown", 2.0).value)
+        self.pose_max_age = float(d("pose_max_age", 1.0).value)
+        self.server_timeout = float(d("server_timeout", 60.0).value)
+        horizon = int(d("horizon", 2).value)
+        beam = int(d("beam", 24).value)
+        step_cost = float(d("step_cost", 0.03).value)
+        edge_weight = float(d("edge_weight", 4.0).value)
+        uncertainty_weight = float(d("uncertainty_weight", 0.5).value)
+        length_scale = float(d("gp_length_scale", 0.2).value)
+        self.bodies = tuple(str(v) for v in d("bodies", ["strut_1", "strut_2", "strut_3"]).value)
+        self.yaw_reference = str(d("yaw_reference", "strut_1").value)
+        self.mocap_topic = str(d("mocap_topic", "/mocap/rigid_bodies").value)
+        if not experiment_dir:
+            raise ConfigurationError("parameter experiment_dir is required (an experiment folder)")
+        if self.yaw_reference not in self.bodies:
+            raise ConfigurationError(
+                f"yaw_reference {self.yaw_reference!r} is not one of bodies {list(self.bodies)}"
+            )
+        if len(centre) != 2:
+            raise ConfigurationError(f"arena_centre needs [x, y] in metres, got {centre}")
+        if self.cooldown < 0 or self.default_tolerance <= 0 or self.default_max_steps < 1:
+            raise ConfigurationError("cooldown must be >= 0, tolerance > 0 and max_steps >= 1")
+        try:
+            repertoire = load_repertoire(experiment_dir, self.arm)
+            self.navigator = Navigator(
+                repertoire,
+                adapt=self.adapt,
+                arena=Arena(radius, centre[0], centre[1], margin),
+                planner=PlannerSettings(horizon, beam, step_cost, edge_weight, uncertainty_weight),
+                gp=GpSettings(length_scale=length_scale),
+            )
+        except (RepertoireError, ValueError) as exc:
+            raise ConfigurationError(str(exc)) from exc
+        sim_time = bool(self.get_parameter("use_sim_time").value)
+        self.io = NavigatorIo(self.bodies, self.yaw_reference, self.mocap_topic, sim_time)
+        self.robot = GraphRobot(self.io, self)
+        self.busy = threading.Lock()
+        self.episodes = 0
+        group = ReentrantCallbackGroup()
+        self.server = ActionServer(
+            self, Navigate, "navigate", execute_callback=self.execute,
+            goal_callback=self.on_goal, cancel_callback=self.on_cancel, callback_group=group,
+        )  # fmt: skip
+        self.get_logger().info(
+            f"navigator ready: {len(repertoire)} elites of arm {self.arm!r} from {experiment_dir} "
+            f"(trials of {repertoire.duration:g} s, longest step {repertoire.max_step:.3f} m), "
+            f"adaptation {'on' if self.adapt else 'off'}, arena radius {radius} m"
+        )
+
+    def on_goal(self, goal: Any) -> GoalResponse:
+        """Reject a goal while another runs (it would fight over the motors)."""
+        if self.busy.locked():
+            self.get_logger().warning(
+                f"rejected goal ({goal.x:.3f}, {goal.y:.3f}): another navigation goal is running"
+            )
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def on_cancel(self, _handle: Any) -> CancelResponse:
+        """Accept every cancel: stop the running step's motors at once."""
+        self.robot.cancel.set()
+        executor = self.io.executor
+        if executor is not None:  # the drive goal belongs to the I/O node's executor
+            executor.create_task(self.io.cancel_active_drive)
+        return CancelResponse.ACCEPT
+
+    def wait_for_servers(self) -> str:
+        """'' when the driver, descriptor (and recorder) answer; else what is missing."""
+        deadline = time.monotonic() + self.server_timeout
+        checks: list[tuple[str, Callable[[], bool]]] = [
+            ("/motors/drive action server", self.io.drive.server_is_ready),
+            ("/behavior/compute service", self.io.compute.service_is_ready),
+        ]
+        if self.record:
+            checks.append(("/recorder/trial service", self.io.recorder.service_is_ready))
+        for what, ready in checks:
+            while not ready():
+                if time.monotonic() > deadline or self.io.stop.is_set():
+                    return f"no {what} after {self.server_timeout:.0f} s"
+                time.sleep(0.05)
+        return ""
+
+    def execute(self, handle: Any) -> Any:
+        """Run one episode (blocks this executor thread; goals/cancels use the others)."""
+        with self.busy:
+            try:
+                return self._execute(handle)
+            except Exception as exc:  # never leave a goal without a state, motors stopped
+                self.io.cancel_active_drive()
+                self.get_logger().error(f"navigation failed: {type(exc).__name__}: {exc}")
+                handle.abort()
+                return Navigate.Result(
+                    status=Navigate.Result.STATUS_DRIVER_FAULT, message=f"navigator error: {exc}"
+                )
+
+    def _execute(self, handle: Any) -> Any:
+        req = handle.request
+        goal = NavigationGoal(
+            x=float(req.x),
+            y=float(req.y),
+            tolerance=float(req.tolerance) or self.default_tolerance,
+            max_steps=int(req.max_steps) or self.default_max_steps,
+            duration=float(req.step_duration),
+        )
+        self.episodes += 1
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
+        episode_id = f"episode_{stamp}_{self.episodes:03d}"
+        robot = self.robot
+        robot.cancel.clear()
+        robot.episode_id, robot.goal = episode_id, goal
+        log = self.get_logger()
+        result = Navigate.Result(episode_id=episode_id)
+        missing = self.wait_for_servers()
+        if missing:
+            episode = EpisodeResult(NavStatus.REJECTED, missing, None, None, goal)
+        else:
+            if req.reset_adaptation:
+                self.navigator.model.reset()
+            nav = self.navigator
+
+            def canceled() -> bool:
+                return robot.cancel.is_set() or bool(handle.is_cancel_requested)
+
+            def on_step(rec: StepRecord) -> None:
+                handle.publish_feedback(self.feedback(rec))
+                log.info(
+                    f"{episode_id} step {rec.step}: p={rec.parameters} predicted "
+                    f"({rec.predicted[0]:+.3f}, {rec.predicted[1]:+.3f}) m, measured "
+                    f"({rec.measured[0]:+.3f}, {rec.measured[1]:+.3f}) m, "
+                    f"{rec.distance:.3f} m left"
+                )
+
+            def on_plan(_step: int, pose: Pose2D, plan: Plan) -> None:
+                robot.pending_step = self.step_metadata(episode_id, goal, pose, plan)
+
+            try:
+                episode = run_episode(
+                    nav, robot, goal, on_step=on_step, on_plan=on_plan, canceled=canceled
+                )
+            except StopRequestedError as exc:
+                episode = EpisodeResult(
+                    NavStatus.CANCELED, f"navigator stopping: {exc}", None, None, goal
+                )
+            except TimeoutError as exc:
+                episode = EpisodeResult(NavStatus.DRIVER_FAULT, str(exc), None, None, goal)
+        result.status = int(episode.status)
+        result.message = episode.message
+        result.steps = len(episode.steps)
+        final = episode.final
+        result.final_error = float(episode.final_error) if final is not None else math.nan
+        if final is not None:
+            result.final_pose.position.x, result.final_pose.position.y = final.x, final.y
+            result.final_pose.orientation.z = math.sin(final.psi / 2)
+            result.final_pose.orientation.w = math.cos(final.psi / 2)
+        text = f"{episode_id}: {episode.status.name} — {episode.message}"
+        if episode.status == NavStatus.REACHED:
+            log.info(text)
+        else:
+            log.warning(text)
+        if episode.status == NavStatus.REACHED:
+            handle.succeed()
+        elif episode.status == NavStatus.CANCELED and handle.is_cancel_requested:
+            handle.canceled()
+        else:
+            handle.abort()
+        return result
+
+    def step_metadata(
+        self, episode_id: str, goal: NavigationGoal, pose: Pose2D, plan: Plan
+    ) -> dict[str, str]:
+        """What the step's bag carries besides the mocap stream (JSON object of strings)."""
+        elite = plan.elite
+        rep = self.navigator.repertoire
+        values: dict[str, Any] = {
+            "kind": NAV_PROTOCOL, "episode_id": episode_id,
+            "target_x": goal.x, "target_y": goal.y, "tolerance": goal.tolerance,
+            "max_steps": goal.max_steps, "adapt": self.navigator.adapt,
+            "repertoire": rep.source, "arm": rep.arm, "elite_trial_id": int(rep.trial_ids[elite]),
+            "recorded_dx": rep.behaviors[elite, 0], "recorded_dy": rep.behaviors[elite, 1],
+            "recorded_dpsi": rep.behaviors[elite, 2],
+            "predicted_dx": plan.predicted[0], "predicted_dy": plan.predicted[1],
+            "predicted_dpsi": plan.predicted[2], "predicted_std_dx": plan.predicted_std[0],
+            "predicted_std_dy": plan.predicted_std[1], "predicted_std_dpsi": plan.predicted_std[2],
+            "pose_x": pose.x, "pose_y": pose.y, "pose_yaw": pose.psi,
+            "observations": self.navigator.model.observations,
+        }  # fmt: skip
+        return {k: (str(v).lower() if isinstance(v, bool) else repr(v) if isinstance(v, float)
+                    else str(v)) for k, v in values.items()}  # fmt: skip
+
+    def feedback(self, rec: StepRecord) -> Any:
+        """Navigate feedback of one executed step."""
+        fb = Navigate.Feedback()
+        fb.step = rec.step
+        fb.parameters = list(rec.parameters)
+        fb.elite_trial_id = int(self.navigator.repertoire.trial_ids[rec.elite])
+        fb.predicted = [float(v) for v in rec.predicted]
+        fb.predicted_std = [float(v) for v in rec.predicted_std]
+        fb.measured = [float(v) for v in rec.measured]
+        fb.pose.position.x, fb.pose.position.y = rec.pose_after.x, rec.pose_after.y
+        fb.pose.orientation.z = math.sin(rec.pose_after.psi / 2)
+        fb.pose.orientation.w = math.cos(rec.pose_after.psi / 2)
+        fb.yaw = rec.pose_after.psi
+        fb.distance_left = rec.distance
+        return fb
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the navigator until SIGINT/SIGTERM; a running step's motors are stopped on exit."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = NavigatorNode()
+    except ConfigurationError as exc:
+        print(f"navigator: cannot start: {exc}", flush=True)
+        rclpy.try_shutdown()
+        raise SystemExit(2) from exc
+    io_executor = SingleThreadedExecutor()
+    server_executor = MultiThreadedExecutor(num_threads=3)
+    io_executor.add_node(node.io)
+    server_executor.add_node(node)
+
+    def on_signal(_signum: int, _frame: Any) -> None:
+        node.robot.cancel.set()
+        node.io.stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    thread = threading.Thread(target=server_executor.spin, name="navigate", daemon=True)
+    thread.start()
+    try:
+        while not node.io.stop.is_set():
+            io_executor.spin_once(timeout_sec=0.05)
+    finally:
+        node.io.stop.set()
+        node.io.cancel_active_drive()  # the driver stops the motors of a running step
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline and (thread.is_alive() and node.busy.locked()):
+            io_executor.spin_once(timeout_sec=0.02)
+        for _ in range(10):  # let the cancel request leave before the context goes
+            io_executor.spin_once(timeout_sec=0.01)
+        server_executor.shutdown(timeout_sec=2.0)
+        io_executor.shutdown()
+        node.io.destroy_node()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -70,8 +70,10 @@ def start_lab(graph: Graph, params: Path, bus: Path) -> None:
 
 
 def start_navigator(graph: Graph, params: Path, *extra: str) -> Any:
+    """`ros2 run tensegrity_nav navigator` with the shipped YAML, then the test's overrides."""
+    base = share("tensegrity_nav", "config", "navigator.yaml")
     return graph.start("tensegrity_nav", "navigator", args=[
-        "--ros-args", "--params-file", str(params), *extra])  # fmt: skip
+        "--ros-args", "--params-file", str(base), "--params-file", str(params), *extra])  # fmt: skip
 
 
 class Client:
@@ -113,7 +115,7 @@ class Client:
         from tensegrity_msgs.action import Navigate
 
         goal = Navigate.Goal(x=x, y=y, **kw)
-        future = self.nav.send_goal_async(goal, feedback_callback=lambda f: self.feedback.append(f))
+        future = self.nav.send_goal_async(goal, feedback_callback=self.feedback.append)
         return self.spin_until(future, 30.0)
 
     def result(self, handle: Any, timeout: float) -> Any:

@@ -221,10 +221,11 @@ def plot_episode(episode: EpisodeView, path: Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
 
     fig, ax = plt.subplots(figsize=(6, 6))
     tx, ty = episode.target
-    ax.add_patch(plt.Circle((tx, ty), episode.tolerance, color="tab:green", alpha=0.25))
+    ax.add_patch(Circle((tx, ty), episode.tolerance, color="tab:green", alpha=0.25))
     ax.plot([tx], [ty], "x", color="tab:green", ms=10, label="target")
     poses = [s.pose_before for s in episode.steps[:1]] + [s.pose_after for s in episode.steps]
     pts = np.array([(p.x, p.y) for p in poses if p is not None])

@@ -18,3 +18,6 @@ sim_lab:
     ble_terminator: ""
     ble_watchdog_timeout: 0.5     # s: strut motor off without a command/keep-alive (0 = none)
     frame_id: mocap
+    # Damage of the robot (settable at runtime too, like the faults; see physics.Damage):
+    motor_gains: [1.0, 1.0, 1.0]  # fraction of each motor's commanded rotor speed (0 = dead)
+    floor_friction: 1.0           # factor on the strut-floor sliding friction (0.05..5)

@@ -260,7 +260,7 @@ class SimLabNode(Node):
                     self.damage.motor_gains if gains is None else gains,
                     self.damage.floor_friction if friction is None else friction,
                 )
-            self.get_logger().warn(f"robot damage now: {self.damage.describe()}")
+            self.get_logger().warning(f"robot damage now: {self.damage.describe()}")
 
     def on_parameters(self, params: list[Parameter]) -> SetParametersResult:
         """Runtime fault injection (e.g. `ros2 param set /sim_lab occluded_bodies [strut_2]`)."""

@@ -1,14 +1,15 @@
 // Reference Foxglove WebSocket protocol client for the live_view tests.
 //
 //   node client.mjs --url ws://127.0.0.1:8765 --topics /qd/trial,/mocap/rigid_bodies --out FILE
-//                   [--seconds N] [--abuse]
+//                   [--seconds N] [--abuse] [--all]
 //
 // Connects with @foxglove/ws-protocol's FoxgloveClient (offering the subprotocols
 // "foxglove.websocket.v1" and "foxglove.sdk.v1": foxglove-sdk 0.30 accepts only the latter),
 // subscribes to the wanted topics as soon as they are advertised, decodes every message's CDR
 // with the advertised ros2msg schema (@foxglove/rosmsg + @foxglove/rosmsg2-serialization), and
 // writes one JSON line per event to FILE: {"event":"advertise",...}, {"event":"message","topic",
-// "log_time","message"}. Runs until --seconds elapse or SIGTERM/SIGINT.
+// "log_time","message"}. Runs until --seconds elapse or SIGTERM/SIGINT. --all subscribes to
+// every channel; --quiet-messages (with --all) counts messages instead of writing each one.
 //
 // --abuse: before subscribing, sends garbage (invalid JSON, an unknown op, a subscribe to an
 // unknown channel, random binary), then opens and kills a second connection mid-stream, and
@@ -25,7 +26,7 @@ const { MessageReader } = rosmsg2;
 const SUBPROTOCOLS = [FoxgloveClient.SUPPORTED_SUBPROTOCOL, "foxglove.sdk.v1"];
 
 function args(argv) {
-  const out = { topics: [], seconds: 0, abuse: false };
+  const out = { topics: [], seconds: 0, abuse: false, all: false };
   for (let i = 2; i < argv.length; i++) {
     const a = argv[i];
     if (a === "--url") out.url = argv[++i];
@@ -33,6 +34,8 @@ function args(argv) {
     else if (a === "--out") out.out = argv[++i];
     else if (a === "--seconds") out.seconds = Number(argv[++i]);
     else if (a === "--abuse") out.abuse = true;
+    else if (a === "--all") out.all = true;
+    else if (a === "--quiet-messages") out.quiet = true;
     else throw new Error(`unknown argument ${a}`);
   }
   if (!out.url || !out.out) throw new Error("--url and --out are required");
@@ -58,6 +61,7 @@ const emit = (obj) => fs.writeSync(fd, JSON.stringify(obj) + "\n");
 const wanted = new Set(opts.topics);
 const readers = new Map(); // subscription id -> {topic, reader}
 const subscribedTopics = new Set();
+const counts = new Map(); // topic -> decoded messages (--quiet-messages)
 
 function abuse(rawSocket) {
   rawSocket.send("this is not json");
@@ -86,12 +90,18 @@ function abuse(rawSocket) {
 function start() {
   const ws = new WebSocket(opts.url, SUBPROTOCOLS);
   const client = new FoxgloveClient({ ws });
+  let opened = false;
   client.on("open", () => {
+    opened = true;
     emit({ event: "open", protocol: ws.protocol });
     if (opts.abuse) abuse(ws);
   });
   client.on("error", (e) => emit({ event: "error", error: String(e) }));
-  client.on("close", () => emit({ event: "close" }));
+  client.on("close", () => {
+    emit({ event: "close" });
+    // The server may not be up yet: retry for a minute before the first connection.
+    if (!opened && Date.now() - startedAt < 60000) setTimeout(() => (current = start()), 500);
+  });
   client.on("serverInfo", (info) =>
     emit({ event: "serverInfo", name: info.name, capabilities: info.capabilities }),
   );
@@ -115,7 +125,7 @@ function start() {
         schemaEncoding: ch.schemaEncoding,
         schema: ch.schema,
       });
-      if (!wanted.has(ch.topic) || subscribedTopics.has(ch.topic)) continue;
+      if (!(opts.all || wanted.has(ch.topic)) || subscribedTopics.has(ch.topic)) continue;
       let reader;
       try {
         reader = new MessageReader(parse(ch.schema, { ros2: true }));
@@ -140,16 +150,22 @@ function start() {
       emit({ event: "decode_error", topic: entry.topic, error: String(e) });
       return;
     }
+    if (opts.quiet) {
+      counts.set(entry.topic, (counts.get(entry.topic) ?? 0) + 1);
+      return;
+    }
     emit({ event: "message", topic: entry.topic, log_time: timestamp.toString(), t: Date.now(),
            message: plain(message) });
   });
   return client;
 }
 
-const client = start();
+const startedAt = Date.now();
+let current = start();
 const stop = () => {
+  if (opts.quiet) emit({ event: "counts", counts: Object.fromEntries(counts) });
   try {
-    client.close();
+    current.close();
   } catch {
     // already closed
   }

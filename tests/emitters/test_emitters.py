@@ -174,3 +174,17 @@ def test_bop_elites_asks_integer_speeds_deterministically_from_the_arm_rng() -> 
     assert em.data_size == 16  # type: ignore[attr-defined]
     em.tell((1, 2, 3), None, None, archive)  # skipped: a still robot for the GP
     assert em.data_size == 17  # type: ignore[attr-defined]
+
+
+def test_surrogate_learns_from_elites_it_was_never_told_about() -> None:
+    """A scheduler that tells the emitter only its own trials: the shared phase is in the archive."""
+    archive, _ = run(None, smooth, n1=60, n2=0, seed=5)
+    em = SurrogateEmitter(**FAST_SURROGATE)  # type: ignore[arg-type]
+    assert em.data_size == 0
+    rng = np.random.default_rng(7)
+    p = em.ask(archive, rng)
+    assert p != random_parameters(np.random.default_rng(7))  # the model was used, not random
+    assert 0.0 < em.last_score <= 1.0
+    e = archive.elites()[0]
+    mx, _, my, _, _, _ = em.predict(np.array([e.parameters]), archive)
+    assert abs(mx[0] - e.dx) < 0.05 and abs(my[0] - e.dy) < 0.05

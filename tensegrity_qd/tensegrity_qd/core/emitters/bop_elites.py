@@ -9,7 +9,8 @@ optional dependency of pyribs: without it this emitter raises ImportError at con
 Glue: pyribs emits floats; they are rounded to integer speeds here. The emitter's GridArchive
 mirrors the arm's archive at every ask (the same elites, so EJIE sees what the arm holds).
 Trials told with no behavior (skipped below the threshold, or failed) are given to the GP as a
-still robot (objective 0, measures 0): otherwise it would keep proposing them. Tells are
+still robot (objective 0, measures 0): otherwise it would keep proposing them. Elites of the
+arm's archive it was never told about (a shared first phase) are added to the GP data too. Tells are
 buffered and given to pyribs in one batch before the next ask (one GP fit; a resume replaying
 an arm's records costs one fit, and the fit does not depend on how the tells were batched
 because sklearn re-optimises from the initial kernel). The Sobol stream is re-seeded from the
@@ -65,6 +66,15 @@ class BOPElitesEmitter:
         self._mirror: GridArchive | None = None
         self._bop: Any = None
         self._pending: list[tuple[tuple[int, int, int], float, tuple[float, float, float]]] = []
+        self._known: set[tuple[int, int, int, float, float, float]] = set()
+
+    def _adopt_elites(self, archive: Archive) -> None:
+        """Give the GP the archive's elites it was not told about (e.g. a shared first phase)."""
+        for e in archive.elites():
+            key = (*e.parameters, e.dx, e.dy, e.dpsi)
+            if key not in self._known:
+                self._known.add(key)
+                self._pending.append((e.parameters, e.fitness, (e.dx, e.dy, e.dpsi)))
 
     def _ensure(self, archive: Archive) -> tuple[GridArchive, Any]:
         if self._bop is None or self._mirror is None:
@@ -118,6 +128,7 @@ class BOPElitesEmitter:
 
     def ask(self, archive: Archive, rng: np.random.Generator) -> tuple[int, int, int]:
         """Highest-EJIE speeds (random parameters until the GP has 2 trials)."""
+        self._adopt_elites(archive)
         if self.data_size < 2:
             return random_parameters(rng, self.threshold)
         self._sync(archive)
@@ -140,3 +151,4 @@ class BOPElitesEmitter:
         else:
             b = (float(behavior[0]), float(behavior[1]), float(behavior[2]))
             self._pending.append((p, float(fitness), b))
+            self._known.add((*p, *b))

@@ -11,6 +11,9 @@ the archive does, dPsi as a wrapped normal from the linearised ``atan2`` — who
 the grid, summed over the empty bins, is the score. Exploration: with probability ``explore``
 the candidate with the largest predictive uncertainty is taken instead.
 
+Training data: every trial told, plus the archive's elites it was not told about (a scheduler
+may tell an emitter only the trials it proposed, not the shared first phase).
+
 Determinism: the kernel hyperparameters are re-optimised from the same initial kernel each
 time the number of data crosses a multiple of ``refit_every`` (on exactly those data) and held
 fixed in between, so a model rebuilt by replaying ``tell`` over an arm's records (resume)
@@ -107,8 +110,9 @@ class SurrogateEmitter:
         self.threshold = check_threshold(threshold)
         self._x: list[tuple[int, int, int]] = []
         self._y: list[tuple[float, float, float, float]] = []
+        self._told: set[tuple[int, int, int, float, float, float]] = set()
         self._gp: GaussianProcessRegressor | None = None
-        self._fitted_n = -1
+        self._fitted_key: tuple[int, tuple[tuple[int, int, int], ...]] | None = None
         self._kernel: Kernel | None = None
         self._kernel_n = -1
         self.last_score = math.nan  # predicted P(empty bin) of the last proposal (diagnostics)
@@ -130,8 +134,19 @@ class SurrogateEmitter:
         if behavior is None:
             return
         dx, dy, dpsi = (float(v) for v in behavior)
-        self._x.append((int(parameters[0]), int(parameters[1]), int(parameters[2])))
+        p = (int(parameters[0]), int(parameters[1]), int(parameters[2]))
+        self._x.append(p)
         self._y.append((dx, dy, math.cos(dpsi), math.sin(dpsi)))
+        self._told.add((*p, dx, dy, dpsi))
+
+    def _data(self, archive: Archive) -> tuple[list[tuple[int, int, int]], list[tuple[float, float, float, float]]]:  # fmt: skip
+        """Told trials, then the archive's elites it was not told about (a shared phase)."""
+        xs, ys = list(self._x), list(self._y)
+        for e in archive.elites():
+            if (*e.parameters, e.dx, e.dy, e.dpsi) not in self._told:
+                xs.append(e.parameters)
+                ys.append((e.dx, e.dy, math.cos(e.dpsi), math.sin(e.dpsi)))
+        return xs, ys
 
     # -- model ----------------------------------------------------------------------------
     def _features(self, p: np.ndarray) -> np.ndarray:
@@ -144,11 +159,13 @@ class SurrogateEmitter:
         return scaled
 
     def _fit(self, archive: Archive) -> GaussianProcessRegressor:
-        n = len(self._x)
-        if self._gp is not None and self._fitted_n == n:
+        xs, ys = self._data(archive)
+        n = len(xs)
+        key = (len(self._x), tuple(xs[len(self._x) :]))
+        if self._gp is not None and self._fitted_key == key:
             return self._gp
-        x = self._features(np.array(self._x))
-        y = self._targets(np.array(self._y), archive)
+        x = self._features(np.array(xs))
+        y = self._targets(np.array(ys), archive)
         n_opt = (n // self.refit_every) * self.refit_every
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", category=ConvergenceWarning)
@@ -159,7 +176,7 @@ class SurrogateEmitter:
                 self._kernel, self._kernel_n = gp.kernel_, n_opt
             gp = GaussianProcessRegressor(self._kernel, normalize_y=True, optimizer=None)
             gp.fit(x, y)
-        self._gp, self._fitted_n = gp, n
+        self._gp, self._fitted_key = gp, key
         return gp
 
     def predict(
@@ -220,7 +237,7 @@ class SurrogateEmitter:
 
     def ask(self, archive: Archive, rng: np.random.Generator) -> tuple[int, int, int]:
         """Most promising candidate (random parameters until ``min_data`` trials are known)."""
-        if len(self._x) < self.min_data:
+        if len(self._data(archive)[0]) < self.min_data:
             self.last_score = math.nan
             return random_parameters(rng, self.threshold)
         explore = rng.random() < self.explore

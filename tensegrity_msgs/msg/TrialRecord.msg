@@ -17,7 +17,8 @@ uint8[] parameters            # p = (f1, f2, f3), motor speeds 0..255
 float64 duration              # requested motor run time, seconds
 uint8 status                  # STATUS_*
 string status_detail          # human-readable reason for a non-OK status
-Behavior behavior             # measured behavior (zeros unless status is OK)
+Behavior behavior             # measured behavior (OK and tracking lost; zeros otherwise);
+                              # behavior.start/end: first/last mocap frame used (zero: none)
 float64 fitness               # normalised fitness, 0..3 (NaN unless status is OK)
 int32 bin                     # flat bin index in the arm's archive, -1 if none
 int32[] bin_index             # per-dimension bin index (dX, dY, dPsi)

@@ -12,8 +12,8 @@ from qd.qd_fakes import fake_robot, small
 from tensegrity_qd.core import Experiment, run_outcomes
 from tensegrity_qd.io import (
     CheckpointError,
-    load_experiment,
     load_json,
+    load_scheduler,
     save_experiment,
     save_json_atomic,
 )
@@ -40,15 +40,15 @@ def test_corrupt_missing_empty(tmp_path: Path) -> None:
     text = p.read_text()
     p.write_text(text[: len(text) // 2])
     with pytest.raises(CheckpointError, match="corrupt or truncated"):
-        load_experiment(p)
+        load_scheduler(p)
     p.write_text("[1, 2]")
     with pytest.raises(CheckpointError, match="not a JSON object"):
-        load_experiment(p)
+        load_scheduler(p)
     d = json.loads(text)
     d["records"][2]["trial_id"] = 7
     p.write_text(json.dumps(d))
     with pytest.raises(CheckpointError, match="invalid"):
-        load_experiment(p)
+        load_scheduler(p)
     with pytest.raises(CheckpointError, match="serialise"):
         save_json_atomic(tmp_path / "x.json", {"v": float("nan")})
 
@@ -75,6 +75,6 @@ def test_crash_after_any_trial_resumes_identically(tmp_path: Path) -> None:
         trials += 1
         if trials in crashes:  # planner dies: all in-memory state is lost
             del exp
-            exp = load_experiment(p)
+            exp = load_scheduler(p)
     assert [r.trial_id for r in exp.records] == list(range(50))
     assert exp.records == full.records and exp.archives == full.archives

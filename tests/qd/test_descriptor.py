@@ -9,7 +9,6 @@ import pytest
 
 from tensegrity_qd.core import (
     Frames,
-    PoseBuffer,
     compute_behavior,
     quaternion_to_matrix,
     wrap_angle,
@@ -178,55 +177,3 @@ def test_quaternion_to_matrix() -> None:
     assert np.isnan(quaternion_to_matrix(math.nan, 0, 0, 1)).all()
 
 
-def test_pose_buffer_ring_and_window() -> None:
-    buf = PoseBuffer(("a", "b"), capacity=10)
-    eye = np.stack([np.eye(3)] * 2)
-    for i in range(25):
-        assert buf.append(float(i), np.full((2, 3), float(i)), eye, [True, i % 3 != 0])
-    assert len(buf) == 10 and buf.oldest_stamp == 15.0 and buf.latest_stamp == 24.0
-    w = buf.window(13.0, 18.5)
-    assert list(w.stamps) == [15.0, 16.0, 17.0, 18.0]
-    assert np.all(w.positions[:, 0, 0] == w.stamps)
-    assert list(w.tracked[:, 1]) == [False, True, True, False]
-    assert len(buf.window(30.0, 40.0)) == 0
-    assert list(buf.window(24.0, 24.0).stamps) == [24.0]
-    w.positions[:] = -1  # a copy
-    assert buf.window(15.0, 15.0).positions[0, 0, 0] == 15.0
-    assert buf.index_of("b") == 1
-
-
-def test_pose_buffer_rejects_bad_input() -> None:
-    buf = PoseBuffer(("a",), capacity=4)
-    eye = np.eye(3)[None]
-    buf.append(1.0, np.zeros((1, 3)), eye, [True])
-    buf.append(1.0, np.zeros((1, 3)), eye, [True])  # equal stamps are fine
-    with pytest.raises(ValueError, match="older than"):
-        buf.append(0.5, np.zeros((1, 3)), eye, [True])
-    with pytest.raises(ValueError, match="shapes"):
-        buf.append(2.0, np.zeros((2, 3)), eye, [True])
-    with pytest.raises(ValueError, match="before its start"):
-        buf.window(2.0, 1.0)
-    drop = PoseBuffer(("a",), capacity=4, on_out_of_order="drop")
-    drop.append(1.0, np.zeros((1, 3)), eye, [True])
-    assert not drop.append(0.5, np.zeros((1, 3)), eye, [True])
-    assert drop.dropped_out_of_order == 1 and len(drop) == 1
-    with pytest.raises(ValueError, match="unique"):
-        PoseBuffer(("a", "a"))
-    with pytest.raises(KeyError, match="unknown body"):
-        buf.index_of("z")
-
-
-def test_buffer_to_behavior_end_to_end() -> None:
-    fr = make_frames((0.4, 0.1, 0.05), -2.0, (0.12, 0.03), -0.6, n=200)
-    buf = PoseBuffer(("strut_1", "strut_2", "strut_3"), capacity=150)
-    pre = Frames(fr.stamps - 20.0, fr.positions, fr.rotations, fr.tracked)  # older junk
-    for f in (pre, fr):
-        for i in range(len(f)):
-            buf.append(f.stamps[i], f.positions[i], f.rotations[i], f.tracked[i])
-    w = buf.window(fr.stamps[50], fr.stamps[199])
-    assert len(w) == 150
-    r = compute_behavior(w)
-    sub = Frames(fr.stamps[50:], fr.positions[50:], fr.rotations[50:], fr.tracked[50:])
-    ref = compute_behavior(sub)
-    assert (r.dx, r.dy, r.dpsi) == (ref.dx, ref.dy, ref.dpsi)
-    assert r.dpsi == pytest.approx(-0.6 * 149 / 199, abs=1e-9)

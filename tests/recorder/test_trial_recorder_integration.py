@@ -284,7 +284,7 @@ def test_bad_topic_spec_fails_clearly(graph: Graph, tmp_path: Path) -> None:
     proc = graph.start("tensegrity_qd", "trial_recorder", params_file=params)
     assert wait_until(lambda: not proc.alive(), 20.0)
     assert proc.process.returncode == 2
-    assert "nonexistent_pkg/msg/Foo" in proc.log() and "bad configuration" in proc.log()
+    assert "nonexistent_pkg/msg/Foo" in proc.log() and "configuration error" in proc.log()
 
 
 def test_shipped_config_matches_defaults(graph: Graph) -> None:

@@ -67,22 +67,22 @@ def test_spec_carries_its_own_length_and_record_keeps_it() -> None:
 
 def test_deterministic_in_seed_and_ask_is_idempotent() -> None:
     a, b = RepeatabilityStudy(small(), "a"), RepeatabilityStudy(small(), "b")
-    assert a.plan() == b.plan()
+    assert a.run_order() == b.run_order()
     assert a.ask() == a.ask()
     other = RepeatabilityStudy(small(seed=8), "c")
     assert other.config.parameter_sets != a.config.parameter_sets
-    assert other.plan() != a.plan()
+    assert other.run_order() != a.run_order()
     # given sets: the order still depends on the seed only
     sets = [[200, 10, 50], [30, 220, 90], [120, 120, 120]]
     g1 = RepeatabilityStudy(small(parameter_sets=sets), "g")
     g2 = RepeatabilityStudy(small(parameter_sets=sets), "g")
-    assert g1.config.n_sets == 3 and g1.plan() == g2.plan()
+    assert g1.config.n_sets == 3 and g1.run_order() == g2.run_order()
 
 
 def test_interleaved_blocks_avoid_drift_bias() -> None:
     c = small(n_sets=5, repeats=4, durations=[5, 10, 15])
     study = RepeatabilityStudy(c, "t")
-    plan = study.plan()
+    plan = study.run_order()
     block = c.block_size
     assert block == 15
     combos = {(p, d) for p in c.parameter_sets for d in c.durations}
@@ -161,7 +161,7 @@ def test_state_round_trip_and_tampering_detected() -> None:
     back = RepeatabilityStudy.from_dict(json.loads(json.dumps(d)))
     assert back.to_dict() == d and back.pending == study.pending
     d["records"][2]["dx"] += 0.5
-    with pytest.raises(ValueError, match="stored archive differs"):
+    with pytest.raises(ValueError, match="stored archives differ"):
         RepeatabilityStudy.from_dict(d)
     with pytest.raises(ValueError, match="format"):
         RepeatabilityStudy.from_dict({**study.to_dict(), "format": "nope"})

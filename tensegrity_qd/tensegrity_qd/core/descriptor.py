@@ -35,6 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from tensegrity_qd.core.rotation import wrap_angle
+
 DEFAULT_BODIES: tuple[str, ...] = ("strut_1", "strut_2", "strut_3")
 FITTED = "fitted"
 
@@ -69,172 +71,6 @@ class Frames:
         )
 
 
-def quaternion_to_matrix(x: float, y: float, z: float, w: float) -> FloatArray:
-    """World-from-body rotation matrix of a quaternion (normalised here; NaN in, NaN out)."""
-    q = np.array([x, y, z, w], dtype=np.float64)
-    n = float(np.linalg.norm(q))
-    if not math.isfinite(n) or n < 1e-12:
-        return np.full((3, 3), np.nan)
-    x, y, z, w = q / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def quaternions_to_matrices(q: NDArray[np.floating]) -> FloatArray:
-    """Vectorised (x, y, z, w) quaternions (..., 4) to rotation matrices (..., 3, 3); NaN stays NaN."""
-    q = np.asarray(q, dtype=float)
-    norm = np.linalg.norm(q, axis=-1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        x, y, z, w = np.moveaxis(q / norm, -1, 0)
-    out = np.empty((*q.shape[:-1], 3, 3))
-    out[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    out[..., 0, 1] = 2 * (x * y - z * w)
-    out[..., 0, 2] = 2 * (x * z + y * w)
-    out[..., 1, 0] = 2 * (x * y + z * w)
-    out[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    out[..., 1, 2] = 2 * (y * z - x * w)
-    out[..., 2, 0] = 2 * (x * z - y * w)
-    out[..., 2, 1] = 2 * (y * z + x * w)
-    out[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return out
-
-
-class PoseBuffer:
-    """Time-indexed ring buffer of rigid-body frames (fixed capacity, oldest dropped)."""
-
-    def __init__(
-        self,
-        body_names: Sequence[str] = DEFAULT_BODIES,
-        capacity: int = 36000,
-        on_out_of_order: str = "raise",
-    ) -> None:
-        """Create a buffer for ``body_names``; ``on_out_of_order`` is "raise" or "drop"."""
-        names = tuple(body_names)
-        if not names:
-            raise ValueError("PoseBuffer needs at least one body name")
-        if len(set(names)) != len(names):
-            raise ValueError(f"PoseBuffer body names must be unique, got {list(names)}")
-        if not isinstance(capacity, int) or isinstance(capacity, bool) or capacity < 1:
-            raise ValueError(f"PoseBuffer capacity must be a positive integer, got {capacity!r}")
-        if on_out_of_order not in ("raise", "drop"):
-            raise ValueError(f"on_out_of_order must be 'raise' or 'drop', got {on_out_of_order!r}")
-        self.body_names = names
-        self.capacity = capacity
-        self._policy = on_out_of_order
-        b = len(names)
-        self._stamps = np.zeros(capacity)
-        self._pos = np.zeros((capacity, b, 3))
-        self._rot = np.zeros((capacity, b, 3, 3))
-        self._tracked = np.zeros((capacity, b), dtype=bool)
-        self._head = 0  # index of the oldest frame
-        self._count = 0
-        self.dropped_out_of_order = 0
-
-    def __len__(self) -> int:
-        return self._count
-
-    def index_of(self, name: str) -> int:
-        """Column of body ``name``."""
-        try:
-            return self.body_names.index(name)
-        except ValueError:
-            raise KeyError(
-                f"unknown body {name!r}; buffer bodies: {list(self.body_names)}"
-            ) from None
-
-    @property
-    def latest_stamp(self) -> float | None:
-        """Stamp of the newest frame, None when empty."""
-        if self._count == 0:
-            return None
-        return float(self._stamps[(self._head + self._count - 1) % self.capacity])
-
-    @property
-    def oldest_stamp(self) -> float | None:
-        """Stamp of the oldest frame, None when empty."""
-        return None if self._count == 0 else float(self._stamps[self._head])
-
-    def clear(self) -> None:
-        """Drop every frame."""
-        self._head = 0
-        self._count = 0
-
-    def append(
-        self,
-        stamp: float,
-        positions: NDArray[np.floating] | Sequence[Sequence[float]],
-        rotations: NDArray[np.floating] | Sequence[Sequence[Sequence[float]]],
-        tracked: NDArray[np.bool_] | Sequence[bool],
-    ) -> bool:
-        """Store one frame; returns False if it was dropped as out of order.
-
-        Stamps must be non-decreasing; an older stamp raises ValueError (or is dropped
-        and counted in ``dropped_out_of_order`` with ``on_out_of_order="drop"``).
-        """
-        b = len(self.body_names)
-        pos = np.asarray(positions, dtype=np.float64)
-        rot = np.asarray(rotations, dtype=np.float64)
-        trk = np.asarray(tracked, dtype=bool)
-        if pos.shape != (b, 3) or rot.shape != (b, 3, 3) or trk.shape != (b,):
-            raise ValueError(
-                f"frame shapes must be positions ({b},3), rotations ({b},3,3), tracked ({b},); "
-                f"got {pos.shape}, {rot.shape}, {trk.shape}"
-            )
-        t = float(stamp)
-        if not math.isfinite(t):
-            raise ValueError(f"frame stamp must be finite, got {stamp!r}")
-        last = self.latest_stamp
-        if last is not None and t < last:
-            if self._policy == "drop":
-                self.dropped_out_of_order += 1
-                return False
-            raise ValueError(f"frame stamp {t:.9f} is older than the newest frame {last:.9f}")
-        i = (self._head + self._count) % self.capacity
-        self._stamps[i] = t
-        self._pos[i] = pos
-        self._rot[i] = rot
-        self._tracked[i] = trk
-        if self._count < self.capacity:
-            self._count += 1
-        else:
-            self._head = (self._head + 1) % self.capacity
-        return True
-
-    def _segments(self) -> list[slice]:
-        end = self._head + self._count
-        if end <= self.capacity:
-            return [slice(self._head, end)]
-        return [slice(self._head, self.capacity), slice(0, end - self.capacity)]
-
-    def window(self, start: float, end: float) -> Frames:
-        """Frames with ``start <= stamp <= end`` (copies), oldest first."""
-        if not (math.isfinite(start) and math.isfinite(end)):
-            raise ValueError(f"window bounds must be finite, got [{start}, {end}]")
-        if end < start:
-            raise ValueError(f"window end {end} is before its start {start}")
-        parts: list[NDArray[np.intp]] = []
-        for seg in self._segments():
-            st = self._stamps[seg]
-            lo = int(np.searchsorted(st, start, side="left"))
-            hi = int(np.searchsorted(st, end, side="right"))
-            if hi > lo:
-                parts.append(np.arange(seg.start + lo, seg.start + hi))
-        if not parts:
-            return Frames.empty(len(self.body_names))
-        idx = np.concatenate(parts)
-        return Frames(
-            self._stamps[idx].copy(),
-            self._pos[idx].copy(),
-            self._rot[idx].copy(),
-            self._tracked[idx].copy(),
-        )
-
-
 @dataclass(frozen=True)
 class BehaviorResult:
     """Behavior ``(dx, dy, dpsi)`` of a window (m, m, rad) with its tracking quality."""
@@ -249,12 +85,6 @@ class BehaviorResult:
     ok: bool
     message: str
     dpsi_total: float = 0.0  # unwrapped yaw change (multi-turn), radians
-
-
-def wrap_angle(a: float) -> float:
-    """Wrap an angle into [-pi, pi] (pi stays pi)."""
-    w = math.remainder(a, 2.0 * math.pi)
-    return math.pi if w == -math.pi else w
 
 
 def _valid_mask(frames: Frames) -> BoolArray:

@@ -5,30 +5,80 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
+from enum import IntEnum, StrEnum
 from typing import Any
 
-STATUS_OK = 0
-STATUS_SKIPPED = 1
-STATUS_TRACKING_LOST = 2
-STATUS_DRIVER_FAULT = 3
-STATUS_ABORTED = 4
-STATUS_SIM_FAULT = 5
-STATUS_NAMES = {
-    STATUS_OK: "ok",
-    STATUS_SKIPPED: "skipped",
-    STATUS_TRACKING_LOST: "tracking lost",
-    STATUS_DRIVER_FAULT: "driver fault",
-    STATUS_ABORTED: "aborted",
-    STATUS_SIM_FAULT: "sim fault",
-}
 
-PROTOCOLS = ("paper", "map_elites", "random")
-PHASE_SHARED = "shared_random"
-PHASE_MUTATION = "mutation"
-PHASE_RANDOM = "random_control"
-ARM_SHARED = "shared"
-ARM_MAP_ELITES = "map_elites"
-ARM_RANDOM = "random"
+class Status(IntEnum):
+    """Trial status codes (the values of tensegrity_msgs/TrialRecord.STATUS_*)."""
+
+    OK = 0
+    SKIPPED = 1
+    TRACKING_LOST = 2
+    DRIVER_FAULT = 3
+    ABORTED = 4
+    SIM_FAULT = 5
+
+    @property
+    def label(self) -> str:
+        """Human-readable name ("tracking lost")."""
+        return self.name.lower().replace("_", " ")
+
+    @property
+    def slug(self) -> str:
+        """Machine name used in bag metadata ("skipped_below_threshold" for SKIPPED)."""
+        return "skipped_below_threshold" if self is Status.SKIPPED else self.name.lower()
+
+
+class ProtocolName(StrEnum):
+    """Experiment protocols: the paper's two arms, one arm alone, the repeatability study."""
+
+    PAPER = "paper"
+    MAP_ELITES = "map_elites"
+    RANDOM = "random"
+    REPEATABILITY = "repeatability"
+
+
+class Phase(StrEnum):
+    """Phase of a trial within its protocol."""
+
+    SHARED = "shared_random"
+    MUTATION = "mutation"
+    RANDOM = "random_control"
+    REPEAT = "repeat"
+
+
+class Arm(StrEnum):
+    """Archive (arm) a trial feeds; SHARED feeds every archive of the protocol."""
+
+    SHARED = "shared"
+    MAP_ELITES = "map_elites"
+    RANDOM = "random"
+    REPEAT = "repeatability"
+
+
+STATUS_OK = Status.OK
+STATUS_SKIPPED = Status.SKIPPED
+STATUS_TRACKING_LOST = Status.TRACKING_LOST
+STATUS_DRIVER_FAULT = Status.DRIVER_FAULT
+STATUS_ABORTED = Status.ABORTED
+STATUS_SIM_FAULT = Status.SIM_FAULT
+STATUS_NAMES: dict[int, str] = {s.value: s.label for s in Status}
+#: measured trials: the behavior fields of their records hold what the descriptor measured
+MEASURED = (Status.OK, Status.TRACKING_LOST)
+
+PROTOCOLS = (ProtocolName.PAPER.value, ProtocolName.MAP_ELITES.value, ProtocolName.RANDOM.value)
+PHASE_SHARED = Phase.SHARED.value
+PHASE_MUTATION = Phase.MUTATION.value
+PHASE_RANDOM = Phase.RANDOM.value
+PHASE_REPEAT = Phase.REPEAT.value
+ARM_SHARED = Arm.SHARED.value
+ARM_MAP_ELITES = Arm.MAP_ELITES.value
+ARM_RANDOM = Arm.RANDOM.value
+ARM_REPEAT = Arm.REPEAT.value
+
+
+_NAN_FIELDS = ("fitness", "motors_on", "motors_off", "first_frame", "last_frame")
 
 
 @dataclass(frozen=True)
@@ -73,6 +123,8 @@ class TrialOutcome:
     frames: int = 0
     motors_on: float = math.nan  # seconds, ROS clock
     motors_off: float = math.nan
+    first_frame: float = math.nan  # stamps of the first and last mocap frame used
+    last_frame: float = math.nan
 
 
 def _nan_to_none(v: float) -> float | None:
@@ -111,13 +163,15 @@ class TrialRecordData:
     parent_trial_id: int | None = None
     attempt: int = 0
     slot: int = 0
+    first_frame: float = math.nan  # first mocap frame the behavior used (s); NaN: none
+    last_frame: float = math.nan  # last mocap frame the behavior used (s)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready mapping (NaN as null)."""
         d = {name: getattr(self, name) for name in _RECORD_FIELDS}
         d["parameters"] = list(self.parameters)
         d["bin_index"] = list(self.bin_index)
-        for k in ("fitness", "motors_on", "motors_off"):
+        for k in _NAN_FIELDS:
             d[k] = _nan_to_none(d[k])
         return d
 
@@ -129,7 +183,7 @@ class TrialRecordData:
         try:
             kw["parameters"] = tuple(int(v) for v in kw["parameters"])
             kw["bin_index"] = tuple(int(v) for v in kw.get("bin_index", ()))
-            for k in ("fitness", "motors_on", "motors_off"):
+            for k in _NAN_FIELDS:
                 if k in kw:
                     kw[k] = _none_to_nan(kw[k])
             return cls(**kw)

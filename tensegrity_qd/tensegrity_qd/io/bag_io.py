@@ -17,7 +17,6 @@ OPEN request's metadata_json (ours win on a clash).
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 from collections.abc import Iterable, Iterator
@@ -155,13 +154,6 @@ def to_plain(value: Any) -> Any:
     return value
 
 
-def stamp_seconds(stamp: Any) -> float:
-    """builtin_interfaces/Time (message or dict) in seconds."""
-    if isinstance(stamp, dict):
-        return float(stamp["sec"]) + float(stamp["nanosec"]) * 1e-9
-    return float(stamp.sec) + float(stamp.nanosec) * 1e-9
-
-
 # --------------------------------------------------------------------------------------------
 # Trial bags
 # --------------------------------------------------------------------------------------------
@@ -266,6 +258,8 @@ class TrialBag:
 
     def rigid_bodies(self, topic: str = RIGID_BODIES_TOPIC) -> RigidBodySeries:
         """The RigidBodyArray stream of `topic` as arrays (BagError when the topic is absent)."""
+        from tensegrity_qd.io.rigid_bodies import decode_frame
+
         if self.topics.get(topic, 0) == 0:
             raise BagError(self.path, f"no messages on {topic} (topics: {sorted(self.topics)})")
         frames: list[tuple[int, Any]] = list((t, m) for _, t, m in self.messages([topic]))
@@ -284,16 +278,12 @@ class TrialBag:
         numbers = np.empty(n, dtype=np.int64)
         frame_id = ""
         for i, (t, msg) in enumerate(frames):
-            stamps[i] = stamp_seconds(msg.header.stamp)
+            (stamps[i], values, tracked[i]), _ = decode_frame(msg, index, keep_untracked=True)
+            pose = np.asarray(values).reshape(b, 7)
+            positions[i], quats[i] = pose[:, :3], pose[:, 3:]
             receive[i] = t * 1e-9
             numbers[i] = int(msg.frame_number)
             frame_id = frame_id or msg.header.frame_id
-            for body in msg.bodies:
-                j = index[body.name]
-                p, q = body.pose.position, body.pose.orientation
-                positions[i, j] = (p.x, p.y, p.z)
-                quats[i, j] = (q.x, q.y, q.z, q.w)
-                tracked[i, j] = bool(body.tracked) and not math.isnan(p.x)
         return RigidBodySeries(
             tuple(names), stamps, receive, numbers, positions, quats, tracked, frame_id
         )

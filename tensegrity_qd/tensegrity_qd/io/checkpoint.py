@@ -9,7 +9,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from tensegrity_qd.core import Experiment, Scheduler, scheduler_from_dict
+from tensegrity_qd.core import Scheduler, scheduler_from_dict
 
 
 class CheckpointError(RuntimeError):
@@ -76,15 +76,6 @@ def _load_state(path: str | os.PathLike[str]) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise CheckpointError(f"checkpoint {path} does not hold an experiment (not a JSON object)")
     return data
-
-
-def load_experiment(path: str | os.PathLike[str]) -> Experiment:
-    """Restore an experiment checkpoint; CheckpointError on any problem."""
-    data = _load_state(path)
-    try:
-        return Experiment.from_dict(data)
-    except ValueError as exc:
-        raise CheckpointError(f"checkpoint {path} is invalid: {exc}") from exc
 
 
 def load_scheduler(path: str | os.PathLike[str]) -> Scheduler:

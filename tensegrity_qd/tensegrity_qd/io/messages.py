@@ -10,26 +10,14 @@ from typing import Any
 
 from tensegrity_qd.core.records import TrialRecordData
 from tensegrity_qd.io.bag_io import BagError, TrialBag, iter_experiment_bags
-
-
-def stamp_seconds(stamp: Any) -> float:
-    """Seconds of a builtin_interfaces/Time given as a dict or an object; NaN for a zero stamp."""
-    if stamp is None:
-        return math.nan
-    if isinstance(stamp, Mapping):
-        sec, nanosec = stamp.get("sec", 0), stamp.get("nanosec", 0)
-    else:
-        sec, nanosec = getattr(stamp, "sec", 0), getattr(stamp, "nanosec", 0)
-    if sec == 0 and nanosec == 0:
-        return math.nan
-    return float(sec) + float(nanosec) * 1e-9
+from tensegrity_qd.io.stamps import stamp_seconds_or_nan
 
 
 def record_from_message_dict(d: Mapping[str, Any]) -> TrialRecordData:
     """TrialRecordData from a TrialRecord message decoded to a dict (nested ``behavior``)."""
     behavior = d.get("behavior") or {}
     if not isinstance(behavior, Mapping):
-        keys = ("dx", "dy", "dpsi", "tracking_quality", "frames")
+        keys = ("dx", "dy", "dpsi", "tracking_quality", "frames", "start", "end")
         behavior = {k: getattr(behavior, k) for k in keys}
     flat: dict[str, Any] = {
         "experiment_id": d.get("experiment_id", ""),
@@ -51,8 +39,10 @@ def record_from_message_dict(d: Mapping[str, Any]) -> TrialRecordData:
         "bin_index": [int(v) for v in d.get("bin_index", ())],
         "out_of_bounds": bool(d.get("out_of_bounds", False)),
         "new_elite": bool(d.get("new_elite", False)),
-        "motors_on": stamp_seconds(d.get("motors_on")),
-        "motors_off": stamp_seconds(d.get("motors_off")),
+        "motors_on": stamp_seconds_or_nan(d.get("motors_on")),
+        "motors_off": stamp_seconds_or_nan(d.get("motors_off")),
+        "first_frame": stamp_seconds_or_nan(behavior.get("start")),
+        "last_frame": stamp_seconds_or_nan(behavior.get("end")),
     }
     return TrialRecordData.from_mapping(flat)
 

@@ -1,7 +1,7 @@
 """`behavior_descriptor` node: buffers the rigid-body stream and serves the behavior of a window.
 
 Subscribes ``/mocap/rigid_bodies`` (tensegrity_msgs/RigidBodyArray, sensor-data QoS), keeps a
-time-indexed buffer (:class:`tensegrity_qd.core.descriptor.PoseBuffer`) and serves
+time-ordered store (:class:`tensegrity_qd.io.FrameStore`, the one frame decoder) and serves
 ``/behavior/compute`` (tensegrity_msgs/ComputeBehavior): ``b = (dX, dY, dPsi)`` between the
 request's start and end stamps, in the robot frame at the start, with tracking quality. Each
 computed behavior is also published on ``/behavior`` (tensegrity_msgs/Behavior).
@@ -10,32 +10,17 @@ computed behavior is also published on ``/behavior`` (tensegrity_msgs/Behavior).
 from __future__ import annotations
 
 import math
-import threading
 import time
-from collections import deque
-from typing import Any
 
-import numpy as np
-import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.time import Time
 
 from tensegrity_msgs.msg import Behavior, RigidBodyArray, TrialRecord
 from tensegrity_msgs.srv import ComputeBehavior
-from tensegrity_qd.core import FITTED, Frames, compute_behavior, quaternions_to_matrices
-
-
-def stamp_to_seconds(stamp: Any) -> float:
-    """builtin_interfaces/Time to float seconds."""
-    return float(stamp.sec) + float(stamp.nanosec) * 1e-9
-
-
-def seconds_to_stamp(seconds: float) -> Any:
-    """Float seconds to builtin_interfaces/Time."""
-    return Time(nanoseconds=round(seconds * 1e9)).to_msg()
+from tensegrity_qd.core import FITTED, Frames, compute_behavior
+from tensegrity_qd.io import FrameStore, stamp_seconds, to_stamp
+from tensegrity_qd.nodes.common import run_node
 
 
 class BehaviorDescriptorNode(Node):
@@ -62,12 +47,7 @@ class BehaviorDescriptorNode(Node):
         if not 0.0 <= self.min_quality <= 1.0:
             raise ValueError(f"min_tracking_quality must be in 0..1, got {self.min_quality}")
         capacity = max(1000, int(buffer_seconds * rate_hz * 1.2))
-        # A bounded deque of (stamp, 7 floats per body) is the cheapest per-frame store in Python;
-        # the lock guards appends against the window copy.
-        self.frames: deque[tuple[float, list[float]]] = deque(maxlen=capacity)
-        self.index = {name: i for i, name in enumerate(self.body_names)}
-        self.dropped_out_of_order = 0
-        self.lock = threading.Lock()
+        self.store = FrameStore(self.body_names, capacity)  # the one RigidBodyArray decoder
         self.unknown_warned: set[str] = set()
         self.create_subscription(
             RigidBodyArray,
@@ -96,48 +76,22 @@ class BehaviorDescriptorNode(Node):
         )
 
     def on_frame(self, msg: RigidBodyArray) -> None:
-        """Store one mocap frame as plain floats (converted to arrays only when a window is asked).
-
-        Bodies are matched by name; a body absent from the frame or not tracked counts as lost.
-        Frames older than the newest stored one are dropped (counted).
-        """
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        if self.frames and stamp < self.frames[-1][0]:
-            self.dropped_out_of_order += 1
-            return
-        values = [math.nan] * (7 * len(self.body_names))
-        for body in msg.bodies:
-            i = self.index.get(body.name)
-            if i is None:
-                if body.name not in self.unknown_warned:
-                    self.unknown_warned.add(body.name)
-                    self.get_logger().warn(f"ignoring unknown body '{body.name}' (not in bodies)")
-                continue
-            if body.tracked:
-                p, q = body.pose.position, body.pose.orientation
-                values[7 * i : 7 * i + 7] = (p.x, p.y, p.z, q.x, q.y, q.z, q.w)
-        with self.lock:
-            self.frames.append((stamp, values))
+        """Keep one mocap frame (decoded by :class:`tensegrity_qd.io.FrameStore`)."""
+        for name in self.store.add(msg):
+            if name not in self.unknown_warned:
+                self.unknown_warned.add(name)
+                self.get_logger().warning(f"ignoring unknown body '{name}' (not in bodies)")
 
     def window(self, start: float, end: float) -> Frames:
-        """Frames of [start, end] as arrays (vectorised quaternion conversion)."""
-        with self.lock:
-            rows = [(t, v) for t, v in self.frames if start <= t <= end]
-        n = len(self.body_names)
-        if not rows:
-            return Frames.empty(n)
-        stamps = np.array([t for t, _ in rows])
-        data = np.array([v for _, v in rows]).reshape(len(rows), n, 7)
-        positions = data[:, :, :3]
-        tracked = np.all(np.isfinite(data), axis=2)
-        return Frames(stamps, positions.copy(), quaternions_to_matrices(data[:, :, 3:]), tracked)
+        """Frames of [start, end] as arrays."""
+        return self.store.window(start, end)
 
     def on_compute(
         self, request: ComputeBehavior.Request, response: ComputeBehavior.Response
     ) -> ComputeBehavior.Response:
         """Wait (bounded) until the stream has passed `end`, then compute the behavior."""
-        start = stamp_to_seconds(request.start)
-        end = stamp_to_seconds(request.end)
+        start = stamp_seconds(request.start)
+        end = stamp_seconds(request.end)
         if not (math.isfinite(start) and math.isfinite(end)) or end <= start:
             response.success = False
             response.status = TrialRecord.STATUS_TRACKING_LOST
@@ -145,21 +99,19 @@ class BehaviorDescriptorNode(Node):
             return response
         deadline = time.monotonic() + self.wait_timeout
         while time.monotonic() < deadline:
-            with self.lock:
-                latest = self.frames[-1][0] if self.frames else None
+            latest = self.store.latest
             if latest is not None and latest >= end:
                 break
             time.sleep(0.005)
         frames = self.window(start, end)
-        with self.lock:
-            oldest = self.frames[0][0] if self.frames else None
+        oldest = self.store.oldest
         result = compute_behavior(frames, self.yaw_reference, self.body_names, self.min_quality)
         b = response.behavior
         b.dx, b.dy, b.dpsi = float(result.dx), float(result.dy), float(result.dpsi)
         b.tracking_quality = float(result.tracking_quality)
         b.frames = int(result.frames)
-        b.start = seconds_to_stamp(result.start)
-        b.end = seconds_to_stamp(result.end)
+        b.start = to_stamp(result.start)
+        b.end = to_stamp(result.end)
         ok, message = bool(result.ok), result.message
         expected = (end - start) * self.rate_hz
         if ok and self.min_frame_fraction > 0 and len(frames) < self.min_frame_fraction * expected:
@@ -184,23 +136,7 @@ class BehaviorDescriptorNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the node until SIGINT/SIGTERM."""
-    rclpy.init(args=args)  # rclpy's own SIGINT/SIGTERM handlers shut the context down
-    try:
-        node = BehaviorDescriptorNode()
-    except ValueError as exc:
-        print(f"behavior_descriptor: configuration error: {exc}")
-        rclpy.try_shutdown()
-        raise SystemExit(2) from exc
-    executor = MultiThreadedExecutor(num_threads=3)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+    run_node("behavior_descriptor", BehaviorDescriptorNode, args, threads=3)
 
 
 if __name__ == "__main__":

@@ -23,11 +23,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -36,12 +34,12 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 from rclpy.serialization import deserialize_message
-from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from tensegrity_msgs.msg import TrialRecord
 from tensegrity_msgs.srv import RecordTrial
 from tensegrity_qd.io import bag_io
+from tensegrity_qd.nodes.common import run_node
 
 NODE_NAME = "trial_recorder"
 TRIAL_TOPIC = bag_io.TRIAL_TOPIC
@@ -480,29 +478,8 @@ class TrialRecorder(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Start the recorder and spin until SIGINT/SIGTERM; an open bag is closed as aborted."""
-    # rclpy's handlers for SIGINT *and* SIGTERM shut the context down; spin then raises
-    # ExternalShutdownException at a safe point (never inside a bag write).
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
-    node: TrialRecorder | None = None
-    try:
-        node = TrialRecorder()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"trial_recorder: bad configuration: {exc}", flush=True)
-        raise SystemExit(2) from exc
-    except Exception:
-        if rclpy.ok():
-            raise
-        # a signal shut the context down between start-up steps: a clean exit
-    finally:
-        if node is not None:
-            node.shutdown_recording("recorder shut down (SIGINT/SIGTERM)")
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node("trial_recorder", TrialRecorder, args,
+             on_stop=lambda node: node.shutdown_recording("recorder shut down (SIGINT/SIGTERM)"))  # fmt: skip
 
 
 if __name__ == "__main__":

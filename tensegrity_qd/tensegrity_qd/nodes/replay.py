@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import signal
 import sys
 import time
 from collections import Counter
@@ -34,14 +33,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
 from tensegrity_qd.io import TrialBag, collect_bags, playlist
+from tensegrity_qd.nodes.common import run_node
 
 NODE_NAME = "replay"
 CLOCK_TOPIC = "/clock"
@@ -335,36 +333,21 @@ def overrides_from_args(args: argparse.Namespace) -> list[Parameter]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point: parse flags, play, exit."""
+    """Entry point: parse flags, play, exit (2 on bad input)."""
     argv = list(sys.argv if argv is None else argv)
     args = build_parser().parse_args(remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)
-    node: ReplayNode | None = None
 
-    def on_signal(_signum: int, _frame: Any) -> None:
-        if node is not None:
-            node.stop_requested = True
-        else:
-            raise KeyboardInterrupt
+    def stop(node: ReplayNode) -> None:
+        node.stop_requested = True
 
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
-    code = 0
-    try:
-        node = ReplayNode(overrides_from_args(args))
-        node.run()
-    except (ValueError, TimeoutError) as exc:
-        print(f"replay: {exc}", file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException, ReplayStoppedError):
-        if node is not None:
+    def play(node: ReplayNode) -> None:
+        try:
+            node.run()
+        except ReplayStoppedError:
             node.get_logger().info("replay stopped")
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if code:
-        raise SystemExit(code)
+
+    run_node(NODE_NAME, lambda: ReplayNode(overrides_from_args(args)), argv, work=play,
+             on_stop=stop, usage_errors=(ValueError, TimeoutError))  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -2,24 +2,31 @@
 
 from __future__ import annotations
 
-from tensegrity_qd.core.schedulers.experiment import (
-    Experiment,
-    ExperimentConfig,
-    archives_from_records,
-    arms_of,
+from tensegrity_qd.core.schedulers.base import (
+    ConfigLike,
+    Plan,
+    Scheduler,
+    Slot,
     check_outcome,
+    fill_archives,
     run_outcomes,
 )
+from tensegrity_qd.core.schedulers.paper import (
+    DEFAULT_EMITTER,
+    Experiment,
+    ExperimentConfig,
+    PaperPlan,
+    archives_from_records,
+    arms_of,
+)
 from tensegrity_qd.core.schedulers.repeatability import (
-    ARM_REPEAT,
     EXPERIMENT_ONLY_KEYS,
-    PHASE_REPEAT,
     PROTOCOL,
     STATE_FORMAT,
     STUDY_ONLY_KEYS,
     RepeatabilityConfig,
+    RepeatabilityPlan,
     RepeatabilityStudy,
-    Scheduler,
     SchedulerConfig,
     make_config,
     new_scheduler,
@@ -28,21 +35,26 @@ from tensegrity_qd.core.schedulers.repeatability import (
 )
 
 __all__ = [
-    "ARM_REPEAT",
+    "DEFAULT_EMITTER",
     "EXPERIMENT_ONLY_KEYS",
-    "PHASE_REPEAT",
     "PROTOCOL",
     "STATE_FORMAT",
     "STUDY_ONLY_KEYS",
+    "ConfigLike",
     "Experiment",
     "ExperimentConfig",
+    "PaperPlan",
+    "Plan",
     "RepeatabilityConfig",
+    "RepeatabilityPlan",
     "RepeatabilityStudy",
     "Scheduler",
     "SchedulerConfig",
+    "Slot",
     "archives_from_records",
     "arms_of",
     "check_outcome",
+    "fill_archives",
     "make_config",
     "new_scheduler",
     "random_sets",

@@ -33,32 +33,27 @@ from typing import Any
 
 import numpy as np
 
-from tensegrity_qd.core.archive import Archive, GridSpec
-from tensegrity_qd.core.records import (
-    STATUS_ABORTED,
-    STATUS_OK,
-    STATUS_SKIPPED,
-    STATUS_TRACKING_LOST,
-    TrialOutcome,
-    TrialRecordData,
-    TrialSpec,
+from tensegrity_qd.core.archive import GridSpec
+from tensegrity_qd.core.records import ARM_REPEAT, PHASE_REPEAT, ProtocolName
+from tensegrity_qd.core.schedulers.base import (
+    Scheduler,
+    Slot,
+    check_grid,
+    check_int,
+    check_keys,
+    check_number,
+    check_threshold,
 )
-from tensegrity_qd.core.schedulers.experiment import Experiment, ExperimentConfig, check_outcome
+from tensegrity_qd.core.schedulers.paper import Experiment, ExperimentConfig
 from tensegrity_qd.core.variation import P_MAX, P_MIN, below_threshold, random_parameters
 
-PROTOCOL = "repeatability"
-PHASE_REPEAT = "repeat"
-ARM_REPEAT = "repeatability"
+PROTOCOL = ProtocolName.REPEATABILITY.value
 STATE_FORMAT = "tensegrity_qd.repeatability/1"
 # Planner parameters that only one kind of protocol uses (dropped for the other kind).
-EXPERIMENT_ONLY_KEYS = ("n_shared", "n_arm", "sigma", "interleave_arms", "duration")
+EXPERIMENT_ONLY_KEYS = (
+    "n_shared", "n_arm", "sigma", "interleave_arms", "duration", "emitter", "emitter_options",
+)  # fmt: skip
 STUDY_ONLY_KEYS = ("n_sets", "repeats", "durations", "parameter_sets")
-
-
-def _int(name: str, v: Any, minimum: int) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or int(v) < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {v!r}")
-    return int(v)
 
 
 def _parameter_set(v: Any, index: int) -> tuple[int, int, int]:
@@ -120,18 +115,12 @@ class RepeatabilityConfig:
                 f"RepeatabilityConfig protocol must be {PROTOCOL!r}, got {self.protocol!r}"
             )
         set_ = object.__setattr__
-        set_(self, "n_sets", _int("n_sets", self.n_sets, 1))
-        set_(self, "repeats", _int("repeats", self.repeats, 2))  # spread needs 2 repeats
-        t = self.threshold
-        if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or not 0 <= t <= 765:
-            raise ValueError(f"threshold must be an integer 0..765 (sum of 3 speeds), got {t!r}")
-        set_(self, "threshold", int(t))
-        set_(self, "seed", _int("seed", self.seed, 0))
-        set_(self, "max_retries", _int("max_retries", self.max_retries, 0))
-        c = self.cooldown
-        if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or c < 0:
-            raise ValueError(f"cooldown must be a finite number >= 0, got {c!r}")
-        set_(self, "cooldown", float(c))
+        set_(self, "n_sets", check_int("n_sets", self.n_sets, 1))
+        set_(self, "repeats", check_int("repeats", self.repeats, 2))  # spread needs 2 repeats
+        set_(self, "threshold", check_threshold(self.threshold))
+        set_(self, "seed", check_int("seed", self.seed, 0))
+        set_(self, "max_retries", check_int("max_retries", self.max_retries, 0))
+        set_(self, "cooldown", check_number("cooldown", self.cooldown, 0.0, False))
         ds = list(self.durations) if isinstance(self.durations, (list, tuple)) else None
         if not ds or any(
             isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d) or d <= 0
@@ -143,10 +132,7 @@ class RepeatabilityConfig:
         if len(set(ds)) != len(ds):
             raise ValueError(f"durations must be distinct, got {self.durations!r}")
         set_(self, "durations", tuple(float(d) for d in ds))
-        if isinstance(self.grid, Mapping):
-            set_(self, "grid", GridSpec.from_mapping(self.grid))
-        elif not isinstance(self.grid, GridSpec):
-            raise ValueError(f"grid must be a GridSpec or a mapping, got {self.grid!r}")
+        set_(self, "grid", check_grid(self.grid))
         if isinstance(self.parameter_sets, (str, bytes)) or not isinstance(
             self.parameter_sets, Sequence
         ):
@@ -198,12 +184,7 @@ class RepeatabilityConfig:
         ``parameter_sets`` may also be a flat list ``[f1, f2, f3, f1, f2, f3, ...]`` (a ROS
         integer-array parameter).
         """
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(
-                f"unknown repeatability config key(s): {unknown}; known: {sorted(known)}"
-            )
+        check_keys("repeatability", d, (f.name for f in fields(cls)))
         kw = dict(d)
         sets = kw.get("parameter_sets")
         if sets is None:
@@ -222,42 +203,14 @@ class RepeatabilityConfig:
 SchedulerConfig = ExperimentConfig | RepeatabilityConfig
 
 
-class RepeatabilityStudy:
-    """Ask/tell scheduler of the repeatability study (interface of ``protocol.Experiment``)."""
+class RepeatabilityPlan:
+    """Slot order of the study: R blocks, each a seeded permutation of every (set, length)."""
 
-    def __init__(self, config: RepeatabilityConfig, experiment_id: str = "") -> None:
-        """Start a study with no trial run yet."""
+    def __init__(self, config: RepeatabilityConfig) -> None:
+        """Plan of ``config``."""
         self.config = config
-        self.experiment_id = experiment_id
-        self.archives: dict[str, Archive] = {ARM_REPEAT: Archive(config.grid)}
-        self.records: list[TrialRecordData] = []
-        self._slot = 0
-        self._attempt = 0
-        self._aborts = 0
-        self._pending: TrialSpec | None = None
 
-    # -- scheduling -----------------------------------------------------------------------
-    @property
-    def done(self) -> bool:
-        """True when every budget slot is consumed."""
-        return self._slot >= self.config.total_slots
-
-    @property
-    def pending(self) -> TrialSpec | None:
-        """Spec asked but not told yet (after a resume: the interrupted trial)."""
-        return self._pending
-
-    @property
-    def next_trial_id(self) -> int:
-        """Trial id the next new spec gets."""
-        return len(self.records)
-
-    @property
-    def slots_done(self) -> int:
-        """Budget slots consumed."""
-        return self._slot
-
-    def slot_plan(self, slot: int) -> tuple[int, int, int]:
+    def cell(self, slot: int) -> tuple[int, int, int]:
         """(set index, duration index, repeat index) of a budget slot."""
         c = self.config
         if not 0 <= slot < c.total_slots:
@@ -267,151 +220,42 @@ class RepeatabilityStudy:
         set_index, duration_index = divmod(cell, len(c.durations))
         return set_index, duration_index, block
 
-    def plan(self) -> list[tuple[tuple[int, int, int], float]]:
-        """(parameters, duration) of every slot in run order."""
+    def slot(self, k: int) -> Slot:
+        """Fixed parameters and length of budget slot ``k``."""
+        s, d, _ = self.cell(k)
         c = self.config
-        out = []
-        for k in range(c.total_slots):
-            s, d, _ = self.slot_plan(k)
-            out.append((c.parameter_sets[s], c.durations[d]))
-        return out
+        return Slot(PHASE_REPEAT, ARM_REPEAT, c.durations[d], parameters=c.parameter_sets[s])
 
-    def ask(self) -> TrialSpec | None:
-        """Next trial to run (None when done); the same spec until it is told."""
-        if self._pending is not None:
-            return self._pending
-        if self.done:
-            return None
-        s, d, _ = self.slot_plan(self._slot)
-        params = self.config.parameter_sets[s]
-        self._pending = TrialSpec(
-            trial_id=self.next_trial_id,
-            phase=PHASE_REPEAT,
-            arm=ARM_REPEAT,
-            parameters=params,
-            skip=below_threshold(params, self.config.threshold),
-            parent_trial_id=None,
-            attempt=self._attempt,
-            slot=self._slot,
-            duration=self.config.durations[d],
-        )
-        return self._pending
 
-    def skipped_outcome(self, spec: TrialSpec) -> TrialOutcome:
-        """Outcome to tell for a spec with ``skip`` set (never asked: sets are above threshold)."""
-        return TrialOutcome(
-            spec.trial_id,
-            STATUS_SKIPPED,
-            status_detail=f"sum of speeds {sum(spec.parameters)} < threshold "
-            f"{self.config.threshold}",
-        )
+class RepeatabilityStudy(Scheduler):
+    """Scheduler of the repeatability study (:class:`RepeatabilityPlan`, no emitter)."""
 
-    def tell(self, outcome: TrialOutcome) -> TrialRecordData:
-        """Record the outcome of the pending spec, update the archive, advance the budget."""
-        spec, b = check_outcome(self._pending, outcome)
-        st = outcome.status
-        kw: dict[str, Any] = {}
-        if st == STATUS_OK:
-            r = self.archives[ARM_REPEAT].add(spec.parameters, *b, spec.trial_id)
-            kw = {
-                "fitness": r.fitness,
-                "bin": r.bin,
-                "bin_index": r.bin_index,
-                "out_of_bounds": r.out_of_bounds,
-                "new_elite": r.new_elite,
-            }
-        measured = st in (STATUS_OK, STATUS_TRACKING_LOST)
-        record = TrialRecordData(
-            experiment_id=self.experiment_id,
-            trial_id=spec.trial_id,
-            protocol=PROTOCOL,
-            phase=spec.phase,
-            arm=spec.arm,
-            parameters=spec.parameters,
-            duration=spec.duration,
-            status=st,
-            status_detail=outcome.status_detail,
-            dx=outcome.dx if measured else 0.0,
-            dy=outcome.dy if measured else 0.0,
-            dpsi=outcome.dpsi if measured else 0.0,
-            tracking_quality=outcome.tracking_quality,
-            frames=outcome.frames,
-            motors_on=outcome.motors_on,
-            motors_off=outcome.motors_off,
-            parent_trial_id=None,
-            attempt=spec.attempt,
-            slot=spec.slot,
-            **kw,
-        )
-        self.records.append(record)
-        self._pending = None
-        if st in (STATUS_OK, STATUS_SKIPPED):
-            consumed = True
-        elif st == STATUS_ABORTED:
-            self._aborts += 1
-            consumed = False
-        else:
-            consumed = self._attempt - self._aborts >= self.config.max_retries
-        if consumed:
-            self._slot += 1
-            self._attempt = 0
-            self._aborts = 0
-        else:
-            self._attempt += 1
-        return record
+    FORMAT = STATE_FORMAT
+    config: RepeatabilityConfig
+    plan: RepeatabilityPlan
 
-    # -- persistence ----------------------------------------------------------------------
-    def to_dict(self) -> dict[str, Any]:
-        """Full state: config, counters, pending spec, records and archive (JSON-ready)."""
-        return {
-            "format": STATE_FORMAT,
-            "experiment_id": self.experiment_id,
-            "config": self.config.to_dict(),
-            "slot": self._slot,
-            "attempt": self._attempt,
-            "aborts": self._aborts,
-            "pending": None if self._pending is None else self._pending.to_dict(),
-            "records": [r.to_dict() for r in self.records],
-            "archives": {k: a.to_dict() for k, a in self.archives.items()},
-        }
+    def __init__(self, config: RepeatabilityConfig, experiment_id: str = "") -> None:
+        """Start a study with no trial run yet."""
+        super().__init__(config, RepeatabilityPlan(config), experiment_id)
+
+    def slot_plan(self, slot: int) -> tuple[int, int, int]:
+        """(set index, duration index, repeat index) of a budget slot."""
+        return self.plan.cell(slot)
+
+    def run_order(self) -> list[tuple[tuple[int, int, int], float]]:
+        """(parameters, duration) of every slot in run order."""
+        slots = (self.plan.slot(k) for k in range(self.config.total_slots))
+        return [(s.parameters, s.duration) for s in slots if s.parameters is not None]
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> RepeatabilityStudy:
-        """Restore; the archive is rebuilt from the records and checked against the stored one."""
-        try:
-            if d.get("format") != STATE_FORMAT:
-                raise ValueError(f"unknown repeatability state format {d.get('format')!r}")
-            study = cls(RepeatabilityConfig.from_mapping(d["config"]), str(d["experiment_id"]))
-            study.records = [TrialRecordData.from_mapping(r) for r in d["records"]]
-            study._slot = int(d["slot"])
-            study._attempt = int(d["attempt"])
-            study._aborts = int(d["aborts"])
-            pending = d["pending"]
-            study._pending = None if pending is None else TrialSpec.from_mapping(pending)
-            stored = {k: Archive.from_dict(a) for k, a in d["archives"].items()}
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"malformed repeatability state: missing or bad {exc!r}") from exc
-        ids = [r.trial_id for r in study.records]
-        if ids != list(range(len(ids))):
-            raise ValueError("repeatability state: trial ids are not 0..n-1 in order")
-        if study._pending is not None and study._pending.trial_id != len(ids):
-            raise ValueError(
-                f"repeatability state: pending trial {study._pending.trial_id} != next id "
-                f"{len(ids)}"
-            )
-        archive = Archive(study.config.grid)
-        for r in study.records:
-            if r.status == STATUS_OK:
-                archive.add(r.parameters, r.dx, r.dy, r.dpsi, r.trial_id)
-        study.archives = {ARM_REPEAT: archive}
-        if stored != study.archives:
-            raise ValueError(
-                "repeatability state: stored archive differs from what the records imply"
-            )
-        return study
+    def from_config(cls, config: Any, experiment_id: str = "") -> RepeatabilityStudy:
+        """A fresh study."""
+        return cls(config, experiment_id)
 
-
-Scheduler = Experiment | RepeatabilityStudy
+    @classmethod
+    def config_from_mapping(cls, d: Mapping[str, Any]) -> RepeatabilityConfig:
+        """Config of a stored state."""
+        return RepeatabilityConfig.from_mapping(d)
 
 
 def make_config(values: Mapping[str, Any]) -> SchedulerConfig:
@@ -433,7 +277,5 @@ def new_scheduler(config: SchedulerConfig, experiment_id: str = "") -> Scheduler
 
 
 def scheduler_from_dict(d: Mapping[str, Any]) -> Scheduler:
-    """Restore a scheduler from its state, dispatching on the state format."""
-    if d.get("format") == STATE_FORMAT:
-        return RepeatabilityStudy.from_dict(d)
-    return Experiment.from_dict(d)
+    """Restore a scheduler of any protocol from its state (dispatch on the state format)."""
+    return Scheduler.from_dict(d)

@@ -1,0 +1,86 @@
+"""The ``Lab`` port: what the experiment runner needs from a robot lab (real, simulated, physics).
+
+The planner node implements it over the ROS graph (drive action, behavior service, recorder
+service, ROS clock); :class:`tensegrity_sim.physics_lab.PhysicsLab` implements it over the MuJoCo
+physics without ROS; unit tests implement it with a scripted fake.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+from pathlib import Path
+from typing import Protocol
+
+from tensegrity_qd.core import TrialSpec
+
+
+class LabStopped(Exception):
+    """Shutdown was requested while the lab was busy (the runner records the trial aborted)."""
+
+
+class DriveStatus(IntEnum):
+    """How a drive ended (values of tensegrity_msgs/DriveMotors.Result.STATUS_*)."""
+
+    SUCCEEDED = 0
+    CANCELED = 1
+    DRIVER_FAULT = 2
+    REJECTED = 3
+
+
+@dataclass(frozen=True)
+class DriveResult:
+    """The driver's report of one drive: status and the actual on/off stamps (lab clock, s)."""
+
+    status: DriveStatus
+    motors_on: float = math.nan
+    motors_off: float = math.nan
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """The behavior descriptor's answer for a window (m, m, rad; first/last frame used, s)."""
+
+    ok: bool
+    dx: float = 0.0
+    dy: float = 0.0
+    dpsi: float = 0.0
+    tracking_quality: float = 0.0
+    frames: int = 0
+    first_frame: float = math.nan
+    last_frame: float = math.nan
+    message: str = ""
+
+
+class Lab(Protocol):
+    """A robot lab as the runner sees it. Blocking calls raise :class:`LabStopped` on shutdown."""
+
+    def now(self) -> float:
+        """Lab clock, seconds (the ROS clock: sim time under use_sim_time)."""
+        ...
+
+    def sleep(self, seconds: float) -> None:
+        """Wait ``seconds`` on the lab clock."""
+        ...
+
+    def open_recording(self, spec: TrialSpec, path: Path, metadata: dict[str, str]) -> None:
+        """Start the trial's bag at ``path`` (may wait for the previous bag to close)."""
+        ...
+
+    def close_recording(self, spec: TrialSpec, status: int) -> None:
+        """Close the trial's bag with its final status (may return before it is closed)."""
+        ...
+
+    def drive(self, spec: TrialSpec) -> DriveResult:
+        """Run the motors at ``spec.parameters`` for ``spec.duration`` s, then stop them."""
+        ...
+
+    def measure(self, start: float, end: float) -> Measurement:
+        """Behavior of the robot between two lab-clock stamps."""
+        ...
+
+    def faults(self, start: float, end: float) -> list[str]:
+        """Faults the lab reported in a window (the simulated lab's injected ones)."""
+        ...

@@ -1,0 +1,271 @@
+"""The ROS-free experiment runner: the trial loop of every protocol over a :class:`Lab` port.
+
+Per trial: ask the scheduler for ``p``, checkpoint (the pending spec is durable), open the
+trial's bag, drive the motors, measure the behavior between the actual on/off stamps, classify
+the outcome, tell the scheduler, checkpoint, append to ``trials.jsonl``, close the bag, cool
+down. Trials below the speed threshold are recorded as skipped without robot time. After a crash
+a new runner on the same folder resumes: the interrupted trial is recorded as aborted and
+retried under the next trial id; a ``trials.jsonl`` left behind is rewritten from the checkpoint.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, Protocol
+
+from tensegrity_qd.core import (
+    STATUS_NAMES,
+    RepeatabilityConfig,
+    Scheduler,
+    SchedulerConfig,
+    Status,
+    TrialOutcome,
+    TrialRecordData,
+    TrialSpec,
+)
+from tensegrity_qd.io.folder import ExperimentFolder
+from tensegrity_qd.lab.port import DriveResult, DriveStatus, Lab, LabStopped, Measurement
+
+
+class Logger(Protocol):
+    """The logging calls the runner makes (rclpy's and logging's loggers both fit)."""
+
+    def info(self, message: str) -> Any:
+        """Progress."""
+        ...
+
+    def warning(self, message: str) -> Any:
+        """Something the user should know."""
+        ...
+
+    def error(self, message: str) -> Any:
+        """A failure."""
+        ...
+
+
+class _Quiet:
+    def info(self, message: str) -> None:
+        pass
+
+    def warning(self, message: str) -> None:
+        pass
+
+    def error(self, message: str) -> None:
+        pass
+
+
+def classify(
+    spec: TrialSpec, drive: DriveResult, measurement: Measurement | None, faults: list[str]
+) -> TrialOutcome:
+    """Trial outcome from the drive, the measurement and the lab's faults in the window.
+
+    Rejected goal or a driver fault: DRIVER_FAULT; canceled: ABORTED; a lab fault in the window:
+    SIM_FAULT (behavior kept); tracking poor: TRACKING_LOST; else OK.
+    """
+    on, off = drive.motors_on, drive.motors_off
+    if drive.status == DriveStatus.REJECTED:
+        return TrialOutcome(spec.trial_id, Status.DRIVER_FAULT,
+                            status_detail=f"drive goal rejected: {drive.message}".rstrip(": "))  # fmt: skip
+    if drive.status != DriveStatus.SUCCEEDED:
+        status = Status.ABORTED if drive.status == DriveStatus.CANCELED else Status.DRIVER_FAULT
+        return TrialOutcome(spec.trial_id, status, status_detail=f"driver: {drive.message}",
+                            motors_on=on, motors_off=off)  # fmt: skip
+    m = measurement if measurement is not None else Measurement(ok=False, message="no measurement")
+    if faults:
+        status, detail = Status.SIM_FAULT, f"simulated lab: {faults[0]}"
+    elif m.ok:
+        status, detail = Status.OK, ""
+    else:
+        status, detail = Status.TRACKING_LOST, m.message
+    return TrialOutcome(
+        spec.trial_id, status, m.dx, m.dy, m.dpsi, m.tracking_quality, detail, m.frames,
+        on, off, m.first_frame, m.last_frame,
+    )  # fmt: skip
+
+
+class ExperimentRunner:
+    """Runs one experiment (new or resumed) in its folder through a lab.
+
+    ``on_record(record, scheduler)`` is called after every trial (the planner publishes there).
+    ``fault_margin`` widens the window in which lab faults fail a trial (before, after; s).
+    """
+
+    def __init__(
+        self,
+        lab: Lab,
+        config: SchedulerConfig,
+        results_dir: Path | str,
+        experiment_id: str = "",
+        record: bool = True,
+        extra: Mapping[str, Any] | None = None,
+        log: Logger | None = None,
+        on_record: Callable[[TrialRecordData, Scheduler], None] | None = None,
+        fault_margin: tuple[float, float] = (0.5, 1.0),
+        report: bool = True,
+    ) -> None:
+        """Open (create or resume) the experiment folder; ConfigurationError names a problem."""
+        self.lab = lab
+        self.record = record
+        self.log: Logger = log or _Quiet()
+        self.on_record = on_record
+        self.fault_margin = fault_margin
+        self.report = report
+        self.folder = ExperimentFolder.open(Path(results_dir), config, experiment_id, extra)
+        if self.folder.ignored:
+            self.log.warning(
+                f"resuming {self.experiment.experiment_id} with its frozen config; ignoring "
+                f"differing parameter(s) {list(self.folder.ignored)}"
+            )
+        self.timing: list[tuple[str, float]] = []
+
+    @property
+    def experiment(self) -> Scheduler:
+        """The scheduler."""
+        return self.folder.experiment
+
+    @property
+    def resumed(self) -> bool:
+        """True when the folder held a checkpoint."""
+        return self.folder.resumed
+
+    # -- the loop -----------------------------------------------------------------------------
+    def run(self, stopped: Callable[[], bool] = lambda: False) -> bool:
+        """Run to the end of the budget; False when stopped (LabStopped or ``stopped()``)."""
+        exp = self.experiment
+        try:
+            interrupted = exp.pending
+            if interrupted is not None:
+                self.log.warning(
+                    f"trial {interrupted.trial_id} was interrupted: recording it as aborted"
+                )
+                outcome = TrialOutcome(interrupted.trial_id, Status.ABORTED,
+                                       status_detail="planner interrupted (resumed)")  # fmt: skip
+                self.finish_trial(interrupted, outcome, close=False)
+            self.log.info(
+                f"experiment {exp.experiment_id} ({exp.config.protocol}) "
+                f"{'resumed at' if self.resumed else 'starting with'} {len(exp.records)} trials; "
+                f"folder {self.folder.path}"
+            )
+            while not stopped():
+                spec = exp.ask()
+                if spec is None:
+                    break
+                self.run_trial(spec)
+        except LabStopped:
+            self.log.info("shutdown requested: experiment stopped, checkpoint kept")
+            return False
+        if not exp.done:
+            return False
+        if self.report:
+            self.write_report()
+        self.log.info(f"experiment {exp.experiment_id} done: {len(exp.records)} trials")
+        return True
+
+    def mark(self, label: str) -> None:
+        """Software-time checkpoint of the current trial (for the overhead figures)."""
+        self.timing.append((label, time.monotonic()))
+
+    def run_trial(self, spec: TrialSpec) -> TrialRecordData:
+        """Run one trial end to end (LabStopped: recorded aborted, then re-raised)."""
+        self.timing = [("start", time.monotonic())]
+        self.folder.save()  # the pending spec is durable before anything moves
+        if self.record:
+            metadata = {
+                "phase": spec.phase, "arm": spec.arm, "protocol": self.experiment.config.protocol,
+                "skip": str(spec.skip), "duration": str(spec.duration),
+                "attempt": str(spec.attempt), "slot": str(spec.slot),
+            }  # fmt: skip
+            self.lab.open_recording(spec, self.folder.bag_path(spec.trial_id), metadata)
+            self.mark("bag open")
+        try:
+            outcome = self.experiment.skipped_outcome(spec) if spec.skip else self.measure(spec)
+        except LabStopped:
+            outcome = TrialOutcome(spec.trial_id, Status.ABORTED, status_detail="planner stopped")
+            self.finish_trial(spec, outcome)
+            raise
+        record = self.finish_trial(spec, outcome)
+        if not spec.skip:
+            self.lab.sleep(self.experiment.config.cooldown)
+        return record
+
+    def measure(self, spec: TrialSpec) -> TrialOutcome:
+        """Drive the motors, then measure the behavior between the actual on/off stamps."""
+        drive = self.lab.drive(spec)
+        self.mark("drive done")
+        if drive.status != DriveStatus.SUCCEEDED:
+            return classify(spec, drive, None, [])
+        before, after = self.fault_margin
+        faults = self.lab.faults(drive.motors_on - before, drive.motors_off + after)
+        measurement = self.lab.measure(drive.motors_on, drive.motors_off)
+        self.mark("behavior")
+        return classify(spec, drive, measurement, faults)
+
+    def finish_trial(
+        self, spec: TrialSpec, outcome: TrialOutcome, close: bool = True
+    ) -> TrialRecordData:
+        """Tell the scheduler, checkpoint, append the record, close the bag."""
+        record = self.experiment.tell(outcome)
+        self.folder.save()
+        self.folder.append(record)
+        self.mark("checkpoint")
+        if self.on_record is not None:
+            self.on_record(record, self.experiment)
+        if close and self.record:
+            self.lab.close_recording(spec, outcome.status)
+            self.mark("close sent")
+        self.log_progress(record)
+        return record
+
+    # -- reporting ----------------------------------------------------------------------------
+    def log_progress(self, r: TrialRecordData) -> None:
+        """One line per trial: count, status, behavior, coverage and QD score per arm."""
+        exp = self.experiment
+        arms = "  ".join(
+            f"{arm}: {a.stats.elites} bins {100 * a.stats.coverage:.1f}% QD {a.stats.qd_score:.1f}"
+            for arm, a in exp.archives.items()
+        )
+        behavior = (
+            f"b=({r.dx * 1000:+.0f} mm, {r.dy * 1000:+.0f} mm, {math.degrees(r.dpsi):+.0f} deg) "
+            f"f={r.fitness:.2f}{' NEW' if r.new_elite else ''}"
+            if r.status == Status.OK else STATUS_NAMES[r.status]
+            + (f" ({r.status_detail})" if r.status_detail else "")
+        )  # fmt: skip
+        steps = [
+            f"{label} {1000 * (t - prev):.0f}"
+            for (_, prev), (label, t) in zip(self.timing, self.timing[1:], strict=False)
+            if label != "drive done"
+        ]
+        self.log.info(
+            f"[{exp.slots_done}/{exp.config.total_slots}] trial {r.trial_id} {r.phase} "
+            f"p={r.parameters} {behavior} | {arms} | software ms: {', '.join(steps)}"
+        )
+
+    def write_report(self) -> None:
+        """Table I and figures (a study: its report) from the records; logs, never raises."""
+        exp, out = self.experiment, self.folder.report_dir
+        try:
+            from tensegrity_qd.analysis import (
+                recommendation_text,
+                study_report_markdown,
+                table_markdown,
+                table_one,
+                write_report,
+                write_study_report,
+            )
+
+            if isinstance(exp.config, RepeatabilityConfig):
+                rep, study_paths = write_study_report(exp.records, out, exp.config.grid)
+                summary = study_report_markdown(rep).split("## Spread per parameter set")[0]
+                self.log.info("repeatability study\n" + summary + recommendation_text(rep))
+                self.log.info(f"report written: {study_paths.markdown.parent}")
+                return
+            paths = write_report(exp.records, out, exp.config.grid, exp.config.protocol)
+            rows = table_one(exp.records, exp.config.grid, exp.config.protocol)
+            self.log.info("Table I\n" + table_markdown(rows))
+            self.log.info(f"report written: {paths.table_md.parent}")
+        except Exception as exc:
+            self.log.error(f"report failed: {type(exc).__name__}: {exc}")
+

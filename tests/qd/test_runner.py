@@ -1,0 +1,271 @@
+"""ExperimentRunner with a scripted fake lab, no ROS: statuses, retries, skips, cooldown, resume."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tensegrity_qd.core import (
+    STATUS_ABORTED,
+    STATUS_DRIVER_FAULT,
+    STATUS_OK,
+    STATUS_SIM_FAULT,
+    STATUS_SKIPPED,
+    STATUS_TRACKING_LOST,
+    ExperimentConfig,
+    RepeatabilityConfig,
+    Scheduler,
+    TrialSpec,
+)
+from tensegrity_qd.io import ConfigurationError, load_scheduler
+from tensegrity_qd.lab import DriveResult, DriveStatus, ExperimentRunner, LabStopped, Measurement
+
+
+class Crash(BaseException):
+    """The planner process dies here (nothing in the runner may catch it)."""
+
+
+def behavior_of(p: tuple[int, int, int]) -> tuple[float, float, float]:
+    """A toy robot: the behavior depends on p only (so a resumed run can be compared)."""
+    f1, f2, f3 = p
+    return ((f1 - f2) / 255 * 0.3, (f3 - 128) / 128 * 0.25,
+            ((f1 * 7 + f2 * 3 + f3) % 360 - 180) / 180 * math.pi * 0.9)  # fmt: skip
+
+
+@dataclass
+class FakeLab:
+    """Scripted lab: ``script[trial_id]`` in {rejected, canceled, fault, lost, sim, stop}."""
+
+    script: dict[int, str] = field(default_factory=dict)
+    crash_at: int = -1  # index of the port call that crashes
+    clock: float = 100.0
+    calls: list[tuple[str, Any]] = field(default_factory=list)
+    trial: int = -1
+    lose_slot: int = -1  # first attempt of this slot: tracking lost
+    lost_now: bool = False
+
+    def _call(self, name: str, arg: Any = None) -> None:
+        if len(self.calls) == self.crash_at:
+            raise Crash(name)
+        self.calls.append((name, arg))
+
+    def now(self) -> float:
+        return self.clock
+
+    def sleep(self, seconds: float) -> None:
+        self._call("sleep", seconds)
+        self.clock += seconds
+
+    def open_recording(self, spec: TrialSpec, path: Path, metadata: dict[str, str]) -> None:
+        self._call("open", (spec.trial_id, path.name, metadata))
+
+    def close_recording(self, spec: TrialSpec, status: int) -> None:
+        self._call("close", (spec.trial_id, int(status)))
+
+    def drive(self, spec: TrialSpec) -> DriveResult:
+        self._call("drive", spec.trial_id)
+        self.trial = spec.trial_id
+        self.lost_now = spec.slot == self.lose_slot and spec.attempt == 0
+        what = self.script.get(spec.trial_id, "")
+        if what == "stop":
+            raise LabStopped("drive")
+        if what == "rejected":
+            return DriveResult(DriveStatus.REJECTED)
+        on = self.clock
+        self.clock += spec.duration
+        if what == "canceled":
+            return DriveResult(DriveStatus.CANCELED, on, self.clock, "canceled by client")
+        if what == "fault":
+            return DriveResult(DriveStatus.DRIVER_FAULT, on, self.clock, "strut_2 link dropped")
+        self.params = spec.parameters
+        return DriveResult(DriveStatus.SUCCEEDED, on, self.clock)
+
+    def measure(self, start: float, end: float) -> Measurement:
+        self._call("measure", (start, end))
+        dx, dy, dpsi = behavior_of(self.params)
+        ok = self.script.get(self.trial) != "lost" and not self.lost_now
+        return Measurement(ok, dx, dy, dpsi, 1.0 if ok else 0.4, 3001, start + 0.001, end - 0.001,
+                           "" if ok else "tracking 40 % < 90 %")  # fmt: skip
+
+    def faults(self, start: float, end: float) -> list[str]:
+        self._call("faults", (start, end))
+        return ["mujoco unstable"] if self.script.get(self.trial) == "sim" else []
+
+
+def config(**kw: Any) -> ExperimentConfig:
+    base: dict[str, Any] = {"protocol": "paper", "n_shared": 3, "n_arm": 3, "seed": 11,
+                            "threshold": 250, "duration": 2.0, "cooldown": 1.5, "max_retries": 1}  # fmt: skip
+    return ExperimentConfig.from_mapping({**base, **kw})
+
+
+def run(tmp: Path, lab: FakeLab, cfg: ExperimentConfig | RepeatabilityConfig | None = None,
+        **kw: Any) -> ExperimentRunner:  # fmt: skip
+    runner = ExperimentRunner(lab, cfg or config(), tmp, "exp", report=False, **kw)
+    runner.run()
+    return runner
+
+
+def jsonl(tmp: Path) -> list[dict[str, Any]]:
+    return [json.loads(x) for x in (tmp / "exp" / "trials.jsonl").read_text().splitlines()]
+
+
+def essence(exp: Scheduler) -> list[tuple[Any, ...]]:
+    """What a resume must reproduce: the final attempt of every slot, and the archives."""
+    last = {r.slot: r for r in exp.records}
+    return [(r.slot, r.parameters, r.status, r.dx, r.dy, r.dpsi, r.fitness, r.new_elite)
+            for r in last.values()] + [
+        (arm, [(e.bin, e.parameters, e.fitness) for e in a.elites()])
+        for arm, a in exp.archives.items()]  # fmt: skip
+
+
+def test_every_status_path_retries_skips_and_cooldown(tmp_path: Path) -> None:
+    script = {0: "rejected", 2: "canceled", 4: "fault", 6: "lost", 8: "sim"}
+    lab = FakeLab(script=script)
+    runner = run(tmp_path, lab)
+    exp = runner.experiment
+    assert exp.done
+    by_id = {r.trial_id: r for r in exp.records}
+    skipped = [r for r in exp.records if r.status == STATUS_SKIPPED]
+    assert skipped, "the threshold must skip some trials of this seed"
+    robot = [r for r in exp.records if r.status != STATUS_SKIPPED]
+    expected = {"rejected": (STATUS_DRIVER_FAULT, "drive goal rejected"),
+                "canceled": (STATUS_ABORTED, "driver: canceled by client"),
+                "fault": (STATUS_DRIVER_FAULT, "driver: strut_2 link dropped"),
+                "lost": (STATUS_TRACKING_LOST, "tracking 40 % < 90 %"),
+                "sim": (STATUS_SIM_FAULT, "simulated lab: mujoco unstable")}  # fmt: skip
+    for tid, what in script.items():
+        r = by_id[tid]
+        if r.status == STATUS_SKIPPED:
+            continue
+        assert (r.status, r.status_detail) == expected[what], (tid, r)
+        retry = by_id[tid + 1]
+        assert retry.slot == r.slot and retry.parameters == r.parameters  # retried as is
+        assert retry.attempt == r.attempt + 1
+    assert all(r.status == STATUS_OK for r in robot if r.trial_id not in script)
+    drives = [a for name, a in lab.calls if name == "drive"]
+    assert drives == [r.trial_id for r in robot]  # skipped trials never drive
+    sleeps = [a for name, a in lab.calls if name == "sleep"]
+    assert sleeps == [1.5] * len(robot)  # cooldown after every robot trial, none after a skip
+    opens = [a for name, a in lab.calls if name == "open"]
+    assert [o[0] for o in opens] == [r.trial_id for r in exp.records]
+    assert opens[0][1] == "trial_00000" and opens[0][2]["slot"] == "0"
+    closes = [a for name, a in lab.calls if name == "close"]
+    assert closes == [(r.trial_id, r.status) for r in exp.records]
+    ok = next(r for r in robot if r.status == STATUS_OK)
+    assert ok.first_frame == pytest.approx(ok.motors_on + 0.001)  # the frames the behavior used
+    lost = by_id[6]
+    assert lost.dx == behavior_of(lost.parameters)[0] and math.isnan(lost.fitness)
+    assert jsonl(tmp_path) == [r.to_dict() for r in exp.records]
+    saved = load_scheduler(tmp_path / "exp" / "checkpoint.json")
+    assert saved.records == exp.records and saved.done
+
+
+def test_resume_after_a_crash_at_every_step(tmp_path: Path) -> None:
+    probe = FakeLab(lose_slot=3)
+    reference = run(tmp_path / "ref", probe)
+    n_calls = len(probe.calls)
+    assert n_calls > 30
+    assert [r.status for r in reference.experiment.records if r.slot == 3] == [
+        STATUS_TRACKING_LOST, STATUS_OK]  # fmt: skip
+    for k in range(n_calls):
+        folder = tmp_path / f"crash{k}"
+        with pytest.raises(Crash):
+            run(folder, FakeLab(lose_slot=3, crash_at=k))
+        resumed = run(folder, FakeLab(lose_slot=3))
+        exp = resumed.experiment
+        assert resumed.resumed and exp.done
+        assert [r.trial_id for r in exp.records] == list(range(len(exp.records)))
+        assert essence(exp) == essence(reference.experiment), f"crash at call {k}"
+        aborted = [r for r in exp.records if r.status == STATUS_ABORTED]
+        assert len(aborted) <= 1
+        assert all(r.status_detail == "planner interrupted (resumed)" for r in aborted)
+        assert jsonl(folder) == [r.to_dict() for r in exp.records]
+
+
+def test_trials_jsonl_is_rebuilt_when_a_crash_left_it_behind(tmp_path: Path) -> None:
+    lab = FakeLab(crash_at=12)
+    with pytest.raises(Crash):
+        run(tmp_path, lab)
+    path = tmp_path / "exp" / "trials.jsonl"
+    path.write_text(path.read_text().splitlines(keepends=True)[0])  # lost lines
+    runner = run(tmp_path, FakeLab())
+    assert jsonl(tmp_path) == [r.to_dict() for r in runner.experiment.records]
+
+
+def test_stop_records_the_trial_aborted_and_a_rerun_finishes(tmp_path: Path) -> None:
+    lab = FakeLab(script={1: "stop"})
+    runner = ExperimentRunner(lab, config(threshold=0), tmp_path, "exp", report=False)
+    assert runner.run() is False
+    last = runner.experiment.records[-1]
+    assert (last.trial_id, last.status, last.status_detail) == (1, STATUS_ABORTED, "planner stopped")
+    assert lab.calls[-1] == ("close", (1, STATUS_ABORTED))
+    again = run(tmp_path, FakeLab(), config(threshold=0))
+    assert again.experiment.done and again.experiment.records[2].parameters == last.parameters
+
+
+def test_stop_between_trials(tmp_path: Path) -> None:
+    runner = ExperimentRunner(FakeLab(), config(), tmp_path, "exp", report=False)
+    assert runner.run(stopped=lambda: len(runner.experiment.records) >= 2) is False
+    assert len(runner.experiment.records) == 2 and runner.experiment.pending is None
+
+
+def test_resume_keeps_the_frozen_config_and_warns(tmp_path: Path) -> None:
+    class Log:
+        def __init__(self) -> None:
+            self.lines: list[str] = []
+
+        def info(self, m: str) -> None:
+            self.lines.append(m)
+
+        warning = error = info
+
+    lab = FakeLab(crash_at=5)
+    with pytest.raises(Crash):
+        run(tmp_path, lab)
+    log = Log()
+    runner = ExperimentRunner(FakeLab(), config(sigma=5.0), tmp_path, "exp", log=log)
+    assert runner.experiment.config.sigma == 25.0
+    assert any("ignoring differing parameter(s) ['emitter_options', 'sigma']" in m or
+               "['sigma']" in m for m in log.lines), log.lines  # fmt: skip
+    runner.run()
+    assert any(m.startswith("Table I") for m in log.lines)
+    assert (tmp_path / "exp" / "report" / "table1.md").is_file()
+
+
+def test_bad_folder_input_is_a_configuration_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigurationError, match="plain folder name"):
+        ExperimentRunner(FakeLab(), config(), tmp_path, "a/b")
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "checkpoint.json").write_text("{not json")
+    with pytest.raises(ConfigurationError, match="cannot resume"):
+        ExperimentRunner(FakeLab(), config(), tmp_path, "x")
+
+
+def test_repeatability_study_report_goes_to_its_folder(tmp_path: Path) -> None:
+    cfg = RepeatabilityConfig(n_sets=2, repeats=2, durations=(1.0, 2.0), cooldown=0.0)
+    runner = ExperimentRunner(FakeLab(), cfg, tmp_path, "exp")
+    assert runner.run()
+    assert (tmp_path / "exp" / "repeatability" / "repeatability.md").is_file()
+    assert not (tmp_path / "exp" / "report").exists()
+    assert {r.duration for r in runner.experiment.records} == {1.0, 2.0}
+
+
+def test_checkpoints_of_the_previous_version_load(tmp_path: Path) -> None:
+    runner = run(tmp_path, FakeLab())
+    state = runner.experiment.to_dict()
+    for key in ("emitter", "emitter_options"):  # configs before pluggable emitters
+        del state["config"][key]
+    for r in state["records"]:
+        del r["first_frame"], r["last_frame"]
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps(state))
+    assert load_scheduler(old).records[-1].trial_id == runner.experiment.records[-1].trial_id
+    state["format"] = "tensegrity_qd.experiment/9"
+    old.write_text(json.dumps(state))
+    with pytest.raises(Exception, match=r"experiment/9.*this version reads"):
+        load_scheduler(old)

@@ -8,14 +8,19 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
-  <exec_depend>std_srvs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>tensegrity_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-
+  <exec_depend>python3-ruamel.yaml</exec_depend>
+  <!-- Python packages without a rosdep key, installed with pip from requirements/python.txt:
+       ribs (pyribs, the MAP-Elites grid), rosbags (rosbag2 MCAP writer and reader),
+       mcap and mcap-ros2-support (independent MCAP reader). -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -1,14 +1,18 @@
 """Build script of the tensegrity_qd ament_python package."""
 
+import xml.etree.ElementTree as ET
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
 
 PACKAGE = "tensegrity_qd"
+# One version: package.xml's (the code reads it back from the package metadata).
+VERSION = ET.parse(Path(__file__).with_name("package.xml")).findtext("version")
 
 setup(
     name=PACKAGE,
-    version="0.1.0",
+    version=VERSION,
     packages=find_packages(exclude=["test"]),
     package_data={PACKAGE: ["py.typed"]},
     data_files=[

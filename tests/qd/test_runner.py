@@ -269,3 +269,13 @@ def test_checkpoints_of_the_previous_version_load(tmp_path: Path) -> None:
     old.write_text(json.dumps(state))
     with pytest.raises(Exception, match=r"experiment/9.*this version reads"):
         load_scheduler(old)
+
+
+def test_frozen_config_names_the_package_version(tmp_path: Path) -> None:
+    import xml.etree.ElementTree as ET
+
+    run(tmp_path, FakeLab())
+    frozen = json.loads((tmp_path / "exp" / "config.json").read_text())
+    xml = Path(__file__).resolve().parents[2] / "tensegrity_qd" / "package.xml"
+    assert frozen["code_version"].split("+")[0] == ET.parse(xml).findtext("version")
+    assert frozen["config"]["emitter"] == "gaussian"

@@ -69,8 +69,9 @@ def test_repeatability_study_through_the_graph(graph: Graph, tmp_path: Path) -> 
         if r.status == 0:
             assert len(bag.rigid_bodies()) > 100
 
-    # the planner wrote the report at the end; the command rebuilds it from the bags alone
-    assert (exp_dir / "report" / "repeatability.md").is_file(), planner.log()[-2000:]
+    # the planner wrote the report at the end where `report` puts it; rebuilt from the bags alone
+    assert (exp_dir / "repeatability" / "repeatability.md").is_file(), planner.log()[-2000:]
+    assert not (exp_dir / "report").exists()
     assert "Recommended:" in planner.log()
     out = tmp_path / "from_bags"
     main([str(exp_dir), "--out", str(out)])

@@ -27,27 +27,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from tensegrity_qd.core import (
-    DEFAULT_BODIES,
-    FITTED,
-    BehaviorResult,
-    compute_behavior,
-)
-from tensegrity_qd.core.records import PROTOCOLS, STATUS_OK, STATUS_TRACKING_LOST
-from tensegrity_qd.io import (
-    BagError,
-    BagProblem,
-    TrialBag,
-    collect_bags,
-    frames_from_bag,
-    trial_record_of,
-    window_frames,
-)
-
-if TYPE_CHECKING:  # the archive pulls in pyribs (slow to import): only the rebuild needs it
-    from tensegrity_qd.core import GridSpec, TrialRecordData
+from tensegrity_qd.core.archive import GridSpec
+from tensegrity_qd.core.descriptor import DEFAULT_BODIES, FITTED, BehaviorResult, compute_behavior
+from tensegrity_qd.core.records import PROTOCOLS, STATUS_OK, STATUS_TRACKING_LOST, TrialRecordData
+from tensegrity_qd.io.bag_io import BagError, TrialBag
+from tensegrity_qd.io.bag_sets import BagProblem, collect_bags, trial_record_of
+from tensegrity_qd.io.frames import frames_from_bag, window_frames
 
 REBUILD_MARKER = "rebuild.json"
 ARCHIVES_FILE = "archives.json"
@@ -89,10 +76,10 @@ class Recomputed:
     """One trial whose behavior was recomputed from its bag."""
 
     trial_id: int
-    old: tuple[float, float, float]
-    new: tuple[float, float, float]
     old_status: int
     new_status: int
+    old: tuple[float, float, float]
+    new: tuple[float, float, float]
     frames: int
     tracking_quality: float
 
@@ -171,8 +158,8 @@ def _behavior_changed(
         status_detail=detail if status != record.status or not res.ok else record.status_detail,
     )  # fmt: skip
     info = Recomputed(
-        record.trial_id, (record.dx, record.dy, record.dpsi), (res.dx, res.dy, res.dpsi),
-        record.status, status, res.frames, res.tracking_quality,
+        record.trial_id, record.status, status, (record.dx, record.dy, record.dpsi),
+        (res.dx, res.dy, res.dpsi), res.frames, res.tracking_quality,
     )  # fmt: skip
     return new, info
 
@@ -198,7 +185,6 @@ def rebuild_experiment(
     `source`. Unreadable bags are listed in ``problems`` and skipped.
     """
     from tensegrity_qd.analysis.report import rebuild_records, write_report
-    from tensegrity_qd.core import GridSpec
 
     source, out = Path(source), Path(out)
     if not source.is_dir():

@@ -39,9 +39,9 @@ class RepeatOutcome:
 class SpreadRow:
     """Spread of one parameter set at one trial length."""
 
+    n: int  # repeats
     parameters: tuple[int, int, int]
     duration: float
-    n: int
     mean_dx: float
     mean_dy: float
     mean_dpsi: float  # circular mean

@@ -8,27 +8,18 @@ from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from tensegrity_qd.analysis.rebuild import RebuildError, read_experiment_config
-from tensegrity_qd.core.records import STATUS_OK, STATUS_TRACKING_LOST
-from tensegrity_qd.io import (
-    RIGID_BODIES_TOPIC,
-    BagError,
-    BagProblem,
-    TrialBag,
-    collect_bags,
-    frames_from_bag,
-    trial_record_of,
-    window_frames,
+from tensegrity_qd.core.records import (
+    STATUS_NAMES,
+    STATUS_OK,
+    STATUS_TRACKING_LOST,
+    TrialRecordData,
 )
-
-if TYPE_CHECKING:  # the archive pulls in pyribs (slow to import): only the rebuild needs it
-    from tensegrity_qd.core import TrialRecordData
-
-
-
-
+from tensegrity_qd.io.bag_io import RIGID_BODIES_TOPIC, BagError, TrialBag
+from tensegrity_qd.io.bag_sets import BagProblem, collect_bags, trial_record_of
+from tensegrity_qd.io.frames import frames_from_bag, window_frames
 
 # --------------------------------------------------------------------------------------------
 # Summary
@@ -82,8 +73,6 @@ class Summary:
 
 
 def _status_name(bag: TrialBag, record: TrialRecordData | None) -> str:
-    from tensegrity_qd.core import STATUS_NAMES
-
     if record is not None:
         return STATUS_NAMES.get(record.status, f"status {record.status}")
     name = bag.metadata.get("status_name", "")

@@ -1,9 +1,8 @@
-"""`rebuild` and `summary` commands (ROS-free): re-analyse an experiment from its bags alone.
+"""`rebuild` command (ROS-free): re-analyse an experiment from its bags alone.
 
     rebuild EXPERIMENT --out DIR [--bins NX NY NPSI] [--lower X Y PSI] [--upper X Y PSI]
             [--fitness-mode sum|mean] [--fitness-norm X Y PSI] [--yaw-reference NAME|fitted]
             [--bodies B ...] [--min-tracking-quality Q] [--recompute] [--no-figures] [--force]
-    summary PATH [...] [--quick] [--json]
 
 Units on the command line are the paper's: millimetres and degrees.
 """
@@ -24,13 +23,6 @@ REBUILD_DESCRIPTION = (
     "grid or fitness, or with behaviors recomputed from the recorded /mocap/rigid_bodies "
     "(another yaw reference or tracking threshold). The experiment folder is never written."
 )
-SUMMARY_DESCRIPTION = (
-    "Summarise trial bags or experiment folders: trials, statuses, durations, tracking quality, "
-    "behaviors, topics and message counts. Corrupt, truncated or foreign bags are reported and "
-    "skipped. Exit status 0 when every bag was read, 1 when some were skipped, 2 when none was."
-)
-
-
 def _triple_mm_deg(values: Sequence[float] | None) -> tuple[float, float, float] | None:
     if values is None:
         return None

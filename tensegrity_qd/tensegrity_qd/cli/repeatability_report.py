@@ -3,25 +3,7 @@
     repeatability_report EXPERIMENT_DIR [--out DIR] [--from-records] [--bins 12x12x6,...]
                          [--target 0.5]
 
-Takes the OK trials of phase ``repeat`` (from every trial bag under EXPERIMENT_DIR/bags, or with
-``--from-records`` from the planner's checkpoint), groups them by (parameter set, trial length)
-and writes to EXPERIMENT_DIR/repeatability (or --out):
-
-* ``repeatability.md``: per-length summary, per set and length spread of dX, dY (sample std)
-  and dPsi (circular std), same-bin probability per candidate grid and length (measured, and
-  predicted from the spreads), and the recommendation;
-* ``spreads.csv``, ``same_bin.csv``, ``recommendation.json``;
-* ``repeatability.png``: spreads versus trial length, and same-bin probability versus bin size.
-
-The recommendation is :func:`tensegrity_qd.analysis.repeatability.study`'s rule: the finest candidate
-grid whose measured same-bin probability reaches ``target`` at some length, with the length
-where it is most repeatable (ties: the shorter trial).
-
-*Predicted* probability: for Gaussian repeat noise of std ``s`` per axis and a bin of width
-``w`` at a random offset, two repeats share the bin along that axis with probability
-``E[max(0, 1 - |D|/w)]``, ``D ~ N(0, 2 s^2)``, i.e. ``erf(a) - (1 - exp(-a^2)) / (a sqrt(pi))``
-with ``a = w / (2 s)``; the three axes multiply. It shows how the measured spreads imply the
-measured probabilities (the measured value also depends on where the means fall on the grid).
+What it writes and how the recommendation is made: :mod:`tensegrity_qd.analysis.study_report`.
 """
 
 from __future__ import annotations

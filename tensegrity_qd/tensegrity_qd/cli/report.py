@@ -15,6 +15,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from tensegrity_qd.core import PROTOCOL as REPEATABILITY
 from tensegrity_qd.core import STATUS_NAMES, GridSpec
 from tensegrity_qd.io import BagError, records_from_bags
 
@@ -38,25 +39,25 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     from tensegrity_qd.analysis import table_markdown, table_one, write_report
 
-    if grid_of(args.experiment)[1] == "repeatability":  # a study, not a repertoire
-        from tensegrity_qd.cli.repeatability_report import main as study_main
-
-        study_main([str(args.experiment)] + (["--out", str(args.out)] if args.out else []))
-        return
     try:
         records, bags = records_from_bags(args.experiment)
     except BagError as exc:
         print(f"report: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
-    if not records:
-        print(f"report: no trial records in {args.experiment}/bags", file=sys.stderr)
-        raise SystemExit(2)
-    spec, protocol = grid_of(args.experiment)
     if args.summary:
         for bag in bags:
             counts = ", ".join(f"{t}={n}" for t, n in sorted(bag.topics.items()))
             print(f"{bag.path.name}: status={STATUS_NAMES.get(bag.status, bag.status)} "
                   f"{bag.duration_s:.1f} s {counts}")  # fmt: skip
+    if grid_of(args.experiment)[1] == REPEATABILITY:  # a study, not a repertoire
+        from tensegrity_qd.cli.repeatability_report import main as study_main
+
+        study_main([str(args.experiment)] + (["--out", str(args.out)] if args.out else []))
+        return
+    if not records:
+        print(f"report: no trial records in {args.experiment}/bags", file=sys.stderr)
+        raise SystemExit(2)
+    spec, protocol = grid_of(args.experiment)
     out = args.out or args.experiment / "report"
     paths = write_report(records, out, spec, protocol)
     print(table_markdown(table_one(records, spec, protocol)))

@@ -1,11 +1,6 @@
-"""`rebuild` and `summary` commands (ROS-free): re-analyse an experiment from its bags alone.
+"""`summary` command (ROS-free): what is in trial bags or experiment folders.
 
-    rebuild EXPERIMENT --out DIR [--bins NX NY NPSI] [--lower X Y PSI] [--upper X Y PSI]
-            [--fitness-mode sum|mean] [--fitness-norm X Y PSI] [--yaw-reference NAME|fitted]
-            [--bodies B ...] [--min-tracking-quality Q] [--recompute] [--no-figures] [--force]
-    summary PATH [...] [--quick] [--json]
-
-Units on the command line are the paper's: millimetres and degrees.
+summary PATH [...] [--quick] [--json]
 """
 
 from __future__ import annotations
@@ -15,12 +10,6 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-REBUILD_DESCRIPTION = (
-    "Rebuild the archive(s), trial records and the whole report (Table I, Fig. 5, Fig. 6, "
-    "coverage) of an experiment from its bags alone, into a NEW folder, optionally on another "
-    "grid or fitness, or with behaviors recomputed from the recorded /mocap/rigid_bodies "
-    "(another yaw reference or tracking threshold). The experiment folder is never written."
-)
 SUMMARY_DESCRIPTION = (
     "Summarise trial bags or experiment folders: trials, statuses, durations, tracking quality, "
     "behaviors, topics and message counts. Corrupt, truncated or foreign bags are reported and "

@@ -48,7 +48,6 @@ from tensegrity_qd.core.records import (
 )
 from tensegrity_qd.core.rotation import quaternion_to_matrix, quaternions_to_matrices, wrap_angle
 from tensegrity_qd.core.schedulers.base import (
-    ConfigLike,
     Plan,
     Scheduler,
     Slot,
@@ -115,7 +114,6 @@ __all__ = [
     "ArchiveStats",
     "Arm",
     "BehaviorResult",
-    "ConfigLike",
     "EliteEntry",
     "Emitter",
     "Experiment",

@@ -22,7 +22,6 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-from ribs.archives import GridArchive
 
 FITNESS_MODES = ("sum", "mean")
 
@@ -183,6 +182,8 @@ class Archive:
         """Create an empty archive on ``spec``."""
         self.spec = spec
         self.trials = 0
+        from ribs.archives import GridArchive  # pyribs imports slowly: only when an archive is made
+
         self._grid = GridArchive(
             solution_dim=3,
             dims=spec.bins,

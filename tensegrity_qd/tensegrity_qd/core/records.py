@@ -86,9 +86,9 @@ class TrialSpec:
     """What the planner must run next."""
 
     trial_id: int
+    parameters: tuple[int, int, int]
     phase: str
     arm: str
-    parameters: tuple[int, int, int]
     skip: bool
     parent_trial_id: int | None
     attempt: int = 0  # 0 for the first try of a budget slot, then retries

@@ -28,6 +28,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from tensegrity_qd.core.records import Status
+
 MSG_PACKAGE = "tensegrity_msgs"
 RIGID_BODIES_TOPIC = "/mocap/rigid_bodies"
 TRIAL_TOPIC = "/qd/trial"
@@ -35,15 +37,8 @@ SIDECAR = "trial.json"
 OUR_TOPIC_PREFIXES = ("/mocap/", "/qd/", "/motors/", "/sim/", "/behavior")
 REQUIRED_METADATA = ("experiment_id", "trial_id")
 
-STATUS_NAMES: dict[int, str] = {
-    0: "ok",
-    1: "skipped_below_threshold",
-    2: "tracking_lost",
-    3: "driver_fault",
-    4: "aborted",
-    5: "sim_fault",
-}
-STATUS_ABORTED = 4
+STATUS_SLUGS: dict[int, str] = {s.value: s.slug for s in Status}  # bag metadata names
+STATUS_ABORTED = Status.ABORTED
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -535,7 +530,7 @@ class TrialBagWriter:
             return self.message_count
         self.metadata.update({str(k): str(v) for k, v in (extra or {}).items()})
         self.metadata["status"] = str(int(status))
-        self.metadata["status_name"] = STATUS_NAMES.get(int(status), f"status_{int(status)}")
+        self.metadata["status_name"] = STATUS_SLUGS.get(int(status), f"status_{int(status)}")
         self.metadata["abort_reason"] = abort_reason
         for key, value in self.metadata.items():
             self._writer.set_custom_data(key, value)

@@ -7,21 +7,11 @@ import math
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from tensegrity_qd.io.bag_io import (
-    BagError,
-    TrialBag,
-    iter_experiment_bags,
-    read_trial_bag,
-)
-
-if TYPE_CHECKING:  # the archive pulls in pyribs (slow to import): only the rebuild needs it
-    from tensegrity_qd.core import TrialRecordData
-
-
-
-
+from tensegrity_qd.core.records import TrialRecordData
+from tensegrity_qd.io.bag_io import BagError, TrialBag, iter_experiment_bags, read_trial_bag
+from tensegrity_qd.io.messages import record_from_message_dict
 
 # --------------------------------------------------------------------------------------------
 # Finding bags
@@ -99,8 +89,6 @@ def collect_bags(paths: Iterable[Path | str]) -> tuple[list[TrialBag], list[BagP
 
 def trial_record_of(bag: TrialBag) -> TrialRecordData | None:
     """The bag's TrialRecord as TrialRecordData (attempt/slot from the metadata), or None."""
-    from tensegrity_qd.io.messages import record_from_message_dict
-
     if bag.trial_record is None:
         return None
     record = record_from_message_dict(bag.trial_record)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import subprocess
+import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -40,11 +41,13 @@ class ConfigurationError(ValueError):
 
 
 def package_version() -> str:
-    """Version of the installed tensegrity_qd distribution ("0+unknown" when not installed)."""
+    """Version of tensegrity_qd: the installed distribution's, else the source tree's package.xml."""
     try:
         return metadata.version("tensegrity_qd")
     except metadata.PackageNotFoundError:
-        return "0+unknown"
+        xml = Path(__file__).resolve().parents[2] / "package.xml"
+        version = ET.parse(xml).findtext("version") if xml.is_file() else None
+        return version or "0+unknown"
 
 
 def code_version(env: Mapping[str, str] | None = None) -> str:
@@ -116,13 +119,8 @@ class ExperimentFolder:
             tmp.replace(path)
 
     @classmethod
-    def open(
-        cls,
-        results_dir: Path,
-        config: SchedulerConfig,
-        experiment_id: str = "",
-        extra: Mapping[str, Any] | None = None,
-    ) -> ExperimentFolder:
+    def open(cls, results_dir: Path, config: SchedulerConfig, experiment_id: str = "",
+             extra: Mapping[str, Any] | None = None) -> ExperimentFolder:  # fmt: skip
         """Create the folder of a new experiment, or resume the one with that id.
 
         A resumed experiment keeps its frozen config (``ignored`` names parameters that differ).

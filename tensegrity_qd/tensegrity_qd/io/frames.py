@@ -3,27 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tensegrity_qd.core import (
-    DEFAULT_BODIES,
-    Frames,
-)
-from tensegrity_qd.io.bag_io import (
-    RIGID_BODIES_TOPIC,
-    BagError,
-    TrialBag,
-)
+from tensegrity_qd.core.descriptor import DEFAULT_BODIES, Frames
+from tensegrity_qd.io.bag_io import RIGID_BODIES_TOPIC, BagError, TrialBag
 from tensegrity_qd.io.rigid_bodies import FrameStore
-
-if TYPE_CHECKING:  # the archive pulls in pyribs (slow to import): only the rebuild needs it
-    pass
-
-
-
-
 
 # --------------------------------------------------------------------------------------------
 # Behavior from a bag

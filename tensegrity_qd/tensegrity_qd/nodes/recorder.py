@@ -427,7 +427,7 @@ class TrialRecorder(Node):
             self.get_logger().error(f"closing {trial.bag.path} failed: {exc}")
             return trial.bag.message_count
         self.get_logger().info(
-            f"closed bag of trial {trial.trial_id} ({bag_io.STATUS_NAMES.get(status, status)}"
+            f"closed bag of trial {trial.trial_id} ({bag_io.STATUS_SLUGS.get(status, status)}"
             f"{': ' + reason if reason else ''}): {count} messages, {trial.bag.path}"
         )
         return count

@@ -316,19 +316,10 @@ def overrides_from_args(args: argparse.Namespace) -> list[Parameter]:
             out.append(Parameter(name, value=value))
 
     add("bags", [str(Path(b)) for b in args.bags] or None)
-    add("rate", args.rate)
-    add("loop", args.loop)
-    add("start_offset", args.start_offset)
-    add("topics", args.topics)
-    add("exclude_topics", args.exclude_topics)
-    add("trials", args.trials)
     add("clock", False if args.no_clock else None)
-    add("clock_hz", args.clock_hz)
-    add("max_gap", args.max_gap)
-    add("delay", args.delay)
-    add("wait_for_subscribers", args.wait_for_subscribers)
-    add("wait_topic", args.wait_topic)
-    add("wait_timeout", args.wait_timeout)
+    for name in ("rate", "loop", "start_offset", "topics", "exclude_topics", "trials", "clock_hz",
+                 "max_gap", "delay", "wait_for_subscribers", "wait_topic", "wait_timeout"):  # fmt: skip
+        add(name, getattr(args, name))
     return out
 
 

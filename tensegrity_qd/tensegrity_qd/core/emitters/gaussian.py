@@ -8,6 +8,8 @@ from tensegrity_qd.core.archive import Archive
 from tensegrity_qd.core.variation import mutate, random_parameters
 
 DEFAULT_SIGMA = 25.0
+Params = tuple[int, int, int]
+Measure = tuple[float, float, float]
 
 
 class GaussianEmitter:
@@ -35,11 +37,6 @@ class GaussianEmitter:
         self.parent_trial_id = elite.trial_id
         return mutate(elite.parameters, self.sigma, rng)
 
-    def tell(
-        self,
-        parameters: tuple[int, int, int],
-        behavior: tuple[float, float, float] | None,
-        fitness: float | None,
-        archive: Archive,
-    ) -> None:
+    def tell(self, parameters: Params, behavior: Measure | None, fitness: float | None,
+             archive: Archive) -> None:  # fmt: skip
         """Nothing to learn: the archive is the emitter's only state."""

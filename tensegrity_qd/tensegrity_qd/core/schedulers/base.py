@@ -24,11 +24,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar, Protocol
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 import numpy as np
 
-from tensegrity_qd.core.archive import Archive, GridSpec
+from tensegrity_qd.core.archive import Archive
 from tensegrity_qd.core.emitters import Emitter
 from tensegrity_qd.core.records import (
     ARM_SHARED,
@@ -41,99 +41,9 @@ from tensegrity_qd.core.records import (
 )
 from tensegrity_qd.core.variation import below_threshold, random_parameters
 
-# -- validation shared by the configs ---------------------------------------------------------
-
-
-def check_int(name: str, v: Any, minimum: int) -> int:
-    """``v`` as an int >= ``minimum`` (ValueError naming ``name`` otherwise)."""
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or int(v) < minimum:
-        kind = {0: "a non-negative integer", 1: "a positive integer"}.get(
-            minimum, f"an integer >= {minimum}"
-        )
-        raise ValueError(f"{name} must be {kind}, got {v!r}")
-    return int(v)
-
-
-def check_number(name: str, v: Any, minimum: float, strict: bool) -> float:
-    """``v`` as a finite float > (strict) or >= ``minimum``."""
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise ValueError(f"{name} must be a finite number, got {v!r}")
-    if (strict and float(v) <= minimum) or (not strict and float(v) < minimum):
-        raise ValueError(f"{name} must be {'>' if strict else '>='} {minimum}, got {v!r}")
-    return float(v)
-
-
-def check_threshold(v: Any) -> int:
-    """Speed-sum threshold 0..765."""
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v <= 765:
-        raise ValueError(f"threshold must be an integer 0..765 (sum of 3 speeds), got {v!r}")
-    return int(v)
-
-
-def check_grid(v: Any) -> GridSpec:
-    """A GridSpec, or one built from a mapping."""
-    if isinstance(v, Mapping):
-        return GridSpec.from_mapping(v)
-    if not isinstance(v, GridSpec):
-        raise ValueError(f"grid must be a GridSpec or a mapping, got {v!r}")
-    return v
-
-
-def check_keys(kind: str, d: Mapping[str, Any], known: Iterable[str]) -> None:
-    """ValueError naming unknown keys of a config mapping."""
-    known = set(known)
-    unknown = sorted(set(d) - known)
-    if unknown:
-        raise ValueError(f"unknown {kind} config key(s): {unknown}; known: {sorted(known)}")
-
-
-class ConfigLike(Protocol):
-    """What the scheduler needs of a protocol's config."""
-
-    @property
-    def protocol(self) -> str:
-        """Protocol name."""
-        ...
-
-    @property
-    def seed(self) -> int:
-        """RNG seed."""
-        ...
-
-    @property
-    def threshold(self) -> int:
-        """Skip parameter sets whose speed sum is below this."""
-        ...
-
-    @property
-    def max_retries(self) -> int:
-        """Retries of a failed trial before its slot is given up."""
-        ...
-
-    @property
-    def cooldown(self) -> float:
-        """Seconds between trials."""
-        ...
-
-    @property
-    def grid(self) -> GridSpec:
-        """Archive grid."""
-        ...
-
-    @property
-    def arms(self) -> tuple[str, ...]:
-        """Archive names."""
-        ...
-
-    @property
-    def total_slots(self) -> int:
-        """Budget."""
-        ...
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready mapping."""
-        ...
-
+if TYPE_CHECKING:
+    from tensegrity_qd.core.schedulers.paper import ExperimentConfig
+    from tensegrity_qd.core.schedulers.repeatability import RepeatabilityConfig
 
 @dataclass(frozen=True)
 class Slot:
@@ -205,6 +115,7 @@ class Scheduler:
     """
 
     FORMAT: ClassVar[str] = ""
+    CONFIG: ClassVar[Any] = None  # the config class of the subclass (``from_mapping``)
     _formats: ClassVar[dict[str, type[Scheduler]]] = {}
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
@@ -215,13 +126,13 @@ class Scheduler:
 
     def __init__(
         self,
-        config: ConfigLike,
+        config: ExperimentConfig | RepeatabilityConfig,
         plan: Plan,
         experiment_id: str = "",
         emitters: Mapping[str, Emitter] | None = None,
     ) -> None:
         """Start an experiment with no trial run yet."""
-        self.config: ConfigLike = config
+        self.config: ExperimentConfig | RepeatabilityConfig = config
         self.plan = plan
         self.experiment_id = experiment_id
         self.emitters: dict[str, Emitter] = dict(emitters or {})
@@ -389,11 +300,6 @@ class Scheduler:
         }
 
     @classmethod
-    def from_config(cls, config: Any, experiment_id: str = "") -> Scheduler:
-        """A fresh scheduler of the subclass (overridden by each subclass)."""
-        raise NotImplementedError
-
-    @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Scheduler:
         """Restore any format; archives and emitters are rebuilt from the records in order.
 
@@ -409,7 +315,7 @@ class Scheduler:
                 "it was written by another version of tensegrity_qd"
             )
         try:
-            exp = kind.from_config(kind.config_from_mapping(d["config"]), str(d["experiment_id"]))
+            exp = kind(kind.CONFIG.from_mapping(d["config"]), str(d["experiment_id"]))  # type: ignore[arg-type]
             records = [TrialRecordData.from_mapping(r) for r in d["records"]]
             slot, attempt, aborts = int(d["slot"]), int(d["attempt"]), int(d["aborts"])
             pending = d["pending"]
@@ -431,11 +337,6 @@ class Scheduler:
             raise ValueError("experiment state: stored archives differ from what the records imply")
         exp._slot, exp._attempt, exp._aborts, exp._pending = slot, attempt, aborts, spec
         return exp
-
-    @classmethod
-    def config_from_mapping(cls, d: Mapping[str, Any]) -> Any:
-        """The subclass's config from its ``to_dict`` mapping (overridden by each subclass)."""
-        raise NotImplementedError
 
     def replay(self, records: Sequence[TrialRecordData]) -> None:
         """Rebuild archives and emitters from ``records`` (a fresh scheduler, in trial order)."""

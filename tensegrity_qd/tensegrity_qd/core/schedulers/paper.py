@@ -18,6 +18,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+from tensegrity_qd.core import checks
 from tensegrity_qd.core.archive import Archive, GridSpec
 from tensegrity_qd.core.emitters import EMITTERS, Emitter, make_emitter
 from tensegrity_qd.core.records import (
@@ -32,16 +33,7 @@ from tensegrity_qd.core.records import (
     ProtocolName,
     TrialRecordData,
 )
-from tensegrity_qd.core.schedulers.base import (
-    Scheduler,
-    Slot,
-    check_grid,
-    check_int,
-    check_keys,
-    check_number,
-    check_threshold,
-    fill_archives,
-)
+from tensegrity_qd.core.schedulers.base import Scheduler, Slot, fill_archives
 
 DEFAULT_EMITTER = "gaussian"
 
@@ -74,32 +66,32 @@ class ExperimentConfig:
     n_shared: int = 100
     n_arm: int = 400
     sigma: float = 25.0
+    emitter_options: Mapping[str, Any] = field(default_factory=dict)
     threshold: int = 100
     duration: float = 10.0
     cooldown: float = 5.0
     seed: int = 0
+    grid: GridSpec = field(default_factory=GridSpec)
     interleave_arms: bool = True
     max_retries: int = 2
-    grid: GridSpec = field(default_factory=GridSpec)
     emitter: str = DEFAULT_EMITTER
-    emitter_options: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         """Validate every field."""
         if self.protocol not in PROTOCOLS:
             raise ValueError(f"unknown protocol {self.protocol!r}; expected one of {PROTOCOLS}")
         set_ = object.__setattr__
-        set_(self, "n_shared", check_int("n_shared", self.n_shared, 1))
-        set_(self, "n_arm", check_int("n_arm", self.n_arm, 1))
-        set_(self, "sigma", check_number("sigma", self.sigma, 0.0, True))
-        set_(self, "threshold", check_threshold(self.threshold))
-        set_(self, "duration", check_number("duration", self.duration, 0.0, True))
-        set_(self, "cooldown", check_number("cooldown", self.cooldown, 0.0, False))
-        set_(self, "seed", check_int("seed", self.seed, 0))
+        set_(self, "n_shared", checks.integer("n_shared", self.n_shared, 1))
+        set_(self, "n_arm", checks.integer("n_arm", self.n_arm, 1))
+        set_(self, "sigma", checks.number("sigma", self.sigma, 0.0, True))
+        set_(self, "threshold", checks.threshold(self.threshold))
+        set_(self, "duration", checks.number("duration", self.duration, 0.0, True))
+        set_(self, "cooldown", checks.number("cooldown", self.cooldown, 0.0, False))
+        set_(self, "seed", checks.integer("seed", self.seed, 0))
         if not isinstance(self.interleave_arms, bool):
             raise ValueError(f"interleave_arms must be a bool, got {self.interleave_arms!r}")
-        set_(self, "max_retries", check_int("max_retries", self.max_retries, 0))
-        set_(self, "grid", check_grid(self.grid))
+        set_(self, "max_retries", checks.integer("max_retries", self.max_retries, 0))
+        set_(self, "grid", checks.grid(self.grid))
         if self.emitter not in EMITTERS:
             raise ValueError(f"unknown emitter {self.emitter!r}; valid emitters: {sorted(EMITTERS)}")
         if not isinstance(self.emitter_options, Mapping):
@@ -137,7 +129,7 @@ class ExperimentConfig:
 
         Configs written before emitters were pluggable have no ``emitter``: the paper's.
         """
-        check_keys("experiment", d, (f.name for f in fields(cls)))
+        checks.keys("experiment", d, (f.name for f in fields(cls)))
         return cls(**dict(d))
 
 
@@ -169,6 +161,7 @@ class PaperPlan:
 class Experiment(Scheduler):
     """Scheduler of the paper's protocols: :class:`PaperPlan` plus the MAP-Elites emitter."""
 
+    CONFIG = ExperimentConfig
     FORMAT = "tensegrity_qd.experiment/1"
     config: ExperimentConfig
 
@@ -181,16 +174,6 @@ class Experiment(Scheduler):
         """(phase, arm) of a budget slot."""
         s = self.plan.slot(slot)
         return s.phase, s.arm
-
-    @classmethod
-    def from_config(cls, config: Any, experiment_id: str = "") -> Experiment:
-        """A fresh experiment."""
-        return cls(config, experiment_id)
-
-    @classmethod
-    def config_from_mapping(cls, d: Mapping[str, Any]) -> ExperimentConfig:
-        """Config of a stored state."""
-        return ExperimentConfig.from_mapping(d)
 
 
 def archives_from_records(

@@ -2,11 +2,10 @@
 
 ``K`` parameter sets (``n_sets``; chosen at random among those NOT below the speed threshold,
 distinct, or given as ``parameter_sets``) are each run ``R`` times (``repeats``) at every trial
-length in ``durations`` (paper: 15 sets x 30 runs, 10 each at 5, 10 and 15 s). The scheduler has
-the same interface as :class:`tensegrity_qd.core.schedulers.experiment.Experiment` (``ask``, ``tell``,
-``skipped_outcome``, ``pending``, ``done``, ``records``, ``archives``, ``config``,
-``experiment_id``, ``slots_done``, ``to_dict``/``from_dict``), so the planner node runs it trial
-by trial through the graph like any protocol, and its bags replay like any other.
+length in ``durations`` (paper: 15 sets x 30 runs, 10 each at 5, 10 and 15 s). It is the one
+:class:`~tensegrity_qd.core.schedulers.base.Scheduler` with :class:`RepeatabilityPlan` (fixed
+parameters per slot, no emitter), so the runner and the planner node run it like any protocol,
+and its bags replay like any other.
 
 Order (drift bias): the K x len(durations) combinations (set, length) form one *block*; the
 study runs R blocks, each a fresh random permutation of all combinations (a randomised complete
@@ -19,7 +18,7 @@ on the seed and the slot counter, and a resumed study continues exactly as an un
 Records: phase ``repeat``, arm ``repeatability``, ``duration`` = the trial's own length. OK
 trials also go into one :class:`Archive` (``archives["repeatability"]``, the config's grid) for
 compatibility with the planner's status, query and checkpoint code; the study itself is analysed
-by :mod:`tensegrity_qd.analysis.study_report`. Retry policy as in :mod:`tensegrity_qd.core.schedulers.experiment`:
+by :mod:`tensegrity_qd.analysis.study_report`. Retry policy as in :mod:`tensegrity_qd.core.schedulers.base`:
 a failed trial is retried under the next trial id up to ``max_retries`` times, an aborted one
 without counting against the limit.
 """
@@ -33,17 +32,10 @@ from typing import Any
 
 import numpy as np
 
+from tensegrity_qd.core import checks
 from tensegrity_qd.core.archive import GridSpec
 from tensegrity_qd.core.records import ARM_REPEAT, PHASE_REPEAT, ProtocolName
-from tensegrity_qd.core.schedulers.base import (
-    Scheduler,
-    Slot,
-    check_grid,
-    check_int,
-    check_keys,
-    check_number,
-    check_threshold,
-)
+from tensegrity_qd.core.schedulers.base import Scheduler, Slot
 from tensegrity_qd.core.schedulers.paper import Experiment, ExperimentConfig
 from tensegrity_qd.core.variation import P_MAX, P_MIN, below_threshold, random_parameters
 
@@ -115,12 +107,12 @@ class RepeatabilityConfig:
                 f"RepeatabilityConfig protocol must be {PROTOCOL!r}, got {self.protocol!r}"
             )
         set_ = object.__setattr__
-        set_(self, "n_sets", check_int("n_sets", self.n_sets, 1))
-        set_(self, "repeats", check_int("repeats", self.repeats, 2))  # spread needs 2 repeats
-        set_(self, "threshold", check_threshold(self.threshold))
-        set_(self, "seed", check_int("seed", self.seed, 0))
-        set_(self, "max_retries", check_int("max_retries", self.max_retries, 0))
-        set_(self, "cooldown", check_number("cooldown", self.cooldown, 0.0, False))
+        set_(self, "n_sets", checks.integer("n_sets", self.n_sets, 1))
+        set_(self, "repeats", checks.integer("repeats", self.repeats, 2))  # spread needs 2 repeats
+        set_(self, "threshold", checks.threshold(self.threshold))
+        set_(self, "seed", checks.integer("seed", self.seed, 0))
+        set_(self, "max_retries", checks.integer("max_retries", self.max_retries, 0))
+        set_(self, "cooldown", checks.number("cooldown", self.cooldown, 0.0, False))
         ds = list(self.durations) if isinstance(self.durations, (list, tuple)) else None
         if not ds or any(
             isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d) or d <= 0
@@ -132,7 +124,7 @@ class RepeatabilityConfig:
         if len(set(ds)) != len(ds):
             raise ValueError(f"durations must be distinct, got {self.durations!r}")
         set_(self, "durations", tuple(float(d) for d in ds))
-        set_(self, "grid", check_grid(self.grid))
+        set_(self, "grid", checks.grid(self.grid))
         if isinstance(self.parameter_sets, (str, bytes)) or not isinstance(
             self.parameter_sets, Sequence
         ):
@@ -184,7 +176,7 @@ class RepeatabilityConfig:
         ``parameter_sets`` may also be a flat list ``[f1, f2, f3, f1, f2, f3, ...]`` (a ROS
         integer-array parameter).
         """
-        check_keys("repeatability", d, (f.name for f in fields(cls)))
+        checks.keys("repeatability", d, (f.name for f in fields(cls)))
         kw = dict(d)
         sets = kw.get("parameter_sets")
         if sets is None:
@@ -230,6 +222,7 @@ class RepeatabilityPlan:
 class RepeatabilityStudy(Scheduler):
     """Scheduler of the repeatability study (:class:`RepeatabilityPlan`, no emitter)."""
 
+    CONFIG = RepeatabilityConfig
     FORMAT = STATE_FORMAT
     config: RepeatabilityConfig
     plan: RepeatabilityPlan
@@ -246,16 +239,6 @@ class RepeatabilityStudy(Scheduler):
         """(parameters, duration) of every slot in run order."""
         slots = (self.plan.slot(k) for k in range(self.config.total_slots))
         return [(s.parameters, s.duration) for s in slots if s.parameters is not None]
-
-    @classmethod
-    def from_config(cls, config: Any, experiment_id: str = "") -> RepeatabilityStudy:
-        """A fresh study."""
-        return cls(config, experiment_id)
-
-    @classmethod
-    def config_from_mapping(cls, d: Mapping[str, Any]) -> RepeatabilityConfig:
-        """Config of a stored state."""
-        return RepeatabilityConfig.from_mapping(d)
 
 
 def make_config(values: Mapping[str, Any]) -> SchedulerConfig:

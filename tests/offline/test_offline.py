@@ -244,3 +244,25 @@ def test_playlist_timing_filter_offset(experiment: Path) -> None:
     assert late[0].log_ns - two[0].start_ns >= 500_000_000
     with pytest.raises(ValueError, match="start_offset"):
         list(playlist(two, start_offset=-1))
+
+
+def test_report_of_a_study_lands_in_repeatability_with_summary(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from offline.synth import run_trial
+
+    from tensegrity_qd.cli.report import main as report_main
+    from tensegrity_qd.core import RepeatabilityConfig, RepeatabilityStudy
+
+    cfg = RepeatabilityConfig(n_sets=2, repeats=2, durations=(1.0,), cooldown=0.0, seed=2)
+    folder = tmp_path / "study"
+    folder.mkdir()
+    (folder / "config.json").write_text(json.dumps({"experiment_id": "study", "config": cfg.to_dict()}))
+    study, clock = RepeatabilityStudy(cfg, "study"), 1_000_000_000
+    while (spec := study.ask()) is not None:
+        _, clock = run_trial(folder, study, spec, clock, 50.0, False)  # type: ignore[arg-type]
+    report_main([str(folder), "--summary"])
+    out = capsys.readouterr().out
+    assert out.count("trial_0000") == 4 and "status=ok" in out  # --summary kept for a study
+    assert (folder / "repeatability" / "repeatability.md").is_file()
+    assert not (folder / "report").exists()

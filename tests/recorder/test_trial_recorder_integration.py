@@ -299,7 +299,7 @@ def test_shipped_config_matches_defaults(graph: Graph) -> None:
     assert params["best_effort_topics"] == trn.DEFAULT_BEST_EFFORT
     proc = graph.start("tensegrity_qd", "trial_recorder", params_file=config)
     assert proc.wait_for_log(READY, 30.0), proc.log()
-    assert "13 topics" in proc.log()
+    assert f"{len(trn.DEFAULT_TOPICS)} topics" in proc.log()
 
 
 @pytest.mark.slow

@@ -203,6 +203,10 @@ def main(args: list[str] | None = None) -> None:
     except ValueError as exc:
         print(f"viz_publisher: bad parameter: {exc}", flush=True)
         raise SystemExit(2) from exc
+    except Exception:
+        if rclpy.ok():
+            raise
+        # SIGINT/SIGTERM arrived while the node was starting: rclpy is shut down, a clean exit
     finally:
         if node is not None:
             node.close()

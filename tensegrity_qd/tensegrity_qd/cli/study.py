@@ -661,11 +661,13 @@ def _figures(out: Path, settings: StudySettings, facts: Mapping[str, Any]) -> No
     for ax, protocol in zip(axes[0], protocols, strict=True):
         for emitter in sorted({a.emitter for a in arms if a.protocol == protocol}):
             cs = [coverage_curve(a, settings.grid) for a in arms if (a.protocol, a.emitter) == (protocol, emitter)]  # fmt: skip
-            n = min(len(c) for c in cs)
-            m = np.array([c[:n] for c in cs])
+            n = max(len(c) for c in cs)  # unfinished arms: each x over the seeds that reached it
+            m = np.full((len(cs), n), np.nan)
+            for i, c in enumerate(cs):
+                m[i, : len(c)] = c
             x = np.arange(1, n + 1)
-            (line,) = ax.plot(x, m.mean(axis=0), label=f"{emitter} ({len(cs)} seeds)")
-            ax.fill_between(x, m.min(axis=0), m.max(axis=0), color=line.get_color(), alpha=0.2)
+            (line,) = ax.plot(x, np.nanmean(m, axis=0), label=f"{emitter} ({len(cs)} seeds)")
+            ax.fill_between(x, np.nanmin(m, axis=0), np.nanmax(m, axis=0), color=line.get_color(), alpha=0.2)  # fmt: skip
         ax.axhline(facts["reachable_bins"], color="k", ls="--", lw=0.8, label="reachable (est.)")
         ax.axhline(0.8 * facts["reachable_bins"], color="k", ls=":", lw=0.8, label="80 % of reachable")  # fmt: skip
         ax.set_xlabel("trials (budget slots, shared phase included)")

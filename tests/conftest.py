@@ -51,7 +51,10 @@ def rclpy_context(domain_id: int) -> Iterator[Any]:
     import rclpy
     from rclpy.context import Context
 
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    from tensegrity_bringup.graph import dds_environment
+
+    # Like the nodes: Fast DDS confined to 127.0.0.1 (the localhost profile; LOCALHOST without).
+    os.environ.update(dds_environment(os.environ))
     context = Context()
     rclpy.init(context=context, domain_id=domain_id)
     try:

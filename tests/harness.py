@@ -2,8 +2,8 @@
 
 Executables are resolved through the ament index (`get_package_prefix(PKG)/lib/PKG/EXE`), exactly
 as `ros2 run PKG EXE` resolves them. Every test gets its own `ROS_DOMAIN_ID` (held by a file lock,
-so concurrent test runs on one machine never share a domain) and
-`ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`. Child processes are stopped by PID (process group) at
+so concurrent test runs on one machine never share a domain) and Fast DDS confined to 127.0.0.1
+(the localhost profile, see tensegrity_bringup.graph.dds_environment). Child processes are stopped by PID (process group) at
 teardown, and their logs are kept so a failing test can show them.
 """
 
@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from tensegrity_bringup.graph import reserve_domain_id
+from tensegrity_bringup.graph import dds_environment, reserve_domain_id
 
 __all__ = ["reserve_domain_id"]
 
@@ -50,12 +50,13 @@ def ros_environment(domain_id: int, extra: Mapping[str, str] | None = None) -> d
     env = dict(os.environ)
     env.update(
         ROS_DOMAIN_ID=str(domain_id),
-        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
         PYTHONUNBUFFERED="1",
         RCUTILS_LOGGING_BUFFERED_STREAM="0",
         RCUTILS_COLORIZED_OUTPUT="0",
     )
     env.pop("ROS_LOCALHOST_ONLY", None)
+    # Fast DDS confined to 127.0.0.1 (the localhost profile; LOCALHOST range without it).
+    env = dds_environment(env)
     if extra:
         env.update(extra)
     return env

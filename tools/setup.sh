@@ -206,6 +206,14 @@ ${ROS_MODE:+export TQD_ROS_MODE=$ROS_MODE}
 $( [ "$ROS_MODE" = wheels ] && echo "export AMENT_PREFIX_PATH=\"$VENV\${AMENT_PREFIX_PATH:+:\$AMENT_PREFIX_PATH}\"" )
 $( [ "$ROS_MODE" = wheels ] && echo "export CMAKE_PREFIX_PATH=\"$VENV\${CMAKE_PREFIX_PATH:+:\$CMAKE_PREFIX_PATH}\"" )
 source "$ROOT/install/setup.bash"
-export ROS_AUTOMATIC_DISCOVERY_RANGE="\${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
+# Fast DDS confined to 127.0.0.1 (profile: unicast discovery, UDP bound to 127.0.0.1, SHM); its
+# range is the profile's (SYSTEM_DEFAULT: LOCALHOST would make rmw add wide sockets). A lab sets
+# FASTRTPS_DEFAULT_PROFILES_FILE to its own profile before sourcing this file (README).
+export FASTRTPS_DEFAULT_PROFILES_FILE="\${FASTRTPS_DEFAULT_PROFILES_FILE:-$ROOT/src/tensegrity_bringup/config/fastdds_localhost.xml}"
+export FASTDDS_DEFAULT_PROFILES_FILE="\$FASTRTPS_DEFAULT_PROFILES_FILE"
+case "\$FASTRTPS_DEFAULT_PROFILES_FILE" in
+  */fastdds_localhost.xml) export ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT ;;
+  *) export ROS_AUTOMATIC_DISCOVERY_RANGE="\${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}" ;;
+esac
 EOF
 say "ready: source .tqd-env.sh"

@@ -16,6 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from tensegrity_bringup.graph import dds_environment
+
 ROOT = Path(__file__).resolve().parents[2]
 for sub in ("tests", "tensegrity_driver", "src/tensegrity_sim"):
     sys.path.insert(0, str(ROOT / sub))
@@ -92,7 +94,7 @@ def run_node_benchmarks(
     from driver.ros_client import DriverClient, Result
 
     with reserve_domain_id() as domain:
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        os.environ.update(dds_environment(os.environ))  # 127.0.0.1 only, like the nodes
         graph = Graph(domain, folder)
         context = Context()
         rclpy.init(context=context, domain_id=domain)

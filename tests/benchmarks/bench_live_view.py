@@ -175,7 +175,9 @@ def main() -> None:
         print(f"{labels[mode]:<36} {f['trials']:>7} {f['rate']:>11.2f} "
               f"{f['client_messages']:>12} {f['client_channels']:>9}  {per_run}")  # fmt: skip
     print("CPU seconds per trial (load-independent):")
-    print(f"{'configuration':<36} {'live_view':>10} {'client':>8} {'all nodes':>10} {'live share':>11}")
+    print(
+        f"{'configuration':<36} {'live_view':>10} {'client':>8} {'all nodes':>10} {'live share':>11}"
+    )
     for mode, f in figures.items():
         share = f["cpu_live"] / f["cpu_graph"] if f["cpu_graph"] else float("nan")
         print(f"{labels[mode]:<36} {f['cpu_live']:>10.3f} {f['cpu_client']:>8.3f} "

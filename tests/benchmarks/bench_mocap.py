@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from tensegrity_bringup.graph import dds_environment
+
 ROOT = Path(__file__).resolve().parents[2]
 for sub in ("tests", "src/tensegrity_sim", "mocap_bridge"):
     sys.path.insert(0, str(ROOT / sub))
@@ -101,7 +103,7 @@ def main() -> int:
 
     from tensegrity_msgs.msg import RigidBodyArray
 
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.update(dds_environment(os.environ))  # 127.0.0.1 only, like the nodes
     with reserve_domain_id() as domain, tempfile.TemporaryDirectory() as tmp:
         server = QtmServer(BODIES, port=0, frequency=max(args.rate, 300.0))
         server.start()

@@ -180,7 +180,9 @@ def graph_episode(target: Target, out: Path) -> tuple[int, int, float] | None:
     from nav.test_navigation_graph import Client, start_lab, start_navigator, write_params
     from rclpy.context import Context
 
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    from tensegrity_bringup.graph import dds_environment
+
+    os.environ.update(dds_environment(os.environ))  # 127.0.0.1 only, like the nodes
     work = out / "graph_episode"
     if work.exists():
         shutil.rmtree(work)

@@ -19,6 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from tensegrity_bringup.graph import dds_environment
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tensegrity_qd"))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -61,9 +63,9 @@ def bench_end_to_end(
     from tensegrity_msgs.srv import RecordTrial
 
     exe = Path(get_package_prefix("tensegrity_qd")) / "lib" / "tensegrity_qd" / "trial_recorder"
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = dds_environment(os.environ)  # 127.0.0.1 only
     env.setdefault("ROS_DOMAIN_ID", "97")
-    os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=env["ROS_DOMAIN_ID"])
+    os.environ.update(env)
     proc = subprocess.Popen(
         [str(exe), "--ros-args", "-p", "planner_node:=''"],
         env=env,

@@ -275,7 +275,9 @@ def test_shipped_layout_is_the_generated_one_and_references_our_topics() -> None
     assert set(three_d["topics"]) == {"/viz/markers", "/viz/struts"}
     assert data["configById"][layout.IMAGE]["imageMode"]["imageTopic"] == "/viz/archive_image"
     assert data["configById"][layout.RAW]["topicPath"] == "/qd/trial"
-    plotted = [p["value"] for k in ids if k.startswith("Plot") for p in data["configById"][k]["paths"]]
+    plotted = [
+        p["value"] for k in ids if k.startswith("Plot") for p in data["configById"][k]["paths"]
+    ]
     assert "/qd/trial.behavior.dx" in plotted
     assert '/qd/archive_status{arm=="random"}.qd_score' in plotted
     # every plotted field exists in the message definitions

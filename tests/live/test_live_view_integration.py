@@ -67,7 +67,9 @@ class JsClient:
         self.out = out
         self.stderr = out.with_suffix(".stderr")
         self._err = self.stderr.open("wb")
-        self.process = subprocess.Popen(argv, cwd=JS_DIR, stdout=self._err, stderr=subprocess.STDOUT)
+        self.process = subprocess.Popen(
+            argv, cwd=JS_DIR, stdout=self._err, stderr=subprocess.STDOUT
+        )
 
     def events(self) -> list[dict[str, Any]]:
         if not self.out.exists():
@@ -142,7 +144,11 @@ def test_npm_client_sees_what_the_bags_recorded(
     base = share("tensegrity_bringup", "config", "sim_lab.yaml")
     ros_args = ["--ros-args", "--params-file", str(base), "--params-file", str(params)]
     for package, executable in LAB_NODES:
-        env = {"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={tmp_path / 'bus'}"} if executable == "motor_driver" else None
+        env = (
+            {"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={tmp_path / 'bus'}"}
+            if executable == "motor_driver"
+            else None
+        )
         graph.start(package, executable, args=ros_args, env=env)
     live = graph.start("tensegrity_live", "live_view", args=ros_args)
     url = f"ws://127.0.0.1:{live_port}"
@@ -151,7 +157,9 @@ def test_npm_client_sees_what_the_bags_recorded(
     client = JsClient(url, WATCHED, tmp_path / "client.jsonl", abuse=True)
     clients.append(client)
     assert wait_until(lambda: {"/mocap/rigid_bodies", "/viz/markers"} <= client.subscribed(), 90), (
-        client.events()[:20], client.stderr.read_text())
+        client.events()[:20],
+        client.stderr.read_text(),
+    )
     planner = graph.start("tensegrity_qd", "map_elites", args=ros_args)
     assert wait_until(lambda: not planner.alive(), timeout=420), "experiment did not finish"
     assert planner.process.returncode == 0, planner.log()[-3000:]
@@ -168,7 +176,11 @@ def test_npm_client_sees_what_the_bags_recorded(
                            ("/mocap/rigid_bodies", "tensegrity_msgs/msg/RigidBodyArray"),
                            ("/viz/markers", "visualization_msgs/msg/MarkerArray")]:  # fmt: skip
         ad = adverts[topic]
-        assert (ad["encoding"], ad["schemaEncoding"], ad["schemaName"]) == ("cdr", "ros2msg", msgtype)
+        assert (ad["encoding"], ad["schemaEncoding"], ad["schemaName"]) == (
+            "cdr",
+            "ros2msg",
+            msgtype,
+        )
         assert ad["schema"] == cache.get(msgtype)
     assert "/parameter_events" not in adverts
     for topic in WATCHED:  # advertised once, kept while its publisher lives
@@ -219,7 +231,12 @@ def test_npm_client_sees_what_the_bags_recorded(
             gp, bp = got_body["pose"]["position"], bag_body.pose.position
             go, bo = got_body["pose"]["orientation"], bag_body.pose.orientation
             assert (number(gp["x"]), number(gp["y"]), number(gp["z"])) == (bp.x, bp.y, bp.z)
-            assert (number(go["x"]), number(go["y"]), number(go["z"]), number(go["w"])) == (bo.x, bo.y, bo.z, bo.w)
+            assert (number(go["x"]), number(go["y"]), number(go["z"]), number(go["w"])) == (
+                bo.x,
+                bo.y,
+                bo.z,
+                bo.w,
+            )
     assert matched >= 20, f"only {matched} of {len(messages['/mocap/rigid_bodies'])} frames in bags"
     # decimated for viewing: never much above the 30 Hz cap in any one second of wall time
     stamps_ms = sorted(int(m["t"]) for m in messages["/mocap/rigid_bodies"])
@@ -245,10 +262,19 @@ def test_npm_client_sees_what_the_bags_recorded(
             body = frame.bodies[int(k["id"])]
             p = k["pose"]["position"]
             assert (number(p["x"]), number(p["y"]), number(p["z"])) == (
-                body.pose.position.x, body.pose.position.y, body.pose.position.z)
-            assert (r.pose.position.x, r.type, r.scale.z) == (number(p["x"]), int(k["type"]), number(k["scale"]["z"]))
+                body.pose.position.x,
+                body.pose.position.y,
+                body.pose.position.z,
+            )
+            assert (r.pose.position.x, r.type, r.scale.z) == (
+                number(p["x"]),
+                int(k["type"]),
+                number(k["scale"]["z"]),
+            )
     assert marker_matches >= 5, f"only {marker_matches} marker arrays matched a recorded frame"
-    assert any(k["ns"] == "trail" for m in messages["/viz/markers"] for k in m["message"]["markers"])
+    assert any(
+        k["ns"] == "trail" for m in messages["/viz/markers"] for k in m["message"]["markers"]
+    )
 
     # --- /viz/archive_image: a PNG
     from io import BytesIO
@@ -263,7 +289,9 @@ def test_npm_client_sees_what_the_bags_recorded(
     # --- garbage and a killed client did not stop the stream
     abuse = [e for e in events if e["event"] == "abuse_done"]
     assert abuse, "the abuse sequence did not run"
-    assert [e for e in events if e["event"] == "status"], "the server answered no garbage with a status"
+    assert [e for e in events if e["event"] == "status"], (
+        "the server answered no garbage with a status"
+    )
     after = [m for m in messages["/mocap/rigid_bodies"] if int(m["t"]) > abuse[0]["t"] + 1000]
     assert len(after) >= 20, "the stream stopped after garbage / a killed client"
 
@@ -318,12 +346,17 @@ def test_port_in_use_on_demand_subscription_and_unresolvable_type(
             return False
 
         def live_subscribed() -> bool:
-            return any(i.node_name.startswith("live_view") for i in node.get_subscriptions_info_by_topic("/chatter"))
+            return any(
+                i.node_name.startswith("live_view")
+                for i in node.get_subscriptions_info_by_topic("/chatter")
+            )
 
         assert spin_until(lambda: "cannot be resolved" in live.log(), 20), live.log()
         spin_until(lambda: False, 2.0)  # several discovery rounds
         assert not live_subscribed(), "live_view subscribed with no client"
-        client = JsClient(f"ws://127.0.0.1:{port}", ["/chatter", "/weird_feedback"], tmp_path / "c.jsonl")
+        client = JsClient(
+            f"ws://127.0.0.1:{port}", ["/chatter", "/weird_feedback"], tmp_path / "c.jsonl"
+        )
         clients.append(client)
         assert spin_until(live_subscribed, 30), client.events()[:10]
         assert spin_until(lambda: sum(e["event"] == "message" for e in client.events()) >= 10, 30)

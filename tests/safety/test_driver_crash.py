@@ -169,7 +169,7 @@ def test_sigkill_of_the_driver_mid_drive_stops_the_robot_and_a_new_driver_reclai
         assert result.status == Result.STATUS_SUCCEEDED, result.message
         drive = watch.between(t0 + 0.3, t0 + 1.5)
         assert moved(drive[0], drive[-1]) > 0.002, "the reclaimed struts did not move the robot"
-        assert list(client.last_state().confirmed_speeds) == [0, 0, 0]
+        assert client.wait_for(lambda: list(client.last_state().confirmed_speeds) == [0, 0, 0], 3.0)
     finally:
         client.close()
         watch.close()

@@ -103,9 +103,10 @@ class LabProbe:
         from rclpy.parameter_client import AsyncParameterClient
         from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+        from tensegrity_bringup.graph import dds_environment
         from tensegrity_msgs.msg import RigidBodyArray
 
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        os.environ.update(dds_environment(os.environ))  # 127.0.0.1 only, like the nodes
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node(probe_name, context=self.context)

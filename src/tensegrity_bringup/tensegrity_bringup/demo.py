@@ -30,6 +30,7 @@ from tensegrity_bringup.graph import (
     GraphError,
     GraphRunner,
     Interrupted,
+    dds_environment,
     load_graph,
     reserve_domain_id,
     run_graph,
@@ -244,9 +245,8 @@ def run_demo(
 ) -> None:
     """Start the graph on `domain`, wait for the planner, then rebuild the report from bags."""
     results = exp_dir.parent
-    env = dict(os.environ)
+    env = dds_environment(os.environ)  # every ROS socket on 127.0.0.1
     env["ROS_DOMAIN_ID"] = str(domain)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     port = free_port()
     overrides = {
         "sim_lab": {"ros__parameters": {

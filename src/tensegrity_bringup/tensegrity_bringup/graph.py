@@ -76,6 +76,43 @@ def domain_lock_fd(domain: int) -> int | None:
     return _held_locks.get(domain)
 
 
+DDS_PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+LOCALHOST_PROFILE = "fastdds_localhost.xml"
+
+
+def localhost_dds_profile() -> Path | None:
+    """The Fast DDS profile that keeps every ROS socket on 127.0.0.1 (installed share file)."""
+    with contextlib.suppress(Exception):
+        path = share_file("tensegrity_bringup", "config", LOCALHOST_PROFILE)
+        if path.is_file():
+            return path
+    return None
+
+
+def dds_environment(env: Mapping[str, str]) -> dict[str, str]:
+    """Child environment of the simulated lab: Fast DDS confined to 127.0.0.1.
+
+    A Fast DDS profile of the caller's own (a real lab's) is kept, with its discovery range.
+    Otherwise the localhost profile is set (FASTRTPS_ for Fast DDS 2.x, FASTDDS_ for 3.x) with
+    ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT: the profile defines the range (unicast
+    discovery on 127.0.0.1); LOCALHOST would make rmw_fastrtps add sockets on 0.0.0.0 and the
+    host's address. Without the profile installed: LOCALHOST.
+    """
+    out = dict(env)
+    given = next((out[v] for v in DDS_PROFILE_VARS if out.get(v)), "")
+    if given and Path(given).name != LOCALHOST_PROFILE:
+        out.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        return out
+    profile = Path(given) if given else localhost_dds_profile()
+    if profile is None:
+        out["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        return out
+    for var in DDS_PROFILE_VARS:
+        out[var] = str(profile)
+    out["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
+    return out
+
+
 def exit_code_for(sig: int) -> int:
     """Shell convention: 128 + signal number (130 for SIGINT, 143 for SIGTERM)."""
     return 128 + int(sig)
@@ -205,8 +242,7 @@ class GraphRunner:
         self.params_files = [Path(p) for p in params_files]
         self.overrides = {k: list(v) for k, v in (overrides or {}).items()}
         self.variables = dict(variables or {})
-        self.env = dict(os.environ if env is None else env)
-        self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        self.env = dds_environment(os.environ if env is None else env)
         self.env.setdefault("ROS_DOMAIN_ID", "0")
         self.env["PYTHONUNBUFFERED"] = "1"
         self.out = out or sys.stdout

@@ -20,3 +20,4 @@ qtm_bridge:
     first_frame_timeout: 2.0     # s without a first frame after StreamFrames = not measuring
     stall_timeout: 1.0           # s without frames while streaming = stalled, reconnect
     diagnostics_period: 1.0      # s
+    startup_grace: 15.0          # s: "QTM not listening" is INFO this long after start, then ERROR

@@ -460,13 +460,19 @@ class TimestampMapper:
     offset_ns: int | None = None
     reanchors: int = 0
     _last_qtm_us: int | None = None
-    _lags: deque[int] = field(default_factory=deque)
+    _count: int = 0  # lags seen since the last anchor
+    # Sliding-window minimum in O(1) per frame: (index, lag) pairs with increasing lags.
+    _minima: deque[tuple[int, int]] = field(default_factory=deque)
 
     def reset(self) -> None:
         """Forget the anchor (new stream)."""
         self.offset_ns = None
         self._last_qtm_us = None
-        self._lags.clear()
+        self._clear()
+
+    def _clear(self) -> None:
+        self._count = 0
+        self._minima.clear()
 
     def map(self, qtm_us: int, ros_now_ns: int) -> int:
         """ROS stamp (ns) of a frame with QTM timestamp `qtm_us` received at `ros_now_ns`."""
@@ -478,22 +484,27 @@ class TimestampMapper:
             self.offset_ns = ros_now_ns - qtm_ns
         stamp = qtm_ns + self.offset_ns
         lag = ros_now_ns - stamp
-        self._lags.append(lag)
-        if len(self._lags) > self.window:
-            self._lags.popleft()
+        minima = self._minima
+        while minima and minima[-1][1] >= lag:
+            minima.pop()
+        minima.append((self._count, lag))
+        self._count += 1
+        if minima[0][0] <= self._count - 1 - self.window:
+            minima.popleft()
         if lag < -self.max_drift_ns or (
-            len(self._lags) >= min(self.window, 100) and min(self._lags) > self.max_drift_ns
+            min(self._count, self.window) >= min(self.window, 100)
+            and minima[0][1] > self.max_drift_ns
         ):
             self.reanchors += 1
             self.offset_ns = ros_now_ns - qtm_ns
-            self._lags.clear()
+            self._clear()
             stamp = ros_now_ns
         return stamp
 
     @property
     def drift_ns(self) -> int | None:
         """Smallest lag in the window (ns): the clock drift estimate (latency floor removed)."""
-        return min(self._lags) if self._lags else None
+        return self._minima[0][1] if self._minima else None
 
 
 # --------------------------------------------------------------------------- statistics

@@ -5,12 +5,17 @@ tracked body, a `geometry_msgs/PoseStamped` on `mocap/<body>/pose` (metres, unit
 `/diagnostics` once per `diagnostics_period`. The SDK's asyncio loop runs in its own thread and
 publishes straight from the packet callback (the rclpy executor only runs timers, parameters and
 the /clock subscription), which keeps frame-to-publish latency at the cost of one thread.
+Frames are published as CDR bytes packed in one call by a per-session encoder
+(:mod:`mocap_bridge.cdr`): the subscribers get the very messages rclpy would send, at a fifth of
+the cost.
+
+Until the first session streams, "QTM not listening yet" is expected (the lab or QTM may start
+after the bridge): it is logged at INFO for `startup_grace` seconds, then as an ERROR.
 """
 
 from __future__ import annotations
 
 import math
-import signal
 import threading
 import time
 from typing import Any
@@ -28,8 +33,8 @@ from rclpy.qos import (
     ReliabilityPolicy,
     qos_profile_sensor_data,
 )
-from rclpy.time import Time
 
+from mocap_bridge.cdr import PoseStampedEncoder, RigidBodyArrayEncoder
 from mocap_bridge.conversion import (
     BridgeConfigError,
     FrameGapTracker,
@@ -40,7 +45,7 @@ from mocap_bridge.conversion import (
     topic_token,
 )
 from mocap_bridge.qtm_client import Frame, QtmStreamClient, Session, State, StreamConfig
-from tensegrity_msgs.msg import RigidBody, RigidBodyArray
+from tensegrity_msgs.msg import RigidBodyArray
 
 _STRING_ARRAY = ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY)
 _LEVEL = {
@@ -77,6 +82,11 @@ class QtmBridgeNode(Node):
             raise BridgeConfigError(f"qos {p['qos']!r} is not 'sensor_data' or 'reliable'")
         if p["diagnostics_period"] <= 0:
             raise BridgeConfigError("diagnostics_period must be > 0 s")
+        if p["startup_grace"] < 0:
+            raise BridgeConfigError("startup_grace must be >= 0 s")
+        self._startup_grace: float = p["startup_grace"]
+        self._started = time.monotonic()
+        self._streamed = False
         self._qos = qos
         self._publish_poses: bool = p["publish_poses"]
         config = StreamConfig(
@@ -98,7 +108,7 @@ class QtmBridgeNode(Node):
 
         self._array_pub = self.create_publisher(RigidBodyArray, "mocap/rigid_bodies", qos)
         self._pose_pubs: dict[str, Any] = {}
-        self._pose_msgs: dict[str, PoseStamped] = {}
+        self._pose_encoder = PoseStampedEncoder(self._frame_id)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
 
         self._lock = threading.Lock()
@@ -116,8 +126,7 @@ class QtmBridgeNode(Node):
         self._last_diag_time = time.monotonic()
         self._last_logged: tuple[State, str] | None = None
         self._repeats = 0
-        self._array_msg = RigidBodyArray()
-        self._array_msg.header.frame_id = self._frame_id
+        self._encoder = RigidBodyArrayEncoder(self._frame_id, ())
 
         self._client = QtmStreamClient(
             config, self._on_frame, on_status=self._on_status, on_session=self._on_session
@@ -149,6 +158,7 @@ class QtmBridgeNode(Node):
             "first_frame_timeout": 2.0,
             "stall_timeout": 1.0,
             "diagnostics_period": 1.0,
+            "startup_grace": 15.0,
         }
         values = {
             name: self.declare_parameter(name, value).value for name, value in defaults.items()
@@ -175,7 +185,14 @@ class QtmBridgeNode(Node):
         else:
             self._last_logged, self._repeats = key, 0
         if state == State.STREAMING:
+            self._streamed = True
             logger.info(message)
+        elif (
+            state == State.DISCONNECTED
+            and not self._streamed
+            and (time.monotonic() - self._started < self._startup_grace)
+        ):
+            logger.info(f"{message} (waiting up to {self._startup_grace:g} s for QTM to listen)")
         elif state in (State.ERROR, State.DISCONNECTED):
             logger.error(message)
         elif state == State.NOT_MEASURING:
@@ -194,7 +211,7 @@ class QtmBridgeNode(Node):
                 self._names = names
                 self._topics = topics
                 self._tracking = TrackingStats(names)
-                self._array_msg.bodies = [RigidBody(name=n) for n in names]
+                self._encoder = RigidBodyArrayEncoder(self._frame_id, names)
         if self._publish_poses:
             for name, token in zip(names, topics, strict=True):
                 if token not in self._pose_pubs:
@@ -203,9 +220,6 @@ class QtmBridgeNode(Node):
                     self._pose_pubs[token] = self.create_publisher(
                         PoseStamped, f"mocap/{token}/pose", self._qos
                     )
-                    pose_msg = PoseStamped()
-                    pose_msg.header.frame_id = self._frame_id
-                    self._pose_msgs[token] = pose_msg
 
     def _on_frame(self, frame: Frame) -> None:
         now_ns = self.get_clock().now().nanoseconds
@@ -219,26 +233,20 @@ class QtmBridgeNode(Node):
             else:
                 stamp_ns = now_ns
             self._tracking.update([b.tracked for b in frame.bodies])
-        stamp = Time(nanoseconds=stamp_ns).to_msg()
-        msg = self._array_msg
-        msg.header.stamp = stamp
-        msg.frame_number = frame.frame_number
-        msg.qtm_timestamp_us = max(0, frame.timestamp_us)
-        for body_msg, sample in zip(msg.bodies, frame.bodies, strict=True):
-            pose = body_msg.pose
-            pose.position.x, pose.position.y, pose.position.z = sample.position
-            o = pose.orientation
-            o.x, o.y, o.z, o.w = sample.orientation
-            body_msg.tracked = sample.tracked
-            body_msg.residual = sample.residual
-        self._array_pub.publish(msg)
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        bodies = frame.bodies
+        self._array_pub.publish(
+            self._encoder.encode(
+                sec, nanosec, frame.frame_number, max(0, frame.timestamp_us),
+                [(b.position, b.orientation, b.tracked, b.residual) for b in bodies],
+            )
+        )  # fmt: skip
         if self._publish_poses:
-            for token, body_msg in zip(self._topics, msg.bodies, strict=True):
-                if body_msg.tracked:  # lost bodies get no PoseStamped in this frame
-                    pose_msg = self._pose_msgs[token]
-                    pose_msg.header.stamp = stamp
-                    pose_msg.pose = body_msg.pose
-                    self._pose_pubs[token].publish(pose_msg)
+            for token, body in zip(self._topics, bodies, strict=True):
+                if body.tracked:  # lost bodies get no PoseStamped in this frame
+                    self._pose_pubs[token].publish(
+                        self._pose_encoder.encode(sec, nanosec, body.position, body.orientation)
+                    )
         done = time.monotonic_ns()
         with self._lock:
             self._published += 1
@@ -320,18 +328,13 @@ class QtmBridgeNode(Node):
         super().destroy_node()
 
 
-def _raise_keyboard_interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
-
-
 def main(args: list[str] | None = None) -> None:
-    """Run the bridge until SIGINT/SIGTERM."""
+    """Run the bridge until SIGINT/SIGTERM (rclpy's own handlers: they shut the context down)."""
     rclpy.init(args=args)
-    signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
     node: QtmBridgeNode | None = None
     try:
         node = QtmBridgeNode()
-        executor = SingleThreadedExecutor()
+        executor = SingleThreadedExecutor()  # timers, parameters, /clock; frames: the SDK thread
         executor.add_node(node)
         executor.spin()
     except BridgeConfigError as exc:

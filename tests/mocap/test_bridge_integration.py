@@ -156,3 +156,47 @@ def test_bridge_publishes_ground_truth_and_reconnects(graph: Graph, rclpy_contex
         node.destroy_node()
         server.stop()
     assert bridge.stop() == 0
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(90)
+def test_bridge_started_before_qtm_logs_no_error_but_a_dead_qtm_does(graph: Graph) -> None:
+    """QTM listening after the bridge is a clean start (no ERROR); QTM never listening is one."""
+    import signal
+
+    from tensegrity_bringup.demo import free_port
+
+    port = free_port()
+    early = graph.start(
+        "mocap_bridge", "qtm_bridge",
+        parameters={"port": port, "reconnect_initial_delay": 0.1, "reconnect_max_delay": 0.3,
+                    "startup_grace": 30.0},
+    )  # fmt: skip
+    dead = graph.start(
+        "mocap_bridge", "qtm_bridge",
+        parameters={"port": free_port(), "reconnect_initial_delay": 0.1,
+                    "reconnect_max_delay": 0.3, "startup_grace": 1.0},
+        args=["--ros-args", "-r", "__node:=qtm_bridge_dead"], name="qtm_bridge_dead",
+    )  # fmt: skip
+    assert early.wait_for_log("waiting up to 30 s for QTM", timeout=30)
+    with QtmServer(BODIES, port=port) as server:
+        stop = threading.Event()
+
+        def feed() -> None:
+            k = 0
+            while not stop.is_set():
+                k += 1
+                server.publish_frame(k * 3333, truth(k))
+                time.sleep(1 / 300)
+
+        feeder = threading.Thread(target=feed, daemon=True)
+        feeder.start()
+        try:
+            assert early.wait_for_log("streaming 6d", timeout=30), early.log()
+        finally:
+            stop.set()
+            feeder.join()
+        early.signal(signal.SIGTERM)  # rclpy's own SIGTERM handler: a clean exit
+        assert early.process.wait(timeout=15) == 0, early.log()
+    assert "ERROR" not in early.log(), early.log()
+    assert dead.wait_for_log("ERROR", timeout=30), dead.log()

@@ -20,6 +20,10 @@ then yaw about the new Z (local/rotated axes), i.e. `R = Rx(roll) @ Ry(pitch) @ 
 angles by the right-hand rule, in degrees; roll and yaw in (-180, 180], pitch in [-90, 90].
 
 The server runs its own asyncio loop in a background thread; every public method is thread-safe.
+A producer that runs faster than real time can batch frames (`publish_frame(..., flush=False)`
+then `flush()`): one loop wake-up and one socket write per client carry the whole batch, the
+packets on the wire are the same. `wants_next_frame()` tells it whether any client streams the
+next frame number at all (divided streams), so frames nobody asked for need not be computed.
 """
 
 from __future__ import annotations
@@ -69,6 +73,7 @@ _KNOWN_OTHER_COMPONENTS = {
 _HEADER = struct.Struct("<II")
 _DATA_HEADER = struct.Struct("<qII")
 _COMPONENT_6D_HEADER = struct.Struct("<IIihh")  # size, type, body count, drop rate, out-of-sync
+_Rows = list[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], float] | None]
 _MIN_VERSION = (1, 8)
 _MAX_VERSION = (1, 25)
 _MAX_COMMAND_BYTES = 1 << 20
@@ -171,6 +176,8 @@ class QtmServer:
         self._server: asyncio.Server | None = None
         self._clients: set[_Client] = set()
         self._client_count = 0
+        self._divisors: tuple[int, ...] = ()  # stream divisors of the streaming clients
+        self._pending: list[tuple[int, int, _Rows]] = []  # frames batched for the next flush
         self.frames_published = 0
         self.frames_dropped = 0
 
@@ -240,6 +247,7 @@ class QtmServer:
                 await asyncio.wait_for(client.writer.wait_closed(), 1.0)
         self._clients.clear()
         self._client_count = 0
+        self._refresh_divisors()
         if self._server is not None:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self._server.wait_closed(), 2.0)
@@ -293,6 +301,26 @@ class QtmServer:
                 client.stream = None
                 self._write(client, _packet(PACKET_NO_MORE_DATA, b""))
             self._write(client, _packet(PACKET_EVENT, bytes([event])))
+        self._refresh_divisors()
+
+    def _refresh_divisors(self) -> None:
+        """Loop thread: remember which frame numbers any client streams (read by producers)."""
+        self._divisors = tuple(
+            sorted({c.stream.divisor for c in self._clients if c.stream is not None})
+        )
+
+    def wants_next_frame(self) -> bool:
+        """Whether any connected client streams the next frame number (False: nobody does)."""
+        if not self.faults.measuring:
+            return False
+        upcoming = self._frame_number + 1
+        return any(upcoming % d == 0 for d in self._divisors)
+
+    def skip_frame(self) -> int:
+        """Advance the frame number without sending anything (a frame no client streams)."""
+        with self._lock:
+            self._frame_number += 1
+            return self._frame_number
 
     # ------------------------------------------------------------------ frames
     def publish_frame(
@@ -300,12 +328,14 @@ class QtmServer:
         timestamp_us: int,
         bodies: Sequence[tuple[np.ndarray, np.ndarray] | None],
         residuals_mm: Sequence[float] | None = None,
+        flush: bool = True,
     ) -> int:
         """Publish one camera frame and return its frame number.
 
         `bodies[i]` is `(position (3,) in metres, rotation (3, 3) world-from-body)` for body i
         of `body_names`, or None when the body is lost. `residuals_mm` (optional) gives the
         residual reported by the residual components (default 0.0 mm for tracked bodies).
+        With `flush=False` the frame waits for the next `flush()` (or flushing publish).
         """
         if len(bodies) != len(self.body_names):
             raise ValueError(
@@ -325,11 +355,11 @@ class QtmServer:
         if drop:
             self.frames_dropped += 1
             return frame
-        loop = self._loop
-        if loop is None or self._client_count == 0:
-            return frame
-        rows: list[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], float] | None]
-        rows = []
+        if self._loop is None or not any(frame % d == 0 for d in self._divisors):
+            if flush:
+                self.flush()
+            return frame  # no client streams this frame number
+        rows: _Rows = []
         for index, (name, body) in enumerate(zip(self.body_names, bodies, strict=True)):
             if body is None or name in faults_occluded:
                 rows.append(None)
@@ -350,8 +380,20 @@ class QtmServer:
                 )
             )
         self.frames_published += 1
-        loop.call_soon_threadsafe(self._broadcast, int(timestamp_us), frame, rows)
+        self._pending.append((int(timestamp_us), frame, rows))
+        if flush:
+            self.flush()
         return frame
+
+    def flush(self) -> None:
+        """Send the frames batched so far (one loop wake-up for all of them)."""
+        loop = self._loop
+        if not self._pending:
+            return
+        batch, self._pending = self._pending, []
+        if loop is not None:
+            with contextlib.suppress(RuntimeError):  # loop closed while stopping
+                loop.call_soon_threadsafe(self._broadcast, batch)
 
     @staticmethod
     def _component(
@@ -378,32 +420,30 @@ class QtmServer:
         size = _COMPONENT_6D_HEADER.size + len(body_bytes)
         return _COMPONENT_6D_HEADER.pack(size, COMPONENT_TYPES[kind], len(rows), 0, 0) + body_bytes
 
-    def _broadcast(
-        self,
-        timestamp_us: int,
-        frame: int,
-        rows: Sequence[
-            tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], float] | None
-        ],
-    ) -> None:
-        cache: dict[str, bytes] = {}
+    def _broadcast(self, batch: Sequence[tuple[int, int, _Rows]]) -> None:
+        cache: dict[tuple[int, str], bytes] = {}  # (frame, component) -> bytes, across clients
         for client in list(self._clients):
             stream = client.stream
             if stream is None:
                 continue
-            client.frames_seen += 1
-            if stream.divisor > 1 and frame % stream.divisor != 0:
-                continue
-            parts = []
-            for kind in stream.components:
-                if kind not in cache:
-                    cache[kind] = self._component(kind, rows)
-                parts.append(cache[kind])
-            payload = _DATA_HEADER.pack(timestamp_us, frame, len(parts)) + b"".join(parts)
             transport = client.writer.transport
             if transport.get_write_buffer_size() > _WRITE_BUFFER_LIMIT:
-                continue  # slow client: skip this frame for it (visible as a frame-number gap)
-            self._write(client, _packet(PACKET_DATA, payload))
+                continue  # slow client: skip these frames for it (visible as frame-number gaps)
+            packets = []
+            for timestamp_us, frame, rows in batch:
+                client.frames_seen += 1
+                if stream.divisor > 1 and frame % stream.divisor != 0:
+                    continue
+                parts = []
+                for kind in stream.components:
+                    key = (frame, kind)
+                    if key not in cache:
+                        cache[key] = self._component(kind, rows)
+                    parts.append(cache[key])
+                payload = _DATA_HEADER.pack(timestamp_us, frame, len(parts)) + b"".join(parts)
+                packets.append(_packet(PACKET_DATA, payload))
+            if packets:
+                self._write(client, b"".join(packets))
 
     # ------------------------------------------------------------------ protocol
     @staticmethod
@@ -447,6 +487,7 @@ class QtmServer:
         finally:
             self._clients.discard(client)
             self._client_count = len(self._clients)
+            self._refresh_divisors()
             writer.close()
             with contextlib.suppress(Exception):
                 await writer.wait_closed()
@@ -558,6 +599,7 @@ class QtmServer:
             return
         if args[0].lower() == "stop":
             client.stream = None  # no reply
+            self._refresh_divisors()
             return
         rate, *rest = args
         divisor = self._divisor(rate)
@@ -593,8 +635,10 @@ class QtmServer:
         if not self.faults.measuring:
             client.stream = None
             self._write(client, _packet(PACKET_NO_MORE_DATA, b""))
+            self._refresh_divisors()
             return
         client.stream = _StreamRequest(components, divisor)  # no reply: data packets start
+        self._refresh_divisors()
 
     def _divisor(self, rate: str) -> int | None:
         word = rate.lower()

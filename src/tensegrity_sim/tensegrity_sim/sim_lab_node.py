@@ -97,6 +97,9 @@ class SimLabNode(Node):
         qtm_port = int(d("qtm_port", 22223).value)
         self.frequency = float(d("qtm_frequency", 300.0).value)
         self.clock_period = float(d("clock_period", 0.01).value)
+        # Wall seconds between batched QTM sends when running flat out (real time sends each
+        # frame on its own: the loop flushes before every sleep).
+        self.batch_wall_period = float(d("qtm_batch_period", 0.002).value)
         self.ground_truth_divisor = max(1, int(d("ground_truth_divisor", 6).value))
         self.arena_radius = float(d("arena_radius", 1.0).value)
         self.settle_delay = float(d("settle_delay", 1.0).value)
@@ -161,6 +164,7 @@ class SimLabNode(Node):
         self.mocap_stamp = math.nan
         self.mocap_seen = 0.0  # monotonic time of the last /mocap/rigid_bodies message
         self.waited = 0.0  # wall seconds the lab waited for the graph
+        self.mocap_event = threading.Event()  # set by every /mocap/rigid_bodies message
         if self.max_mocap_lag > 0:
             self.create_subscription(
                 RigidBodyArray, "/mocap/rigid_bodies", self.on_mocap, qos_profile_sensor_data,
@@ -209,6 +213,7 @@ class SimLabNode(Node):
         sec, nanosec = struct.unpack_from("<iI", raw, 4)
         self.mocap_stamp = sec + nanosec * 1e-9
         self.mocap_seen = time.monotonic()
+        self.mocap_event.set()
 
     def wait_for_graph(self, sim_time: float) -> None:
         """Hold the physics while the mocap stream in the graph lags more than `max_mocap_lag`.
@@ -218,12 +223,14 @@ class SimLabNode(Node):
         the bridge is reconnecting) does not hold the lab.
         """
         start = time.monotonic()
-        while (
-            not self.stop_event.is_set()
-            and sim_time - self.mocap_stamp > self.max_mocap_lag
-            and time.monotonic() - self.mocap_seen < 1.0
-        ):
-            time.sleep(0.0005)
+        while not self.stop_event.is_set():
+            self.mocap_event.clear()  # before the check: a message after it wakes the wait
+            if not (
+                sim_time - self.mocap_stamp > self.max_mocap_lag
+                and time.monotonic() - self.mocap_seen < 1.0
+            ):
+                break
+            self.mocap_event.wait(0.01)
         self.waited += time.monotonic() - start
 
     # -- BLE and faults ----------------------------------------------------------------------
@@ -301,16 +308,28 @@ class SimLabNode(Node):
             raise
 
     def loop(self) -> None:
-        """Step physics frame by frame; stream QTM frames, /clock and ground truth; pace to RTF."""
+        """Step physics frame by frame; stream QTM frames, /clock and ground truth; pace to RTF.
+
+        Every camera frame exists (frame numbers count at `qtm_frequency`), but the physics is
+        only stepped up to a frame someone looks at: a frame a QTM client streams (a divided
+        stream skips the others), a ground-truth frame, an arena check, or a motor command
+        change (the owed steps are taken first, so a command acts at its frame's time exactly as
+        with frame-by-frame stepping). Frames are handed to the QTM server in batches: flushed
+        before every sleep (so real time sends each frame at its time) and at least every
+        `batch_wall_period` of wall time when running flat out.
+        """
         physics = self.physics
         dt = physics.timestep
         frame_period = 1.0 / self.frequency
         frame = 0
+        owed = 0  # physics steps not taken yet
         sim_time = 0.0  # lab clock (s); physics time restarts at each reset
         next_clock = 0.0
         quiet_since: float | None = 0.0
         wall_start = time.monotonic()
+        last_flush = wall_start
         applied = (0, 0, 0)
+        qtm = self.qtm
         self.publish_clock(0.0)
         while not self.stop_event.is_set():
             with self.lock:
@@ -319,46 +338,70 @@ class SimLabNode(Node):
             if damage != physics.damage:
                 physics.damage = damage
             if wanted != applied:
+                owed = self.advance(owed, sim_time)
                 physics.set_speeds(wanted)
                 applied = wanted
-            steps = round((frame + 1) * frame_period / dt) - round(frame * frame_period / dt)
-            try:
-                physics.step(steps * dt)
-            except PhysicsFault as exc:
-                self.fault(f"physics fault at t={sim_time:.3f} s: {exc}; robot reset")
-                self.reset_robot()
+            owed += round((frame + 1) * frame_period / dt) - round(frame * frame_period / dt)
             frame += 1
             sim_time = frame * frame_period
-            bodies = physics.tracked_bodies()
-            self.qtm.publish_frame(
-                round(sim_time * 1e6), [(b.position, b.rotation) for b in bodies]
-            )
-            if frame % self.ground_truth_divisor == 0:
-                self.publish_truth(sim_time, frame, bodies)
-            if sim_time >= next_clock:
-                self.publish_clock(sim_time)
-                next_clock = sim_time + self.clock_period
+            streamed = qtm.wants_next_frame()
+            truth = frame % self.ground_truth_divisor == 0
             # Lab assistant: put the robot back when it left the arena and sits still.
+            check_arena = False
             if any(applied):
                 quiet_since = None
             elif quiet_since is None:
                 quiet_since = sim_time
             elif sim_time - quiet_since > self.settle_delay:
+                check_arena = True
+                quiet_since = sim_time
+            if streamed or truth or check_arena:
+                owed = self.advance(owed, sim_time)
+            if streamed:
+                bodies = physics.tracked_bodies()
+                qtm.publish_frame(
+                    round(sim_time * 1e6), [(b.position, b.rotation) for b in bodies], flush=False
+                )
+            else:
+                qtm.skip_frame()
+            if truth:
+                self.publish_truth(sim_time, frame, physics.tracked_bodies())
+            if sim_time >= next_clock:
+                self.publish_clock(sim_time)
+                next_clock = sim_time + self.clock_period
+            if check_arena:
                 centroid, _ = physics.robot_pose()
                 if math.hypot(centroid[0], centroid[1]) > self.arena_radius:
                     self.get_logger().info(
                         f"robot at ({centroid[0]:.2f}, {centroid[1]:.2f}) m left the arena: reset"
                     )
                     self.reset_robot()
-                quiet_since = sim_time
+            now = time.monotonic()
+            if now - last_flush >= self.batch_wall_period:
+                qtm.flush()
+                last_flush = now
             if self.max_mocap_lag > 0 and frame % 30 == 0:
+                qtm.flush()
                 self.wait_for_graph(sim_time)
             if self.rtf > 0:
                 ahead = wall_start + sim_time / self.rtf - time.monotonic()
                 if ahead > 0:
+                    qtm.flush()
+                    last_flush = now
                     time.sleep(ahead)
                 elif ahead < -1.0:  # fell behind by more than a second: do not try to catch up
                     wall_start -= ahead
+        qtm.flush()
+
+    def advance(self, steps: int, sim_time: float) -> int:
+        """Take `steps` owed physics steps (a fault resets the robot); return 0 (none owed)."""
+        if steps > 0:
+            try:
+                self.physics.step(steps * self.physics.timestep)
+            except PhysicsFault as exc:
+                self.fault(f"physics fault at t={sim_time:.3f} s: {exc}; robot reset")
+                self.reset_robot()
+        return 0
 
     def reset_robot(self) -> None:
         """Put the robot back at the origin (seeded, so runs stay reproducible)."""

@@ -164,7 +164,6 @@ def test_surrogate_predicts_the_function_it_learned() -> None:
 
 
 def test_bop_elites_asks_integer_speeds_deterministically_from_the_arm_rng() -> None:
-    pytest.importorskip("pymoo", reason="bop_elites needs pymoo (pyribs' optional dependency)")
     em = make_emitter("bop_elites", search_nrestarts=1)
     archive, asked = run(em, smooth, n1=15, n2=1, seed=4)
     again = make_emitter("bop_elites", search_nrestarts=1)

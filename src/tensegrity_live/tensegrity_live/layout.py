@@ -78,7 +78,7 @@ def build_layout() -> dict[str, Any]:
         "transforms": {},
         "topics": {
             MARKERS_TOPIC: {"visible": True},
-            STRUTS_TOPIC: {"visible": True, "type": "axis", "axisScale": 0.6},
+            STRUTS_TOPIC: {"visible": True, "type": "axis", "axisScale": 0.15},
         },
         "layers": {
             "grid": {

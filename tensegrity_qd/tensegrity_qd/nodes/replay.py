@@ -33,6 +33,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -263,8 +264,17 @@ class ReplayNode(Node):
             n += 1
         return n
 
+    def flush(self, timeout_s: float = 3.0) -> None:
+        """Wait until reliable subscribers acknowledged everything (the last /clock included)."""
+        deadline = time.monotonic() + timeout_s
+        pubs = [*self.publishers_by_topic.values(), *([self.clock_pub] if self.clock_pub else [])]
+        for pub in pubs:
+            left = max(0.0, deadline - time.monotonic())
+            if not pub.wait_for_all_acked(Duration(seconds=left)):
+                self.get_logger().warning(f"{pub.topic_name}: not every subscriber acknowledged")
+
     def run(self) -> None:
-        """Wait for subscribers, play (loop), log the counts."""
+        """Wait for subscribers, play (loop), flush reliable publishers, log the counts."""
         self.wait_ready()
         t0 = time.monotonic()
         passes = 0
@@ -276,6 +286,7 @@ class ReplayNode(Node):
                 break
             if not self.loop:
                 break
+        self.flush()
         wall = time.monotonic() - t0
         counts = ", ".join(f"{t}={c}" for t, c in sorted(self.counts.items()))
         self.get_logger().info(

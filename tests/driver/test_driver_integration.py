@@ -165,10 +165,11 @@ def test_drive_on_sim_time(graph, dbus_address, lab_factory, client, rclpy_conte
     assert result.status == Result.STATUS_SUCCEEDED, result.message
     assert stamp_s(result.motors_on) > 100.0  # sim stamps
     held = stamp_s(result.motors_off) - stamp_s(result.motors_on)
-    # The stop can land up to ~0.5 s of WALL time late while this process (BLE lab, /clock
-    # ticker, client) is busy; at 10x that is 5 sim-s. What matters here: the hold runs on the
-    # sim clock (a wall-clock hold would take >= 3 s of wall time).
-    assert 3.0 <= held < 3.0 + 6.0
+    # The stop can land late in WALL time while this process (BLE lab, /clock ticker, client) is
+    # busy, and at 10x every late wall second is 10 sim-s. What matters here: the hold runs on the
+    # sim clock (a wall-clock hold would take >= 3 s of wall time), so the held sim time can be no
+    # more than the sim time that passed during the call.
+    assert 3.0 <= held <= 10.0 * wall + 0.5
     assert wall < 2.0  # 3 s of sim time at 10x (0.3 s), not 3 s of wall time
     on, off = first_nonzero_and_last_stop(lab.writes("TQD-Strut-1"), b"0")
     assert 0.15 < off - on < 1.5

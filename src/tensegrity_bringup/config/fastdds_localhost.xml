@@ -2,12 +2,12 @@
 <!--
   Fast DDS (2.14, the Jazzy wheels') profile of the simulated lab: nothing of ROS listens or sends
   beyond this machine. Every UDP socket is bound to 127.0.0.1 (interfaceWhiteList), the builtin
-  transports are off (their sockets bind 0.0.0.0), discovery is unicast to 127.0.0.1 only (no
+  transports are off (their sockets bind the wildcard address), discovery is unicast to 127.0.0.1 only (no
   multicast group is joined), shared memory carries local traffic.
 
   Use it with ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT (set by .tqd-env.sh, tests/harness.py
   and the graph/demo supervisor): with LOCALHOST, rmw_fastrtps adds a transport of its own whose
-  output sockets bind 0.0.0.0 and the host's address whatever this profile says.
+  output sockets bind the wildcard address and the host's address whatever this profile says.
 
   A real lab whose nodes run on several hosts uses a copy with the lab network's interface added
   to the whitelist and the other hosts as initial peers (README, "Networking").

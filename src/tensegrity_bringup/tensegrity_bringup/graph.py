@@ -95,7 +95,7 @@ def dds_environment(env: Mapping[str, str]) -> dict[str, str]:
     A Fast DDS profile of the caller's own (a real lab's) is kept, with its discovery range.
     Otherwise the localhost profile is set (FASTRTPS_ for Fast DDS 2.x, FASTDDS_ for 3.x) with
     ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT: the profile defines the range (unicast
-    discovery on 127.0.0.1); LOCALHOST would make rmw_fastrtps add sockets on 0.0.0.0 and the
+    discovery on 127.0.0.1); LOCALHOST would make rmw_fastrtps add sockets on the wildcard address and the
     host's address. Without the profile installed: LOCALHOST.
     """
     out = dict(env)

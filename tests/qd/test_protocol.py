@@ -227,3 +227,47 @@ def test_record_round_trip() -> None:
         assert TrialRecordData.from_mapping(json.loads(json.dumps(r.to_dict()))) == r
     with pytest.raises(ValueError, match="malformed trial record"):
         TrialRecordData.from_mapping({"trial_id": 1})
+
+
+class _SpyEmitter:
+    """Gaussian-free stand-in: proposes a fixed set, remembers what it was told."""
+
+    name = "spy"
+
+    def __init__(self) -> None:
+        self.told: list[tuple[tuple[int, int, int], bool]] = []
+
+    def ask(self, archive: Archive, rng: object) -> tuple[int, int, int]:
+        return (200, 150, 100)
+
+    def tell(self, parameters: tuple[int, int, int], behavior: object, fitness: object,
+             archive: Archive) -> None:  # fmt: skip
+        assert len(archive) > 0 or behavior is None  # told after the archive took the trial
+        self.told.append((tuple(parameters), behavior is not None))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("protocol", ["paper", "map_elites"])
+def test_emitter_is_told_the_shared_phase_and_its_own_arm_only(protocol: str) -> None:
+    exp = Experiment(small(protocol=protocol, threshold=300), "e")
+    spy = _SpyEmitter()
+    exp.emitters["map_elites"] = spy  # type: ignore[assignment]
+    recs = run_outcomes(exp, fake_robot)
+    fed = [r for r in recs if r.arm in ("shared", "map_elites")]
+    assert len(spy.told) == len(fed) > 10  # the 10 shared trials and every ME trial
+    assert [p for p, _ in spy.told] == [r.parameters for r in fed]
+    assert [ok for _, ok in spy.told] == [r.status == STATUS_OK for r in fed]
+    assert any(not ok for _, ok in spy.told[:10])  # threshold 300 skips some shared trials
+
+
+def test_surrogate_learns_the_shared_phase_and_is_rebuilt_on_resume() -> None:
+    cfg = small(emitter="surrogate", emitter_options={"candidates": 50, "local_candidates": 20})
+    full = Experiment(cfg, "e")
+    run_outcomes(full, fake_robot, max_trials=10)  # the shared phase only
+    ok = sum(r.status == STATUS_OK for r in full.records)
+    assert full.emitters["map_elites"].data_size == ok > 0  # type: ignore[attr-defined]
+    run_outcomes(full, fake_robot, max_trials=6)
+    resumed = Experiment.from_dict(json.loads(json.dumps(full.to_dict())))
+    assert resumed.emitters["map_elites"].data_size == full.emitters["map_elites"].data_size  # type: ignore[attr-defined]
+    run_outcomes(full, fake_robot)
+    run_outcomes(resumed, fake_robot)
+    assert resumed.records == full.records

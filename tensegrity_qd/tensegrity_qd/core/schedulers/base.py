@@ -15,8 +15,9 @@ MAP-Elites arm; the paper's is ``gaussian``). Everything else is here, once:
   the experiment always ends. An aborted trial (planner interrupted, e.g. found pending after a
   crash) is recorded and retried without counting against ``max_retries``. Every attempt gets its
   own trial id, so no trial is lost or counted twice.
-* Emitters are told every trial they proposed (behavior None when it was skipped or failed);
-  on resume they are rebuilt by replaying ``tell`` over their records in order.
+* Emitters are told every trial of their arm, the shared first phase included (behavior None
+  when it was skipped or failed); on resume they are rebuilt by replaying ``tell`` over the
+  records in order.
 """
 
 from __future__ import annotations
@@ -257,17 +258,21 @@ class Scheduler:
         return record
 
     def _tell_emitter(self, r: TrialRecordData) -> None:
-        """Tell the arm's emitter about a trial it proposed."""
-        emitter = self.emitters.get(r.arm)
-        if emitter is None or not self.plan.slot(r.slot).emit:
-            return
+        """Tell every emitter whose archive the trial feeds: its own arm's and the shared phase.
+
+        A model-based emitter thus learns from the shared first phase too, as the ``study``
+        command's arms do (skipped and failed trials are told with no behavior).
+        """
         ok = r.status == Status.OK
-        emitter.tell(
-            r.parameters,
-            (r.dx, r.dy, r.dpsi) if ok else None,
-            r.fitness if ok else None,
-            self.archives[r.arm],
-        )
+        for arm, emitter in self.emitters.items():
+            if r.arm not in (arm, ARM_SHARED):
+                continue
+            emitter.tell(
+                r.parameters,
+                (r.dx, r.dy, r.dpsi) if ok else None,
+                r.fitness if ok else None,
+                self.archives[arm],
+            )
 
     def _advance(self, status: int) -> None:
         if status in (Status.OK, Status.SKIPPED):

@@ -200,3 +200,41 @@ def wait_until(predicate: Callable[[], bool], timeout: float, interval: float = 
             return True
         time.sleep(interval)
     return predicate()
+
+
+# ---------------------------------------------------------------- the simulated lab as a user runs it
+LAB_NODES: tuple[tuple[str, str], ...] = (
+    ("tensegrity_sim", "sim_lab"),
+    ("tensegrity_driver", "motor_driver"),
+    ("mocap_bridge", "qtm_bridge"),
+    ("tensegrity_qd", "behavior_descriptor"),
+    ("tensegrity_qd", "trial_recorder"),
+)
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def share(package: str, *parts: str) -> Path:
+    """A file of a package's installed share folder (as a full install resolves it)."""
+    from ament_index_python.packages import get_package_share_directory
+
+    return Path(get_package_share_directory(package), *parts)
+
+
+def start_lab(graph: Graph, params: Path, bus: Path, nodes: Sequence[tuple[str, str]] = LAB_NODES) -> None:  # fmt: skip
+    """Start the simulated lab's nodes with the shipped sim_lab.yaml, then ``params``.
+
+    The motor driver reaches the simulated struts on the D-Bus socket ``bus``.
+    """
+    base = share("tensegrity_bringup", "config", "sim_lab.yaml")
+    for package, executable in nodes:
+        env = {"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={bus}"} if executable == "motor_driver" else None  # fmt: skip
+        graph.start(package, executable, args=["--ros-args", "--params-file", str(base),
+                                               "--params-file", str(params)], env=env)  # fmt: skip

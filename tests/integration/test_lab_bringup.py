@@ -9,8 +9,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from harness import Graph, wait_until
-from integration.test_paper_experiment import free_port, share
+from harness import Graph, free_port, share, wait_until
 
 
 @pytest.mark.integration

@@ -4,34 +4,13 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 import yaml
-from harness import Graph, wait_until
-
-NODES = [
-    ("tensegrity_sim", "sim_lab"),
-    ("tensegrity_driver", "motor_driver"),
-    ("mocap_bridge", "qtm_bridge"),
-    ("tensegrity_qd", "behavior_descriptor"),
-    ("tensegrity_qd", "trial_recorder"),
-]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def share(package: str, *parts: str) -> Path:
-    from ament_index_python.packages import get_package_share_directory
-
-    return Path(get_package_share_directory(package), *parts)
+from harness import Graph, free_port, share, start_lab, wait_until
 
 
 def write_params(tmp_path: Path, results: Path, exp_id: str, **planner: Any) -> tuple[Path, Path]:
@@ -49,18 +28,6 @@ def write_params(tmp_path: Path, results: Path, exp_id: str, **planner: Any) -> 
     path = tmp_path / "params.yaml"
     path.write_text(yaml.safe_dump(overrides))
     return path, bus
-
-
-def start_lab(graph: Graph, params: Path, bus: Path) -> None:
-    base = share("tensegrity_bringup", "config", "sim_lab.yaml")
-    for package, executable in NODES:
-        env = (
-            {"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={bus}"}
-            if executable == "motor_driver"
-            else None
-        )
-        graph.start(package, executable, args=["--ros-args", "--params-file", str(base),
-                                               "--params-file", str(params)], env=env)  # fmt: skip
 
 
 def start_planner(graph: Graph, params: Path, name: str = "map_elites") -> Any:

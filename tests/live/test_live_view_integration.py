@@ -20,7 +20,7 @@ from typing import Any
 
 import pytest
 import yaml
-from harness import Graph, wait_until
+from harness import Graph, free_port, share, wait_until
 
 JS_DIR = Path(__file__).resolve().parent / "js"
 LAB_NODES = [
@@ -32,18 +32,6 @@ LAB_NODES = [
     ("tensegrity_live", "viz_publisher"),
 ]
 WATCHED = ["/mocap/rigid_bodies", "/qd/trial", "/viz/markers", "/viz/archive_image"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def share(package: str, *parts: str) -> Path:
-    from ament_index_python.packages import get_package_share_directory
-
-    return Path(get_package_share_directory(package), *parts)
 
 
 def node_binary() -> str:

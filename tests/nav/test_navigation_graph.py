@@ -8,7 +8,6 @@ trials on the simulated robot, as `tests/benchmarks/bench_navigation.py --make-f
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 from pathlib import Path
@@ -16,30 +15,9 @@ from typing import Any
 
 import pytest
 import yaml
-from harness import Graph, wait_until
+from harness import Graph, free_port, share, start_lab, wait_until
 
 FIXTURE = Path(__file__).parent / "fixtures" / "repertoire"
-LAB = [
-    ("tensegrity_sim", "sim_lab"),
-    ("tensegrity_driver", "motor_driver"),
-    ("mocap_bridge", "qtm_bridge"),
-    ("tensegrity_qd", "behavior_descriptor"),
-    ("tensegrity_qd", "trial_recorder"),
-]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def share(package: str, *parts: str) -> Path:
-    from ament_index_python.packages import get_package_share_directory
-
-    return Path(get_package_share_directory(package), *parts)
-
-
 def write_params(tmp_path: Path, results: Path, **navigator: Any) -> tuple[Path, Path]:
     port = free_port()
     bus = tmp_path / "bus"
@@ -55,18 +33,6 @@ def write_params(tmp_path: Path, results: Path, **navigator: Any) -> tuple[Path,
     path = tmp_path / "params.yaml"
     path.write_text(yaml.safe_dump(overrides))
     return path, bus
-
-
-def start_lab(graph: Graph, params: Path, bus: Path) -> None:
-    base = share("tensegrity_bringup", "config", "sim_lab.yaml")
-    for package, executable in LAB:
-        env = (
-            {"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={bus}"}
-            if executable == "motor_driver"
-            else None
-        )
-        graph.start(package, executable, args=["--ros-args", "--params-file", str(base),
-                                               "--params-file", str(params)], env=env)  # fmt: skip
 
 
 def start_navigator(graph: Graph, params: Path, *extra: str) -> Any:

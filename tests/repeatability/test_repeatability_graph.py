@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-from harness import Graph, wait_until
-from integration.test_paper_experiment import free_port, start_lab, start_planner
+from harness import Graph, free_port, start_lab, wait_until
+from integration.test_paper_experiment import start_planner
 
 
 def write_params(tmp_path: Path, results: Path, exp_id: str) -> tuple[Path, Path]:

@@ -31,7 +31,6 @@ from typing import Any
 import foxglove
 import rclpy
 from foxglove.websocket import Capability, ChannelView, Client, ServerListener
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -42,6 +41,7 @@ from rclpy.qos import (
 
 from tensegrity_live.channels import TopicFilter, parse_rate_limits, rate_for
 from tensegrity_live.msgdefs import DefinitionCache, MessageDefinitionError
+from tensegrity_live.node_main import run
 
 NODE_NAME = "live_view"
 DEFAULT_RATE_LIMITS = [
@@ -328,28 +328,7 @@ class LiveView(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of the `live_view` executable."""
-    rclpy.init(args=args)
-    node: LiveView | None = None
-    try:
-        node = LiveView()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(f"live_view: bad parameter: {exc}", flush=True)
-        raise SystemExit(2) from exc
-    except Exception:
-        if rclpy.ok():
-            raise
-        # SIGINT/SIGTERM arrived while the node was starting: rclpy is shut down, a clean exit
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    run("live_view", LiveView, args)
 
 
 if __name__ == "__main__":

@@ -26,7 +26,6 @@ import rclpy
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Point, Pose, PoseArray
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage
@@ -35,6 +34,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from tensegrity_live import heatmap
 from tensegrity_live.markers import DELETEALL, BodyPose, MarkerSpec, TrialTrail, strut_markers
+from tensegrity_live.node_main import run
 from tensegrity_msgs.msg import MotorState, RigidBodyArray, TrialRecord
 
 NODE_NAME = "viz_publisher"
@@ -191,28 +191,7 @@ class VizPublisher(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of the `viz_publisher` executable."""
-    rclpy.init(args=args)
-    node: VizPublisher | None = None
-    try:
-        node = VizPublisher()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(f"viz_publisher: bad parameter: {exc}", flush=True)
-        raise SystemExit(2) from exc
-    except Exception:
-        if rclpy.ok():
-            raise
-        # SIGINT/SIGTERM arrived while the node was starting: rclpy is shut down, a clean exit
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    run("viz_publisher", VizPublisher, args)
 
 
 if __name__ == "__main__":

@@ -25,77 +25,29 @@ def generate_launch_description() -> LaunchDescription:
     )
     domain = os.environ.get("ROS_DOMAIN_ID", "0")
     bus = f"unix:path=/tmp/tensegrity_qd_sim/domain{domain}/system_bus_socket"
-    planner = Node(
-        package="tensegrity_qd",
-        executable="map_elites",
-        name="map_elites",
-        output="screen",
-        parameters=[
-            params,
-            {
-                "protocol": LaunchConfiguration("protocol"),
-                "n_shared": LaunchConfiguration("n_shared"),
-                "n_arm": LaunchConfiguration("n_arm"),
-            },
-        ],
-    )
+
+    def node(package: str, executable: str, *overrides: dict, **kw: object) -> Node:
+        return Node(package=package, executable=executable, name=executable, output="screen",
+                    parameters=[params, *overrides], **kw)  # fmt: skip
+
+    planner = node("tensegrity_qd", "map_elites", {
+        "protocol": LaunchConfiguration("protocol"),
+        "n_shared": LaunchConfiguration("n_shared"),
+        "n_arm": LaunchConfiguration("n_arm"),
+    })  # fmt: skip
     return LaunchDescription(
         [
             DeclareLaunchArgument("protocol", default_value="paper"),
             DeclareLaunchArgument("n_shared", default_value="100"),
             DeclareLaunchArgument("n_arm", default_value="400"),
             DeclareLaunchArgument("live_view", default_value="true"),
-            Node(
-                package="tensegrity_sim",
-                executable="sim_lab",
-                name="sim_lab",
-                output="screen",
-                parameters=[params],
-            ),
-            Node(
-                package="tensegrity_driver",
-                executable="motor_driver",
-                name="motor_driver",
-                output="screen",
-                parameters=[params],
-                additional_env={"DBUS_SYSTEM_BUS_ADDRESS": bus},
-            ),
-            Node(
-                package="mocap_bridge",
-                executable="qtm_bridge",
-                name="qtm_bridge",
-                output="screen",
-                parameters=[params],
-            ),
-            Node(
-                package="tensegrity_qd",
-                executable="behavior_descriptor",
-                name="behavior_descriptor",
-                output="screen",
-                parameters=[params],
-            ),
-            Node(
-                package="tensegrity_qd",
-                executable="trial_recorder",
-                name="trial_recorder",
-                output="screen",
-                parameters=[params],
-            ),
-            Node(
-                package="tensegrity_live",
-                executable="viz_publisher",
-                name="viz_publisher",
-                output="screen",
-                parameters=[params],
-            ),
-            Node(
-                package="tensegrity_live",
-                executable="live_view",
-                name="live_view",
-                output="screen",
-                parameters=[params],
-                condition=IfCondition(LaunchConfiguration("live_view")),
-            ),
+            node("tensegrity_sim", "sim_lab"),
+            node("tensegrity_driver", "motor_driver", additional_env={"DBUS_SYSTEM_BUS_ADDRESS": bus}),
+            node("mocap_bridge", "qtm_bridge"),
+            node("tensegrity_qd", "behavior_descriptor"),
+            node("tensegrity_qd", "trial_recorder"),
+            node("tensegrity_live", "viz_publisher"),
+            node("tensegrity_live", "live_view", condition=IfCondition(LaunchConfiguration("live_view"))),
             planner,
             RegisterEventHandler(
                 OnProcessExit(target_action=planner, on_exit=[EmitEvent(event=Shutdown())])

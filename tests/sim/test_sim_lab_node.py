@@ -13,6 +13,7 @@ import asyncio
 import math
 import shutil
 import signal
+import subprocess
 import tempfile
 import time
 import xml.etree.ElementTree as ET
@@ -459,26 +460,53 @@ def test_fault_ignore_writes_acknowledges_but_keeps_the_speed(lab: Lab) -> None:
 # ----------------------------------------------------------------------------- (d) shutdown
 
 
-@pytest.mark.timeout(60)
+def wait_for_moment(process: NodeProcess, moment: str, timeout: float = 30.0) -> None:
+    """Return at `moment` of the lab's life, polling fast (the racy windows are short).
+
+    startup: the D-Bus daemon child exists (QTM server up, BLE struts not yet, no spin);
+    ready: the "sim_lab ready" line appeared (start-up done, the executor not spinning yet);
+    running: 1 s after ready.
+    """
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and process.alive():
+        if moment == "startup" and child_pids(process.pid, "dbus-daemon"):
+            return
+        if moment != "startup" and "sim_lab ready" in process.log():
+            if moment == "running":
+                time.sleep(1.0)
+            return
+        time.sleep(0.002)
+    raise AssertionError(f"sim_lab never reached {moment!r}\n{process.log()}")
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize("moment", ["startup", "ready", "running"])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_stopping_sim_lab_leaves_no_dbus_daemon_and_no_qtm_port(
-    graph: Graph, sig: signal.Signals
+    graph: Graph, sig: signal.Signals, moment: str
 ) -> None:
+    """A signal at any moment (mid start-up too) ends the lab with every server stopped."""
     folder = Path(tempfile.mkdtemp(prefix="tqd_stop_", dir="/tmp"))
     try:
-        process, port, sock = start_lab(graph, folder)
+        process, port, sock = start_lab(graph, folder, wait=False)
+        wait_for_moment(process, moment)
         daemons = child_pids(process.pid, "dbus-daemon")
-        assert len(daemons) == 1, f"dbus-daemon children of sim_lab: {daemons}"
-        assert sock.exists() and port_accepts(port)
         process.signal(sig)  # the lab process only, not its group: it must stop its children
-        process.process.wait(timeout=15.0)
+        try:
+            process.process.wait(timeout=20.0)  # generous: seconds on a busy machine, not 20
+        except subprocess.TimeoutExpired:
+            raise AssertionError(
+                f"sim_lab still running 20 s after {sig.name} at {moment!r}\n{process.log()}"
+            ) from None
         rc = process.process.returncode
-        assert rc == 0, f"sim_lab exited with {rc}\n{process.log()}"
-        assert wait_until(lambda: not process_running(daemons[0]), 2.0), (
-            f"dbus-daemon {daemons[0]} left over\n{process.log()}"
-        )
+        assert rc == 0, f"sim_lab exited with {rc} after {sig.name} at {moment!r}\n{process.log()}"
+        for daemon in daemons:
+            assert wait_until(lambda d=daemon: not process_running(d), 2.0), (
+                f"dbus-daemon {daemon} left over\n{process.log()}"
+            )
         assert not port_accepts(port), f"something still listens on QTM port {port}"
-        assert not sock.exists()
+        assert not sock.exists(), f"bus socket {sock} left over"
+        assert "Traceback" not in process.log(), process.log()
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 

@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import struct
+import sys
 import threading
 import time
 from pathlib import Path
@@ -31,6 +33,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
@@ -45,6 +48,12 @@ from tensegrity_sim.physics import (
     TensegrityPhysics,
 )
 from tensegrity_sim.qtm_server import QtmServer
+
+SPIN_STEP_S = 0.1  # the main loop's longest wait: how late a stop request is seen at most
+
+
+class StartupInterrupted(Exception):
+    """SIGINT/SIGTERM arrived while the lab was starting (its servers are stopped again)."""
 
 
 def default_dbus_socket() -> str:
@@ -85,8 +94,10 @@ def damage_of(motor_gains: Any, floor_friction: Any) -> Damage:
 class SimLabNode(Node):
     """Thin ROS shell: steps the physics in a thread, paces it, serves QTM and BLE."""
 
-    def __init__(self) -> None:
+    def __init__(self, stop_requested: threading.Event | None = None) -> None:
         super().__init__("sim_lab")
+        # Set by SIGINT/SIGTERM (main): start-up gives up at its next step, servers stopped.
+        self.stop_requested = stop_requested or threading.Event()
         d = self.declare_parameter
         self.rtf: float = float(d("real_time_factor", 1.0).value)
         seed = int(d("seed", 0).value)
@@ -181,14 +192,18 @@ class SimLabNode(Node):
         self.qtm = QtmServer(self.body_names, qtm_host, qtm_port, self.frequency, seed)
         self.dbus = DbusDaemon(Path(socket_path))
         started: list[Any] = []
-        try:  # nothing the lab started may outlive it, even if SIGINT lands mid start-up
+        try:  # nothing the lab started may outlive it, even if a signal lands mid start-up
+            self.check_stop("before the QTM server")
+            started.append(self.qtm)  # before start: stop() undoes a half-done start too
             self.qtm.start()
-            started.append(self.qtm)
-            self.bus_address = self.dbus.start()
+            self.check_stop("after the QTM server")
             started.append(self.dbus)
+            self.bus_address = self.dbus.start()
+            self.check_stop("after the D-Bus daemon")
             self.ble = BleStrutLab(struts, self.bus_address, self.on_speed)
-            self.ble.start()
             started.append(self.ble)
+            self.ble.start()
+            self.check_stop("after the BLE struts")
             self.apply_faults(self.get_parameters([
                 "occluded_bodies", "absent_struts", "ignore_writes_struts",
                 "frame_drop_probability", "qtm_measuring",
@@ -207,6 +222,12 @@ class SimLabNode(Node):
             for server in reversed(started):
                 server.stop()
             raise
+
+    def check_stop(self, step: str) -> None:
+        """Give up start-up (StartupInterrupted) when SIGINT/SIGTERM arrived."""
+        if self.stop_requested.is_set():
+            self.get_logger().info(f"stop requested during start-up ({step}): stopping")
+            raise StartupInterrupted(step)
 
     def on_mocap(self, raw: bytes) -> None:
         """Remember the header stamp of the newest mocap message (CDR: 4-byte header, sec, nsec)."""
@@ -460,26 +481,43 @@ class SimLabNode(Node):
                 self.get_logger().error(f"stopping {stop}: {exc}")
 
 
+def install_stop_handlers() -> threading.Event:
+    """SIGINT and SIGTERM set the returned event; nothing is raised inside the lab's code.
+
+    rclpy's own handlers are not used: they trigger the executor's guard condition and shut the
+    context down one after the other from a thread of their own, and an executor woken between
+    the two waits again, forever (the context's shutdown does not wake it): the intermittent
+    "sim_lab does not exit on SIGTERM". A Python-level flag checked by a short-step spin has no
+    such window, and a signal during start-up stops the lab at its next start-up step.
+    """
+    stop = threading.Event()
+
+    def on_signal(_signum: int, _frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    return stop
+
+
 def main(args: list[str] | None = None) -> None:
     """Run the simulated lab until SIGINT/SIGTERM; every child process is stopped on exit."""
-    # rclpy.init installs rclpy's SIGINT and SIGTERM handlers: they shut the context down and wake
-    # the executor. A Python-level signal.signal(SIGTERM, ...) here would replace rclpy's handler,
-    # and its Python callback never runs while the main thread blocks in rcl_wait (no timers).
-    rclpy.init(args=args)
+    stop = install_stop_handlers()  # before rclpy.init: a signal from now on is a clean stop
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node: SimLabNode | None = None
     executor: SingleThreadedExecutor | None = None
     code = 0
     try:  # one try: a signal between start-up and spin must still close the lab's servers
-        node = SimLabNode()
+        node = SimLabNode(stop)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=SPIN_STEP_S)
+    except (StartupInterrupted, KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, OSError, RuntimeError) as exc:
-        if rclpy.ok():  # a real start-up error, not the context shut down by SIGTERM
-            print(f"sim_lab: cannot start: {exc}", flush=True)
-            code = 2
+        print(f"sim_lab: cannot start: {exc}", file=sys.stderr, flush=True)
+        code = 2
     finally:
         if node is not None:
             node.close()

@@ -9,7 +9,7 @@ import numpy as np
 
 from tensegrity_qd.cli.study import analytic_behavior
 from tensegrity_qd.core import Archive, Emitter
-from tensegrity_qd.core.emitters.iso_line import random_parameters
+from tensegrity_qd.core.variation import random_parameters
 
 Behave = Callable[[Sequence[int], int], tuple[float, float, float] | None]
 

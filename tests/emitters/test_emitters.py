@@ -10,8 +10,8 @@ from emitters.analytic import rich_corner, run, smooth
 
 from tensegrity_qd.core import EMITTERS, Archive, Emitter, make_emitter
 from tensegrity_qd.core.emitters import CuriosityEmitter, IsoLineEmitter, SurrogateEmitter
-from tensegrity_qd.core.emitters.iso_line import random_parameters
 from tensegrity_qd.core.emitters.surrogate import angle_probs, interval_probs
+from tensegrity_qd.core.variation import random_parameters
 
 FAST_SURROGATE = {"candidates": 300, "local_candidates": 200}
 CHEAP = ("gaussian", "iso_line", "curiosity", "surrogate")

@@ -8,6 +8,9 @@ import numpy as np
 
 from tensegrity_qd.core.archive import Archive
 
+Params = tuple[int, int, int]  # p = (f1, f2, f3), integer speeds 0..255
+Measure = tuple[float, float, float]  # b = (dX, dY, dPsi) in m, m, rad
+
 
 @runtime_checkable
 class Emitter(Protocol):
@@ -27,12 +30,7 @@ class Emitter(Protocol):
         """Next parameters to try."""
         ...
 
-    def tell(
-        self,
-        parameters: tuple[int, int, int],
-        behavior: tuple[float, float, float] | None,
-        fitness: float | None,
-        archive: Archive,
-    ) -> None:
+    def tell(self, parameters: Params, behavior: Measure | None, fitness: float | None,
+             archive: Archive) -> None:  # fmt: skip
         """Result of a proposal (``behavior``/``fitness`` None: failed or skipped trial)."""
         ...

@@ -26,12 +26,8 @@ from ribs.archives import GridArchive
 from scipy.stats.qmc import Sobol
 
 from tensegrity_qd.core.archive import Archive
-from tensegrity_qd.core.emitters.iso_line import (
-    P_MAX,
-    check_threshold,
-    random_parameters,
-    to_parameters,
-)
+from tensegrity_qd.core.emitters.base import Measure, Params
+from tensegrity_qd.core.variation import P_MAX, check_threshold, random_parameters, to_parameters
 
 
 class BOPElitesEmitter:
@@ -136,13 +132,8 @@ class BOPElitesEmitter:
         x = np.asarray(self._bop.ask(), dtype=np.float64)[0]
         return to_parameters(x)
 
-    def tell(
-        self,
-        parameters: tuple[int, int, int],
-        behavior: tuple[float, float, float] | None,
-        fitness: float | None,
-        archive: Archive,
-    ) -> None:
+    def tell(self, parameters: Params, behavior: Measure | None, fitness: float | None,
+             archive: Archive) -> None:  # fmt: skip
         """Buffer a trial for the GP (no behavior: a still robot)."""
         del archive
         p = (int(parameters[0]), int(parameters[1]), int(parameters[2]))

@@ -15,11 +15,12 @@ from __future__ import annotations
 import numpy as np
 
 from tensegrity_qd.core.archive import Archive
-from tensegrity_qd.core.emitters.iso_line import (
-    MAX_REDRAWS,
+from tensegrity_qd.core.emitters.base import Measure, Params
+from tensegrity_qd.core.variation import (
     check_positive,
     check_threshold,
     random_parameters,
+    redraw,
     to_parameters,
 )
 
@@ -60,23 +61,16 @@ class CuriosityEmitter:
         if not elites:
             return random_parameters(rng, self.threshold)
         probs = self.weights([e.bin for e in elites])
-        child = (0, 0, 0)
-        for _ in range(MAX_REDRAWS):
-            parent = elites[int(rng.choice(len(elites), p=probs))]
-            child = to_parameters(
-                np.asarray(parent.parameters, dtype=np.float64) + rng.normal(0.0, self.sigma, 3)
-            )
-            if sum(child) >= self.threshold:
-                break
-        return child
 
-    def tell(
-        self,
-        parameters: tuple[int, int, int],
-        behavior: tuple[float, float, float] | None,
-        fitness: float | None,
-        archive: Archive,
-    ) -> None:
+        def child() -> tuple[int, int, int]:
+            parent = elites[int(rng.choice(len(elites), p=probs))]
+            x = np.asarray(parent.parameters, dtype=np.float64) + rng.normal(0.0, self.sigma, 3)
+            return to_parameters(x)
+
+        return redraw(child, self.threshold)
+
+    def tell(self, parameters: Params, behavior: Measure | None, fitness: float | None,
+             archive: Archive) -> None:  # fmt: skip
         """Credit (or debit) the nearest elite in parameter space; track the archive's elites."""
         if behavior is None or fitness is None:
             return  # skipped or failed: no behavior, the parent learns nothing

@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from tensegrity_qd.core.archive import Archive
+from tensegrity_qd.core.emitters.base import Measure, Params
 from tensegrity_qd.core.variation import mutate, random_parameters
 
 DEFAULT_SIGMA = 25.0
-Params = tuple[int, int, int]
-Measure = tuple[float, float, float]
 
 
 class GaussianEmitter:

@@ -9,51 +9,17 @@ numbers come from the arm's ``rng`` so a resumed arm proposes exactly what it wo
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 
 from tensegrity_qd.core.archive import Archive
-
-P_MIN = 0
-P_MAX = 255
-MAX_REDRAWS = 20  # redraws of a child below the skip threshold before giving up
-
-
-def to_parameters(x: Sequence[float] | np.ndarray) -> tuple[int, int, int]:
-    """Round and clip a real vector to integer motor speeds ``p`` in 0..255."""
-    v = np.clip(np.rint(np.asarray(x, dtype=np.float64)), P_MIN, P_MAX).astype(int)
-    if v.shape != (3,):
-        raise ValueError(f"parameters must have 3 entries, got shape {v.shape}")
-    return (int(v[0]), int(v[1]), int(v[2]))
-
-
-def random_parameters(rng: np.random.Generator, threshold: int = 0) -> tuple[int, int, int]:
-    """Uniform speeds 0..255, redrawn (up to MAX_REDRAWS times) while below ``threshold``."""
-    p = to_parameters(rng.integers(P_MIN, P_MAX + 1, size=3))
-    for _ in range(MAX_REDRAWS):
-        if sum(p) >= threshold:
-            break
-        p = to_parameters(rng.integers(P_MIN, P_MAX + 1, size=3))
-    return p
-
-
-def check_threshold(threshold: int) -> int:
-    """Validate a skip threshold (sum of the 3 speeds, 0..765)."""
-    if isinstance(threshold, bool) or not isinstance(threshold, (int, np.integer)):
-        raise ValueError(f"threshold must be an integer 0..765, got {threshold!r}")
-    if not 0 <= int(threshold) <= 3 * P_MAX:
-        raise ValueError(f"threshold must be an integer 0..765, got {threshold!r}")
-    return int(threshold)
-
-
-def check_positive(name: str, value: float) -> float:
-    """Validate a positive finite number."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-        raise ValueError(f"{name} must be a positive number, got {value!r}")
-    if not np.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return float(value)
+from tensegrity_qd.core.emitters.base import Measure, Params
+from tensegrity_qd.core.variation import (
+    check_positive,
+    check_threshold,
+    random_parameters,
+    redraw,
+    to_parameters,
+)
 
 
 class IsoLineEmitter:
@@ -79,27 +45,17 @@ class IsoLineEmitter:
         elites = archive.elites()
         if not elites:
             return random_parameters(rng, self.threshold)
-        child = (0, 0, 0)
-        for _ in range(MAX_REDRAWS):
+
+        def child() -> tuple[int, int, int]:
             i, j = rng.integers(len(elites), size=2)
             xi = np.asarray(elites[int(i)].parameters, dtype=np.float64)
             xj = np.asarray(elites[int(j)].parameters, dtype=np.float64)
-            x = (
-                xi
-                + self.iso_sigma * rng.normal(size=3)
-                + self.line_sigma * rng.normal() * (xj - xi)
-            )
-            child = to_parameters(x)
-            if sum(child) >= self.threshold:
-                break
-        return child
+            iso = self.iso_sigma * rng.normal(size=3)
+            return to_parameters(xi + iso + self.line_sigma * rng.normal() * (xj - xi))
 
-    def tell(
-        self,
-        parameters: tuple[int, int, int],
-        behavior: tuple[float, float, float] | None,
-        fitness: float | None,
-        archive: Archive,
-    ) -> None:
+        return redraw(child, self.threshold)
+
+    def tell(self, parameters: Params, behavior: Measure | None, fitness: float | None,
+             archive: Archive) -> None:  # fmt: skip
         """Stateless: the archive is the whole state."""
         del parameters, behavior, fitness, archive

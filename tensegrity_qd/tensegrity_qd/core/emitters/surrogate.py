@@ -37,7 +37,8 @@ from sklearn.gaussian_process.kernels import (  # type: ignore[import-untyped]
 )
 
 from tensegrity_qd.core.archive import Archive
-from tensegrity_qd.core.emitters.iso_line import (
+from tensegrity_qd.core.emitters.base import Measure, Params
+from tensegrity_qd.core.variation import (
     P_MAX,
     check_positive,
     check_threshold,
@@ -122,13 +123,8 @@ class SurrogateEmitter:
         """Trials with a behavior told so far."""
         return len(self._x)
 
-    def tell(
-        self,
-        parameters: tuple[int, int, int],
-        behavior: tuple[float, float, float] | None,
-        fitness: float | None,
-        archive: Archive,
-    ) -> None:
+    def tell(self, parameters: Params, behavior: Measure | None, fitness: float | None,
+             archive: Archive) -> None:  # fmt: skip
         """Add a trial to the training data (skipped or failed trials carry no behavior)."""
         del fitness, archive
         if behavior is None:

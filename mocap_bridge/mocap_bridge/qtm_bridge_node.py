@@ -74,7 +74,7 @@ class QtmBridgeNode(Node):
         elif qos_name == "reliable":
             qos = QoSProfile(
                 history=HistoryPolicy.KEEP_LAST,
-                depth=100,
+                depth=1000,
                 reliability=ReliabilityPolicy.RELIABLE,
                 durability=DurabilityPolicy.VOLATILE,
             )

@@ -13,6 +13,7 @@
   <exec_depend>tensegrity_sim</exec_depend>
   <exec_depend>tensegrity_live</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

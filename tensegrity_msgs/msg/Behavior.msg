@@ -9,3 +9,5 @@ float64 tracking_quality      # fraction 0..1 of frames in the window with every
 uint32 frames                 # number of mocap frames in the window
 builtin_interfaces/Time start # first frame used (ROS clock)
 builtin_interfaces/Time end   # last frame used (ROS clock)
+uint32 dropped_frames         # frames missing inside the window by QTM frame number (gaps = drops)
+float64 stream_rate_hz        # rate of the mocap stream the descriptor received (camera / divisor)

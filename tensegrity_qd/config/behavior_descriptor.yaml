@@ -4,8 +4,11 @@ behavior_descriptor:
     yaw_reference: strut_1        # a body name (the paper's choice) or "fitted"
     min_tracking_quality: 0.9     # fraction of frames with every body tracked
     buffer_seconds: 120.0
-    expected_rate_hz: 300.0       # mocap rate the frame-count check expects
-    min_frame_fraction: 0.1       # fail a window holding fewer frames than this fraction
+    expected_rate_hz: 300.0       # camera rate: sizes the buffer (the frame check uses the rate
+                                  # of the stream received: QTM timestamps / frame-number step)
+    min_frame_fraction: 0.9       # fail a window holding fewer than this fraction of its frames
+    reliable: false               # subscribe reliable (the bridge must offer qos: reliable)
+    drain_limit: 500              # frames taken per executor wake-up
     wait_timeout: 5.0             # wall seconds to wait for the stream to pass the window end
     queue_depth: 2000
     rigid_bodies_topic: /mocap/rigid_bodies

@@ -2,7 +2,8 @@
 trial_recorder:
   ros__parameters:
     # Recorded topics as "topic:pkg/msg/Type". /clock is deliberately not recorded: the log time
-    # of every message is its receive time on the ROS clock, and replay publishes /clock from it.
+    # of a stamped message is its header stamp (else its receive time on the ROS clock), and
+    # replay publishes /clock from it.
     topics:
       - /mocap/rigid_bodies:tensegrity_msgs/msg/RigidBodyArray
       - /mocap/strut_1/pose:geometry_msgs/msg/PoseStamped
@@ -38,3 +39,5 @@ trial_recorder:
     drain_limit: 500           # messages taken per callback from a backlog (burst amortisation)
     watchdog_period: 0.5       # s (steady clock): period of the timeout / planner checks
     service: /recorder/trial
+    compression: zstd          # MCAP chunk compression: zstd | none
+    chunk_period: 1.0          # s (wall): chunks closed and flushed to disk at least this often

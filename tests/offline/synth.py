@@ -133,6 +133,7 @@ def record_message(store: Any, r: TrialRecordData, now_ns: int) -> Any:
 
     behavior = t["tensegrity_msgs/msg/Behavior"](
         dx=r.dx, dy=r.dy, dpsi=r.dpsi, tracking_quality=r.tracking_quality, frames=r.frames,
+        dropped_frames=r.dropped_frames, stream_rate_hz=0.0,
         start=st(r.motors_on), end=st(r.motors_off),
     )  # fmt: skip
     return t[TRIAL](

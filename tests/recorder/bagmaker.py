@@ -65,6 +65,8 @@ def trial_record(store: Any, experiment_id: str, trial_id: int, dx: float = 0.12
         dpsi=0.3,
         tracking_quality=0.99,
         frames=100,
+        dropped_frames=0,
+        stream_rate_hz=300.0,
         start=stamp(store, 1.0),
         end=stamp(store, 2.0),
     )

@@ -91,7 +91,8 @@ class Feeder:
         t_next = time.monotonic()
         for i in range(start, start + count):
             msg.frame_number = i
-            msg.header.stamp.sec, msg.header.stamp.nanosec = 100 + i // 1000, (i % 1000) * 1000000
+            # stamped on the publisher's clock, as the bridge does (the recorder logs the stamp)
+            msg.header.stamp = self.node.get_clock().now().to_msg()
             msg.bodies[0].pose.position.x = i * 0.001
             self.rb_pub.publish(msg)
             t_next += period
@@ -131,8 +132,18 @@ def start_recorder(graph: Graph, **parameters: Any) -> NodeProcess:
     return proc
 
 
+def sidecar_state(path: Path) -> str:
+    import json
+
+    try:
+        return str(json.loads((path / "trial.json").read_text())["state"])
+    except (OSError, ValueError, KeyError):
+        return ""
+
+
 def wait_closed(path: Path, timeout: float = 10.0) -> bag_io.TrialBag:
-    assert wait_until((path / "metadata.yaml").is_file, timeout), f"{path} not closed"
+    # metadata.yaml exists from OPEN on (provisional, crash safety): trial.json says when closed
+    assert wait_until(lambda: sidecar_state(path) == "closed", timeout), f"{path} not closed"
     return bag_io.read_trial_bag(path)
 
 
@@ -144,7 +155,7 @@ def test_open_close_records_everything(graph: Graph, feeder: Feeder, tmp_path: P
     resp = feeder.open(path)
     assert resp.success, resp.message
     assert resp.bag_path == str(path)
-    assert (path / "trial.json").is_file() and not (path / "metadata.yaml").exists()
+    assert sidecar_state(path) == "recording" and (path / "metadata.yaml").exists()
     feeder.publish_frames(300, 300.0, start=1000)
     from tensegrity_msgs.msg import MotorCommand
 

@@ -25,15 +25,24 @@ qtm_bridge:
     publish_poses: false
     # The simulated camera clock is the lab clock: there is no drift to re-anchor.
     max_clock_drift: 30.0
+    # Reliable on the loopback graph: the descriptor and the recorder (both reliable on
+    # /mocap/rigid_bodies here) get every frame, so a trial's behavior is computed from exactly
+    # the frames its bag holds. Best-effort subscribers (sim_lab pacing, live view) still match.
+    # Accelerated runs (demo, benchmarks) also ask QTM for a divided stream
+    # (stream_rate FrequencyDivisor:n); real time keeps AllFrames (300 Hz).
+    qos: reliable
 behavior_descriptor:
   ros__parameters:
     use_sim_time: true
     yaw_reference: strut_1
     min_tracking_quality: 0.9
+    reliable: true
 trial_recorder:
   ros__parameters:
     use_sim_time: true
     close_timeout: 10.0
+    best_effort_topics: [/mocap/strut_1/pose, /mocap/strut_2/pose, /mocap/strut_3/pose,
+                         /sim/rigid_bodies, /sim/robot_pose, /motors/telemetry]
 viz_publisher:
   ros__parameters:
     use_sim_time: true

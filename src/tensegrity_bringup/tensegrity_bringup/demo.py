@@ -36,6 +36,7 @@ from tensegrity_bringup.graph import (
     run_graph,
     share_file,
 )
+from tensegrity_bringup.progress import experiment_progress
 
 DEFAULT_SHARED, DEFAULT_ARM = 10, 20
 PAPER_SHARED, PAPER_ARM = 100, 400
@@ -44,6 +45,17 @@ DEFAULT_SETS, DEFAULT_REPEATS, PAPER_SETS, PAPER_REPEATS = 4, 4, 15, 10
 PAPER_DURATIONS = (5.0, 10.0, 15.0)
 MAX_TRIAL_DURATION = 120.0  # motor_driver's max_drive_duration: longer drives are rejected
 EXPERIMENT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
+# Accelerated runs ask QTM for every 3rd frame (100 Hz of the 300 Hz camera): a third of the
+# messages for the bridge, descriptor and recorder; behaviors agree with full rate within 2 mm and
+# 0.5 deg (tests/sim/test_fidelity.py). Real time (--rtf 1) keeps AllFrames.
+FAST_MOCAP_DIVISOR = 3
+
+
+def mocap_stream_rate(rtf: float, divisor: int | None = None) -> str:
+    """The bridge's `stream_rate` for a run at `rtf` (None: the default divisor of that mode)."""
+    if divisor is None:
+        divisor = 1 if rtf == 1.0 else FAST_MOCAP_DIVISOR
+    return "AllFrames" if divisor <= 1 else f"FrequencyDivisor:{divisor}"
 
 
 def free_port() -> int:
@@ -179,6 +191,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         default=0.0,
         help="sim real-time factor (0 = as fast as the graph keeps up)",
     )
+    p.add_argument("--mocap-divisor", type=positive_int, default=None,
+                   help=f"stream every n-th QTM frame (default {FAST_MOCAP_DIVISOR} when "
+                   "accelerated, 1 = all 300 Hz at --rtf 1)")  # fmt: skip
     p.add_argument("--duration", type=trial_duration, default=10.0,
                    help="motor run time per trial, s")  # fmt: skip
     p.add_argument("--cooldown", type=non_negative("--cooldown"), default=2.0,
@@ -251,7 +266,8 @@ def run_demo(
     overrides = {
         "sim_lab": {"ros__parameters": {
             "real_time_factor": args.rtf, "seed": args.seed, "qtm_port": port}},
-        "qtm_bridge": {"ros__parameters": {"port": port}},
+        "qtm_bridge": {"ros__parameters": {
+            "port": port, "stream_rate": mocap_stream_rate(args.rtf, args.mocap_divisor)}},
         "live_view": {"ros__parameters": {"port": args.live_view_port}},
         "map_elites": {"ros__parameters": {
             "protocol": args.protocol, "n_shared": n_shared, "n_arm": n_arm,
@@ -290,15 +306,19 @@ def run_demo(
             print(f"demo: live view at ws://127.0.0.1:{args.live_view_port} (Foxglove or "
                   f"Lichtblick: Open connection -> Foxglove WebSocket; layout {layout})",
                   flush=True)  # fmt: skip
-        runner = GraphRunner(
-            nodes,
-            [share_file("tensegrity_bringup", "config", "sim_lab.yaml"), override_file],
-            variables=variables,
-            env=env,
-            log_dir=exp_dir / "logs",
-            console_nodes=None if args.verbose else ["map_elites"],
-        )
-        code = run_graph(runner)
+        # The bar replaces the planner's per-trial lines on the console (they stay in its log);
+        # errors of any node still print, above the bar.
+        with experiment_progress(exp_dir, total) as console:
+            runner = GraphRunner(
+                nodes,
+                [share_file("tensegrity_bringup", "config", "sim_lab.yaml"), override_file],
+                variables=variables,
+                env=env,
+                out=console,
+                log_dir=exp_dir / "logs",
+                console_nodes=None if args.verbose else [],
+            )
+            code = run_graph(runner)
     except Interrupted as exc:
         done = trials_done(exp_dir)
         print(

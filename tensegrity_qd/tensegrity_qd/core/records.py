@@ -125,6 +125,7 @@ class TrialOutcome:
     motors_off: float = math.nan
     first_frame: float = math.nan  # stamps of the first and last mocap frame used
     last_frame: float = math.nan
+    dropped_frames: int = 0  # mocap frames missing in the window (QTM frame-number gaps)
 
 
 def _nan_to_none(v: float) -> float | None:
@@ -153,6 +154,7 @@ class TrialRecordData:
     dpsi: float = 0.0
     tracking_quality: float = 0.0
     frames: int = 0
+    dropped_frames: int = 0  # mocap frames missing in the window (QTM frame-number gaps)
     fitness: float = math.nan  # NaN unless status is OK
     bin: int = -1
     bin_index: tuple[int, ...] = ()

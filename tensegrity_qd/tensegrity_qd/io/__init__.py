@@ -57,7 +57,17 @@ from tensegrity_qd.io.folder import (
 )
 from tensegrity_qd.io.frames import frames_from_bag, window_frames
 from tensegrity_qd.io.messages import record_from_message_dict, records_from_bags
-from tensegrity_qd.io.rigid_bodies import FrameStore, Row, decode_frame, frames_of
+from tensegrity_qd.io.rigid_bodies import (
+    FrameRow,
+    FrameStore,
+    Row,
+    StreamAccount,
+    account,
+    decode_frame,
+    decode_rigid_body_array,
+    frames_of,
+    row_of_message,
+)
 from tensegrity_qd.io.stamps import NS, stamp_ns, stamp_seconds, stamp_seconds_or_nan, to_stamp
 
 __all__ = [
@@ -78,18 +88,22 @@ __all__ = [
     "CheckpointError",
     "ConfigurationError",
     "ExperimentFolder",
+    "FrameRow",
     "FrameStore",
     "PlayItem",
     "RigidBodySeries",
+    "StreamAccount",
     "Row",
     "TrialBag",
     "TrialBagWriter",
+    "account",
     "bag_offsets",
     "check_bag_path",
     "code_version",
     "collect_bags",
     "custom_types",
     "decode_frame",
+    "decode_rigid_body_array",
     "default_experiment_id",
     "find_msg_dir",
     "frames_from_bag",
@@ -103,6 +117,7 @@ __all__ = [
     "msg_dir_candidates",
     "package_version",
     "playlist",
+    "row_of_message",
     "read_trial_bag",
     "read_with_mcap",
     "record_from_message_dict",

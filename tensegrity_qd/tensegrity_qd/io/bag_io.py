@@ -19,6 +19,9 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
+import struct
+import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -305,6 +308,15 @@ def _open_reader(path: Path) -> Any:
                 )
             raise BagError(path, f"missing metadata.yaml (trial {trial}; file removed?)")
         raise BagError(path, "missing metadata.yaml (not a rosbag2 directory, or never closed)")
+    sidecar = _read_sidecar(path)
+    if sidecar is not None and sidecar.get("state") == "recording" and not bag_is_closed(path):
+        meta = sidecar.get("metadata")
+        trial = meta.get("trial_id", "?") if isinstance(meta, dict) else "?"
+        raise BagError(
+            path,
+            f"the recording of trial {trial} was never closed (recorder killed?); "
+            "`repair_bag` (run by resume) recovers it",
+        )
     try:
         reader = Reader(path)
         reader.open()
@@ -468,6 +480,25 @@ def check_bag_path(path: Path | str) -> Path:
     return path
 
 
+def is_stamped(store: Any, msgtype: str) -> bool:
+    """True when the message type's first field is a std_msgs/Header (stamp at CDR offset 4)."""
+    try:
+        fields = store.fielddefs[msgtype][1]
+        first = fields[0][1]
+    except (KeyError, IndexError, TypeError):
+        return False
+    # rosbags field descriptor: (node type, (type name, ...)) for a nested message
+    return bool(fields and fields[0][0] == "header" and "std_msgs/msg/Header" in repr(first))
+
+
+def header_stamp_ns(raw: bytes | memoryview) -> int:
+    """Header stamp (ns) of a CDR message whose first field is a std_msgs/Header (0 if none)."""
+    if len(raw) < 12:
+        return 0
+    sec, nanosec = struct.unpack_from("<iI", raw, 4)
+    return max(0, int(sec) * 1_000_000_000 + int(nanosec))
+
+
 def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
@@ -479,15 +510,34 @@ class TrialBagWriter:
 
     Topics are added on their first message (`add_topic`, with the publishers' offered QoS);
     `write` is the hot path: one dict lookup and one rosbags write per message.
+
+    Crash safety: a provisional `metadata.yaml` (state "recording") is written at open, and the
+    pending MCAP chunk is closed and flushed to the file at least every `chunk_period` wall
+    seconds (`write` and `flush`), so a killed recorder leaves every chunk older than that on
+    disk; `repair_bag` turns such an unclosed bag into a readable one. Chunks are compressed
+    with zstd (MCAP chunk compression, which rosbags, the `mcap` reader and `ros2 bag` all read;
+    `compression="none"` writes plain chunks).
     """
 
-    def __init__(self, path: Path | str, metadata: dict[str, str], store: Any = None) -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
+    def __init__(
+        self,
+        path: Path | str,
+        metadata: dict[str, str],
+        store: Any = None,
+        compression: str = "zstd",
+        chunk_period: float = 1.0,
+    ) -> None:
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
         self.path = check_bag_path(path)
+        if compression not in ("zstd", "none"):
+            raise BagError(self.path, f"compression must be 'zstd' or 'none', got {compression!r}")
         self.metadata: dict[str, str] = {str(k): str(v) for k, v in metadata.items()}
         self._store = store if store is not None else typestore()
         self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        if compression == "zstd":
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self.chunk_period = float(chunk_period)
         try:
             self._writer.open()
         except Exception as exc:
@@ -495,7 +545,9 @@ class TrialBagWriter:
         self._connections: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
         self.closed = False
+        self._last_flush = time.monotonic()
         self._write_sidecar("recording")
+        _write_provisional_metadata(self.path, self.metadata)
 
     @property
     def message_count(self) -> int:
@@ -521,6 +573,18 @@ class TrialBagWriter:
         """Write one raw CDR message of an added topic with log time `timestamp_ns`."""
         self._writer.write(self._connections[topic], timestamp_ns, raw)
         self.counts[topic] += 1
+        if time.monotonic() - self._last_flush >= self.chunk_period:
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the pending chunk (if it holds messages) and push the file to the OS."""
+        self._last_flush = time.monotonic()
+        storage = getattr(self._writer, "storage", None)
+        if self.closed or storage is None:
+            return
+        if storage.chunk.msgs:
+            storage.close_chunk()
+        storage.bio.flush()
 
     def close(
         self, status: int, abort_reason: str = "", extra: dict[str, str] | None = None
@@ -549,6 +613,134 @@ class TrialBagWriter:
             self.path / SIDECAR,
             {"state": state, "metadata": self.metadata, "topics": dict(self.counts)},
         )
+
+
+def _write_provisional_metadata(path: Path, custom: dict[str, str]) -> None:
+    """A rosbag2 v9 metadata.yaml for a bag still being written (replaced at close)."""
+    import yaml
+
+    name = f"{path.name}.mcap"
+    zero_time = {"nanoseconds_since_epoch": 0}
+    info = {
+        "version": 9, "storage_identifier": "mcap", "duration": {"nanoseconds": 0},
+        "starting_time": zero_time, "message_count": 0, "topics_with_message_count": [],
+        "compression_format": "", "compression_mode": "", "relative_file_paths": [name],
+        "files": [{"path": name, "starting_time": zero_time, "duration": {"nanoseconds": 0},
+                   "message_count": 0}],
+        "custom_data": {**custom, "state": "recording"}, "ros_distro": "jazzy",
+    }  # fmt: skip
+    tmp = path / "metadata.yaml.tmp"
+    tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
+    tmp.replace(path / "metadata.yaml")
+
+
+def bag_is_closed(path: Path | str) -> bool:
+    """True when the bag's MCAP file ends with a footer and the closing magic (a finished bag)."""
+    try:
+        file = mcap_file(path)
+        with file.open("rb") as f:
+            f.seek(0, os.SEEK_END)
+            if f.tell() < 16:
+                return False
+            f.seek(-8, os.SEEK_END)
+            return f.read(8) == b"\x89MCAP0\r\n"
+    except (OSError, BagError):
+        return False
+
+
+@dataclass(frozen=True)
+class RepairResult:
+    """What `repair_bag` recovered."""
+
+    path: Path
+    messages: int
+    topics: dict[str, int]
+    last_log_time_ns: int  # newest message recovered (0 when none)
+
+
+def repair_bag(
+    path: Path | str, status: int = 4, reason: str = "recording interrupted", store: Any = None
+) -> RepairResult:
+    """Recover an unclosed bag (like `ros2 bag reindex`): every complete record is kept.
+
+    Reads the MCAP file sequentially (schemas, channels and messages of every complete chunk;
+    a truncated tail is where it stops), writes them into a new bag of the same name with the
+    trial's metadata (from `trial.json`) plus `status` and `abort_reason`, and keeps the
+    original file inside it as `<name>.mcap.unclosed`. A bag that is already closed is left alone.
+    """
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+    from rosbags.rosbag2.metadata import parse_qos
+
+    path = Path(path)
+    file = mcap_file(path)
+    schemas: dict[int, Any] = {}
+    channels: dict[int, Any] = {}
+    messages: list[tuple[int, int, bytes]] = []  # (channel id, log time, data)
+    with file.open("rb") as stream:
+        try:
+            for record in StreamReader(stream, record_size_limit=1 << 30).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    messages.append((record.channel_id, record.log_time, bytes(record.data)))
+        except Exception:
+            pass
+    sidecar = _read_sidecar(path) or {}
+    metadata = {str(k): str(v) for k, v in (sidecar.get("metadata") or {}).items()}
+    work = path.parent / f".repair-{path.name}"
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir()
+    writer = TrialBagWriter(work / path.name, metadata, store=store)
+    topics: dict[int, str] = {}
+    for cid, channel in channels.items():
+        schema = schemas.get(channel.schema_id)
+        if schema is None:
+            continue
+        qos_text = channel.metadata.get("offered_qos_profiles", "")
+        writer.add_topic(channel.topic, schema.name, parse_qos(qos_text) if qos_text else [])
+        topics[cid] = channel.topic
+    newest = 0
+    for cid, log_time, data in messages:
+        topic = topics.get(cid)
+        if topic is not None:
+            writer._writer.write(writer._connections[topic], log_time, data)
+            writer.counts[topic] += 1
+            newest = max(newest, log_time)
+    writer.close(status, reason, {"repaired": "true"})
+    repaired = work / path.name
+    file.replace(repaired / f"{path.name}.mcap.unclosed")
+    shutil.rmtree(path)
+    repaired.replace(path)
+    work.rmdir()
+    return RepairResult(path, writer.message_count, dict(writer.counts), newest)
+
+
+def repair_interrupted_bag(
+    path: Path | str, status: int = 4, reason: str = "recording interrupted", quiet_s: float = 2.0
+) -> RepairResult | None:
+    """Repair `path` when it is a bag left unclosed by a dead recorder (None: nothing to do).
+
+    A bag counts as left behind when its MCAP file has no footer, `trial.json` still says
+    "recording" and the file has not changed for `quiet_s` seconds (no live recorder writes it).
+    """
+    path = Path(path)
+    if not path.is_dir() or bag_is_closed(path):
+        return None
+    sidecar = _read_sidecar(path) or {}
+    if sidecar.get("state", "recording") != "recording":
+        return None
+    try:
+        age = time.time() - mcap_file(path).stat().st_mtime
+    except (OSError, BagError):
+        return None
+    if age < quiet_s:
+        time.sleep(quiet_s - age)
+        return repair_interrupted_bag(path, status, reason, quiet_s)
+    return repair_bag(path, status, reason)
 
 
 # --------------------------------------------------------------------------------------------

@@ -20,13 +20,17 @@ def frames_from_bag(
 ) -> tuple[Frames, int]:
     """The bag's rigid-body stream as the live descriptor stores it; also the out-of-order drops.
 
-    Messages in receive (log) order through the descriptor's own :class:`FrameStore`.
+    The bag's raw CDR in receive (log) order through the descriptor's own :class:`FrameStore`
+    and its decoder (no deserialisation).
     """
     if bag.topics.get(topic, 0) == 0:
         raise BagError(bag.path, f"no messages on {topic} (topics: {sorted(bag.topics)})")
     store = FrameStore(body_names)
-    for _, _, msg in bag.messages([topic]):
-        store.add(msg)
+    for _, _, _, raw in bag.raw_messages([topic]):
+        try:
+            store.add(raw)
+        except ValueError as exc:
+            raise BagError(bag.path, f"{topic}: {exc}") from exc
     return store.window(), store.dropped_out_of_order
 
 

@@ -17,8 +17,9 @@ def record_from_message_dict(d: Mapping[str, Any]) -> TrialRecordData:
     """TrialRecordData from a TrialRecord message decoded to a dict (nested ``behavior``)."""
     behavior = d.get("behavior") or {}
     if not isinstance(behavior, Mapping):
-        keys = ("dx", "dy", "dpsi", "tracking_quality", "frames", "start", "end")
-        behavior = {k: getattr(behavior, k) for k in keys}
+        keys = ("dx", "dy", "dpsi", "tracking_quality", "frames", "dropped_frames", "start", "end")
+        # bags recorded before a field existed lack it: absent keys take their defaults
+        behavior = {k: getattr(behavior, k) for k in keys if hasattr(behavior, k)}
     flat: dict[str, Any] = {
         "experiment_id": d.get("experiment_id", ""),
         "trial_id": int(d["trial_id"]),
@@ -34,6 +35,7 @@ def record_from_message_dict(d: Mapping[str, Any]) -> TrialRecordData:
         "dpsi": float(behavior.get("dpsi", 0.0)),
         "tracking_quality": float(behavior.get("tracking_quality", 0.0)),
         "frames": int(behavior.get("frames", 0)),
+        "dropped_frames": int(behavior.get("dropped_frames", 0)),
         "fitness": float(d.get("fitness", math.nan)),
         "bin": int(d.get("bin", -1)),
         "bin_index": [int(v) for v in d.get("bin_index", ())],

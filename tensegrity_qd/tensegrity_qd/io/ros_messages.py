@@ -29,6 +29,7 @@ def record_to_msg(record: TrialRecordData, now: Any) -> TrialRecord:
     msg.behavior.dx, msg.behavior.dy, msg.behavior.dpsi = record.dx, record.dy, record.dpsi
     msg.behavior.tracking_quality = float(record.tracking_quality)
     msg.behavior.frames = int(record.frames)
+    msg.behavior.dropped_frames = int(record.dropped_frames)
     msg.behavior.start = to_stamp(record.first_frame)
     msg.behavior.end = to_stamp(record.last_frame)
     msg.fitness = float(record.fitness)

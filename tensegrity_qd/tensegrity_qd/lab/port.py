@@ -52,6 +52,7 @@ class Measurement:
     first_frame: float = math.nan
     last_frame: float = math.nan
     message: str = ""
+    dropped_frames: int = 0  # mocap frames missing in the window (QTM frame-number gaps)
 
 
 class Lab(Protocol):

@@ -26,6 +26,7 @@ from tensegrity_qd.core import (
     TrialRecordData,
     TrialSpec,
 )
+from tensegrity_qd.io.bag_io import repair_interrupted_bag
 from tensegrity_qd.io.folder import ExperimentFolder
 from tensegrity_qd.lab.port import DriveResult, DriveStatus, Lab, LabStopped, Measurement
 
@@ -82,7 +83,7 @@ def classify(
         status, detail = Status.TRACKING_LOST, m.message
     return TrialOutcome(
         spec.trial_id, status, m.dx, m.dy, m.dpsi, m.tracking_quality, detail, m.frames,
-        on, off, m.first_frame, m.last_frame,
+        on, off, m.first_frame, m.last_frame, m.dropped_frames,
     )  # fmt: skip
 
 
@@ -141,8 +142,11 @@ class ExperimentRunner:
                 self.log.warning(
                     f"trial {interrupted.trial_id} was interrupted: recording it as aborted"
                 )
+                detail = "planner interrupted (resumed)"
+                if self.record:
+                    detail += self.repair_bag(interrupted)
                 outcome = TrialOutcome(interrupted.trial_id, Status.ABORTED,
-                                       status_detail="planner interrupted (resumed)")  # fmt: skip
+                                       status_detail=detail)  # fmt: skip
                 self.finish_trial(interrupted, outcome, close=False)
             self.log.info(
                 f"experiment {exp.experiment_id} ({exp.config.protocol}) "
@@ -163,6 +167,22 @@ class ExperimentRunner:
             self.write_report()
         self.log.info(f"experiment {exp.experiment_id} done: {len(exp.records)} trials")
         return True
+
+    def repair_bag(self, spec: TrialSpec) -> str:
+        """Repair the interrupted trial's bag if a dead recorder left it unclosed; a detail note."""
+        bag = self.folder.bag_path(spec.trial_id)
+        try:
+            repaired = repair_interrupted_bag(bag, Status.ABORTED, "planner interrupted (resumed)")
+        except Exception as exc:  # the bag stays as it is; the record says so
+            self.log.error(f"cannot repair the interrupted trial's bag {bag}: {exc}")
+            return f"; bag not repaired: {exc}"
+        if repaired is None:
+            return ""
+        self.log.warning(
+            f"repaired the interrupted trial's unclosed bag {bag}: "
+            f"{repaired.messages} messages recovered"
+        )
+        return "; unclosed bag repaired"
 
     def mark(self, label: str) -> None:
         """Software-time checkpoint of the current trial (for the overhead figures)."""

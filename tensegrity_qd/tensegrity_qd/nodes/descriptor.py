@@ -1,10 +1,16 @@
 """`behavior_descriptor` node: buffers the rigid-body stream and serves the behavior of a window.
 
-Subscribes ``/mocap/rigid_bodies`` (tensegrity_msgs/RigidBodyArray, sensor-data QoS), keeps a
-time-ordered store (:class:`tensegrity_qd.io.FrameStore`, the one frame decoder) and serves
-``/behavior/compute`` (tensegrity_msgs/ComputeBehavior): ``b = (dX, dY, dPsi)`` between the
-request's start and end stamps, in the robot frame at the start, with tracking quality. Each
-computed behavior is also published on ``/behavior`` (tensegrity_msgs/Behavior).
+Subscribes ``/mocap/rigid_bodies`` (tensegrity_msgs/RigidBodyArray) as raw CDR and decodes it
+with the one decoder offline tools use (:class:`tensegrity_qd.io.FrameStore`), keeps a
+time-ordered store and serves ``/behavior/compute`` (tensegrity_msgs/ComputeBehavior): ``b = (dX, dY, dPsi)``
+between the request's start and end stamps, in the robot frame at the start, with tracking
+quality and frame accounting: frames counted against the QTM frame numbers (gaps = drops) and the
+rate of the stream actually received (a divided stream is expected at its own rate). A window
+holding fewer than ``min_frame_fraction`` of its expected frames fails. Each computed behavior is
+also published on ``/behavior`` (tensegrity_msgs/Behavior).
+
+One thread: frames are taken in bursts (one executor wake-up drains what is queued) and the
+service is a coroutine that yields to the executor while the stream catches up with ``end``.
 """
 
 from __future__ import annotations
@@ -12,13 +18,15 @@ from __future__ import annotations
 import math
 import time
 
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 
 from tensegrity_msgs.msg import Behavior, RigidBodyArray, TrialRecord
 from tensegrity_msgs.srv import ComputeBehavior
-from tensegrity_qd.core import FITTED, Frames, compute_behavior
+from tensegrity_qd.core import FITTED, compute_behavior
 from tensegrity_qd.io import FrameStore, stamp_seconds, to_stamp
 from tensegrity_qd.nodes.common import run_node
 
@@ -36,9 +44,10 @@ class BehaviorDescriptorNode(Node):
         buffer_seconds: float = self.declare_parameter("buffer_seconds", 120.0).value
         rate_hz: float = self.declare_parameter("expected_rate_hz", 300.0).value
         self.wait_timeout: float = self.declare_parameter("wait_timeout", 5.0).value
-        self.rate_hz = float(rate_hz)
-        self.min_frame_fraction: float = self.declare_parameter("min_frame_fraction", 0.1).value
+        self.min_frame_fraction: float = self.declare_parameter("min_frame_fraction", 0.9).value
         topic: str = self.declare_parameter("rigid_bodies_topic", "/mocap/rigid_bodies").value
+        reliable = bool(self.declare_parameter("reliable", False).value)
+        self.drain_limit = int(self.declare_parameter("drain_limit", 500).value)
         if self.yaw_reference != FITTED and self.yaw_reference not in self.body_names:
             raise ValueError(
                 f"parameter yaw_reference={self.yaw_reference!r} is neither 'fitted' nor one of "
@@ -46,47 +55,99 @@ class BehaviorDescriptorNode(Node):
             )
         if not 0.0 <= self.min_quality <= 1.0:
             raise ValueError(f"min_tracking_quality must be in 0..1, got {self.min_quality}")
-        capacity = max(1000, int(buffer_seconds * rate_hz * 1.2))
-        self.store = FrameStore(self.body_names, capacity)  # the one RigidBodyArray decoder
-        self.unknown_warned: set[str] = set()
-        self.create_subscription(
+        if not 0.0 <= self.min_frame_fraction <= 1.0:
+            raise ValueError(f"min_frame_fraction must be in 0..1, got {self.min_frame_fraction}")
+        # capacity from the camera rate: the largest stream a divided one can be
+        # the one RigidBodyArray decoder
+        self.store = FrameStore(self.body_names, max(1000, int(buffer_seconds * rate_hz * 1.2)))
+        self.warned: set[str] = set()
+        self.waiters: list[tuple[float, Future]] = []  # (end stamp, future) of pending computes
+        self.steady = Clock(clock_type=ClockType.STEADY_TIME)
+        # One thread runs everything, but a compute waiting for the stream must not block the
+        # frames it waits for, nor its timeout timer: every entity in one reentrant group.
+        self.group = ReentrantCallbackGroup()
+        # Best effort like the sensor-data profile (or reliable, when the bridge offers it), with a
+        # deep queue: every frame of a burst is kept.
+        self.subscription = self.create_subscription(
             RigidBodyArray,
             topic,
             self.on_frame,
-            # Best effort like the sensor-data profile, but a deep queue: every frame of a burst
-            # is kept (a depth of 5 lost two thirds of them on a loaded machine).
             QoSProfile(
                 depth=int(self.declare_parameter("queue_depth", 2000).value),
-                reliability=ReliabilityPolicy.BEST_EFFORT,
+                reliability=ReliabilityPolicy.RELIABLE
+                if reliable
+                else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.VOLATILE,
                 history=HistoryPolicy.KEEP_LAST,
             ),
-            callback_group=MutuallyExclusiveCallbackGroup(),
+            raw=True,
+            callback_group=self.group,
         )
         self.behavior_pub = self.create_publisher(Behavior, "/behavior", QoSProfile(depth=10))
         self.create_service(
-            ComputeBehavior,
-            "/behavior/compute",
-            self.on_compute,
-            callback_group=ReentrantCallbackGroup(),
+            ComputeBehavior, "/behavior/compute", self.on_compute, callback_group=self.group
         )
         self.get_logger().info(
             f"behavior_descriptor ready: bodies={self.body_names} yaw_reference="
-            f"{self.yaw_reference} min_tracking_quality={self.min_quality} topic={topic}"
+            f"{self.yaw_reference} min_tracking_quality={self.min_quality} "
+            f"min_frame_fraction={self.min_frame_fraction} topic={topic} "
+            f"({'reliable' if reliable else 'best effort'})"
         )
 
-    def on_frame(self, msg: RigidBodyArray) -> None:
-        """Keep one mocap frame (decoded by :class:`tensegrity_qd.io.FrameStore`)."""
-        for name in self.store.add(msg):
-            if name not in self.unknown_warned:
-                self.unknown_warned.add(name)
+    def on_frame(self, raw: bytes) -> None:
+        """Store this frame and whatever else is queued (one wake-up per burst)."""
+        self.add(raw)
+        handle = self.subscription.handle
+        try:
+            with handle:
+                for _ in range(self.drain_limit):
+                    taken = handle.take_message(RigidBodyArray, True)
+                    if taken is None:
+                        break
+                    self.add(taken[0])
+        except Exception:  # subscription destroyed at shutdown
+            return
+        latest = self.store.latest
+        if self.waiters and latest is not None:
+            for end, future in self.waiters:
+                if latest >= end and not future.done():
+                    future.set_result(True)
+
+    def add(self, raw: bytes) -> None:
+        """Decode and store one frame (malformed ones logged once per kind)."""
+        try:
+            unknown = self.store.add(raw)
+        except ValueError as exc:
+            if "malformed" not in self.warned:
+                self.warned.add("malformed")
+                self.get_logger().warning(f"ignoring a malformed mocap frame: {exc}")
+            return
+        for name in unknown:
+            if name not in self.warned:
+                self.warned.add(name)
                 self.get_logger().warning(f"ignoring unknown body '{name}' (not in bodies)")
 
-    def window(self, start: float, end: float) -> Frames:
-        """Frames of [start, end] as arrays."""
-        return self.store.window(start, end)
+    async def wait_for_stream(self, end: float) -> None:
+        """Until the stream passed `end` or `wait_timeout` (steady clock) elapsed."""
+        latest = self.store.latest
+        if latest is not None and latest >= end:
+            return
+        future = Future()
+        entry = (end, future)
+        self.waiters.append(entry)
+        timer = self.create_timer(
+            self.wait_timeout,
+            lambda: future.done() or future.set_result(False),
+            callback_group=self.group,
+            clock=self.steady,
+        )
+        try:
+            await future
+        finally:
+            self.destroy_timer(timer)
+            self.waiters.remove(entry)
 
-    def on_compute(
+    async def on_compute(
         self, request: ComputeBehavior.Request, response: ComputeBehavior.Response
     ) -> ComputeBehavior.Response:
         """Wait (bounded) until the stream has passed `end`, then compute the behavior."""
@@ -97,28 +158,26 @@ class BehaviorDescriptorNode(Node):
             response.status = TrialRecord.STATUS_TRACKING_LOST
             response.message = f"invalid window: start {start:.3f} s, end {end:.3f} s"
             return response
-        deadline = time.monotonic() + self.wait_timeout
-        while time.monotonic() < deadline:
-            latest = self.store.latest
-            if latest is not None and latest >= end:
-                break
-            time.sleep(0.005)
-        frames = self.window(start, end)
+        await self.wait_for_stream(end)
+        t0 = time.perf_counter()
+        frames, acct = self.store.accounted_window(start, end)
         oldest = self.store.oldest
         result = compute_behavior(frames, self.yaw_reference, self.body_names, self.min_quality)
         b = response.behavior
         b.dx, b.dy, b.dpsi = float(result.dx), float(result.dy), float(result.dpsi)
         b.tracking_quality = float(result.tracking_quality)
         b.frames = int(result.frames)
+        b.dropped_frames = int(acct.dropped)
+        b.stream_rate_hz = float(acct.stream_rate_hz)
         b.start = to_stamp(result.start)
         b.end = to_stamp(result.end)
         ok, message = bool(result.ok), result.message
-        expected = (end - start) * self.rate_hz
-        if ok and self.min_frame_fraction > 0 and len(frames) < self.min_frame_fraction * expected:
+        if ok and acct.fraction < self.min_frame_fraction:
             ok = False
             message = (
-                f"only {len(frames)} mocap frames in the {end - start:.2f} s window, expected "
-                f"about {expected:.0f} at {self.rate_hz:.0f} Hz (stream lagging or dropping)"
+                f"only {acct.frames} mocap frames in the {end - start:.2f} s window, expected "
+                f"about {acct.expected:.0f} at {acct.stream_rate_hz:.1f} Hz "
+                f"({acct.dropped} dropped by QTM frame number; stream lagging or dropping)"
             )
         response.success = ok
         response.status = TrialRecord.STATUS_OK if ok else TrialRecord.STATUS_TRACKING_LOST
@@ -129,14 +188,15 @@ class BehaviorDescriptorNode(Node):
         self.get_logger().info(
             f"behavior [{start:.3f}, {end:.3f}] s: dx={b.dx * 1000:.1f} mm dy={b.dy * 1000:.1f} mm "
             f"dpsi={math.degrees(b.dpsi):.1f} deg quality={b.tracking_quality:.3f} "
-            f"frames={b.frames} ok={response.success} {message}"
+            f"frames={b.frames} dropped={b.dropped_frames} rate={b.stream_rate_hz:.1f} Hz "
+            f"ok={response.success} ({(time.perf_counter() - t0) * 1e3:.1f} ms) {message}"
         )
         return response
 
 
 def main(args: list[str] | None = None) -> None:
-    """Run the node until SIGINT/SIGTERM."""
-    run_node("behavior_descriptor", BehaviorDescriptorNode, args, threads=3)
+    """Run the node until SIGINT/SIGTERM (one thread: see the module docstring)."""
+    run_node("behavior_descriptor", BehaviorDescriptorNode, args, threads=1)
 
 
 if __name__ == "__main__":

@@ -189,7 +189,8 @@ class GraphLab(Node):
         r = self.call(lambda: self.compute.call_async(request), 30.0, "behavior compute")
         b = r.behavior
         return Measurement(r.success, b.dx, b.dy, b.dpsi, b.tracking_quality, b.frames,
-                           stamp_seconds(b.start), stamp_seconds(b.end), r.message)  # fmt: skip
+                           stamp_seconds(b.start), stamp_seconds(b.end), r.message,
+                           int(b.dropped_frames))  # fmt: skip
 
     def faults(self, start: float, end: float) -> list[str]:
         """Simulated-lab faults reported in the window."""

@@ -2,8 +2,13 @@
 
 Serves `/recorder/trial` (tensegrity_msgs/srv/RecordTrial). OPEN creates the bag at `bag_path`
 (refused if it exists or its parent is not writable); while it is open, every message on the
-configured topics is written as received, raw CDR, with the receive time on the node's ROS clock
-as log time (sim time under use_sim_time). CLOSE waits up to `close_timeout` (steady clock) for the
+configured topics is written as received, raw CDR. Log time: for a stamped message (its first
+field a std_msgs/Header with a non-zero stamp) the header stamp, i.e. when the data was
+published on the graph's clock; for any other message the receive time on the node's ROS clock
+(sim time under use_sim_time). A recorder whose own clock lags at speed therefore still records
+the stream's real pacing, and `replay` (which paces by log time) replays it as it was published.
+Chunks are zstd-compressed and flushed to disk at least every `chunk_period` wall seconds
+(a killed recorder loses at most that; `repair_bag` / resume recovers the rest). CLOSE waits up to `close_timeout` (steady clock) for the
 trial's TrialRecord on /qd/trial, then closes the bag with the request's status in its metadata.
 
 A bag still open is closed as aborted (status TrialRecord.STATUS_ABORTED = 4, reason in
@@ -149,6 +154,12 @@ class TrialRecorder(Node):
         self.queue_depth = int(self.declare_parameter("queue_depth", 1000).value)
         self.drain_limit = int(self.declare_parameter("drain_limit", 500).value)
         self.close_timeout = float(self.declare_parameter("close_timeout", 2.0).value)
+        self.compression = str(self.declare_parameter("compression", "zstd").value)
+        self.chunk_period = float(self.declare_parameter("chunk_period", 1.0).value)
+        if self.compression not in ("zstd", "none"):
+            raise ValueError(f"compression must be 'zstd' or 'none', got {self.compression!r}")
+        if not self.chunk_period > 0:
+            raise ValueError(f"chunk_period must be > 0 s, got {self.chunk_period}")
         self.max_trial_seconds = float(self.declare_parameter("max_trial_seconds", 120.0).value)
         self.planner_node = str(self.declare_parameter("planner_node", "/map_elites").value)
         self.planner_misses_to_abort = 2
@@ -238,13 +249,16 @@ class TrialRecorder(Node):
         topic, msgtype, msg_class = spec.topic, spec.msgtype, spec.msg_class
         is_trial_topic = topic == TRIAL_TOPIC
         drain_limit = self.drain_limit
+        stamped = bag_io.is_stamped(self.store, msgtype)
+        clock = self._ros_clock
 
         def write(trial: OpenTrial, raw: bytes) -> bool:
             bag = trial.bag
             try:
                 if not bag.has_topic(topic):
                     bag.add_topic(topic, msgtype, self._offered_qos(topic))
-                bag.write(topic, self._ros_clock.now().nanoseconds, raw)
+                log_time = bag_io.header_stamp_ns(raw) if stamped else 0
+                bag.write(topic, log_time or clock.now().nanoseconds, raw)
             except Exception as exc:
                 self.get_logger().error(f"writing {topic} to {bag.path} failed: {exc}")
                 self._abort(f"write failed on {topic}: {exc}")
@@ -344,7 +358,9 @@ class TrialRecorder(Node):
             "planner_node": self.planner_node,
         }
         try:
-            bag = bag_io.TrialBagWriter(path, metadata, self.store)
+            bag = bag_io.TrialBagWriter(
+                path, metadata, self.store, self.compression, self.chunk_period
+            )
         except bag_io.BagError as exc:
             response.success, response.message = False, f"cannot open bag: {exc}"
             return
@@ -460,6 +476,11 @@ class TrialRecorder(Node):
 
     def _watchdog(self) -> None:
         trial = self.trial
+        if trial is not None:
+            try:  # a quiet stream still gets its last messages to disk
+                trial.bag.flush()
+            except Exception as exc:
+                self.get_logger().error(f"flushing {trial.bag.path} failed: {exc}")
         if trial is None or trial.closing:
             return
         elapsed = time.monotonic() - trial.opened_steady

@@ -242,6 +242,7 @@ class Scheduler:
             dpsi=outcome.dpsi if measured else 0.0,
             tracking_quality=outcome.tracking_quality,
             frames=outcome.frames,
+            dropped_frames=outcome.dropped_frames,
             motors_on=outcome.motors_on,
             motors_off=outcome.motors_off,
             first_frame=outcome.first_frame if measured else math.nan,

@@ -1,11 +1,19 @@
 """Benchmark: the `paper` protocol through the whole graph on the simulated lab.
 
-Prints, side by side in one run: the wall time of the run, its real-time factor (sim seconds of
-robot time per wall second; goal >= 14x so the full 900-trial protocol takes <= 15 min here), and
-the per-trial software overhead in real-time mode (wall time per trial beyond duration + cooldown;
-goal <= 1 % of the trial length).
+Prints, side by side in one run:
+- accelerated (as fast as the graph keeps up) with the divided mocap stream (the demo's default,
+  FrequencyDivisor:3) and with all 300 Hz frames (the graph before the stream division): wall
+  time, real-time factor (robot sim time per wall second; goal >= 14x so the full 900-trial
+  protocol takes <= 15 min here), CPU seconds per trial of every process, bag size per 10 s
+  trial (goal <= 0.4 MB at full rate), log-time pacing of the recorded mocap stream;
+- real-time mode (--rtf 1, all 300 Hz frames): per-trial software overhead (goal <= 1 % of
+  duration + cooldown);
+- the mocap path's latency QTM frame -> subscriber at 300 Hz (tests/benchmarks/bench_mocap.py,
+  goal p99 <= 2 ms).
 
-    python tests/benchmarks/bench_experiment.py [--quick | --full] [--rtf X]
+The machine is shared: every figure is noisy; compare the columns of one run.
+
+    python tests/benchmarks/bench_experiment.py [--quick | --full] [--skip-latency]
 """
 
 from __future__ import annotations
@@ -14,28 +22,86 @@ import argparse
 import itertools
 import json
 import os
+import subprocess
+import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
+import psutil
 import yaml
 
-from tensegrity_bringup.demo import free_port
+from tensegrity_bringup.demo import free_port, mocap_stream_rate
 from tensegrity_bringup.graph import GraphRunner, load_graph, reserve_domain_id, share_file
+
+HERE = Path(__file__).resolve().parent
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a process and its children (0 once it is gone)."""
+    try:
+        proc = psutil.Process(pid)
+        total = sum(proc.cpu_times()[:2])
+        for child in proc.children(recursive=True):
+            try:
+                total += sum(child.cpu_times()[:2])
+            except psutil.NoSuchProcess:
+                continue
+        return float(total)
+    except psutil.NoSuchProcess:
+        return 0.0
+
+
+def read_records(exp: Path) -> list[dict[str, Any]]:
+    """Trial records so far."""
+    try:
+        return list(json.loads((exp / "checkpoint.json").read_text())["records"])
+    except (OSError, ValueError, KeyError):
+        return []
+
+
+def bag_figures(exp: Path, records: list[dict[str, Any]]) -> dict[str, float]:
+    """Mean .mcap size of robot trials and the log-time pacing of their mocap stream."""
+    from tensegrity_qd.io import bag_io
+    from tensegrity_qd.io.frames import decode_rigid_body_array
+
+    sizes, per_log, lags = [], [], []
+    for r in records:
+        if r["status"] == 1:
+            continue
+        path = exp / "bags" / f"trial_{r['trial_id']:05d}"
+        try:
+            sizes.append(bag_io.mcap_file(path).stat().st_size)
+            bag = bag_io.read_trial_bag(path)
+        except (OSError, bag_io.BagError):
+            continue
+        logs, stamps = [], []
+        for _, _, log_ns, raw in bag.raw_messages([bag_io.RIGID_BODIES_TOPIC]):
+            logs.append(log_ns)
+            stamps.append(decode_rigid_body_array(raw).stamp)
+        if logs:
+            per_log.append(len(logs) / len(set(logs)))
+            lags.append(max(abs(a * 1e-9 - b) for a, b in zip(logs, stamps, strict=True)))
+    n = max(1, len(sizes))
+    return {"bag_mb": sum(sizes) / n / 1e6, "frames_per_log_time": max(per_log, default=0.0),
+            "log_lag_s": max(lags, default=0.0)}  # fmt: skip
 
 
 def run(
-    budget: tuple[int, int], rtf: float, duration: float, cooldown: float, domain: int
-) -> dict[str, float]:
-    """Run one experiment; return wall time, robot trials and per-trial wall times."""
+    budget: tuple[int, int], rtf: float, divisor: int, domain: int, duration: float = 10.0,
+    cooldown: float = 2.0,
+) -> dict[str, Any]:  # fmt: skip
+    """Run one experiment through every process; figures of the trials after the first."""
     with tempfile.TemporaryDirectory(prefix="tqd-bench-") as tmp:
         results = Path(tmp)
         port = free_port()
         overrides = {
             "sim_lab": {"ros__parameters": {"real_time_factor": rtf, "qtm_port": port,
                                             "dbus_socket": str(results / "bus")}},
-            "qtm_bridge": {"ros__parameters": {"port": port}},
+            "qtm_bridge": {"ros__parameters": {
+                "port": port, "stream_rate": mocap_stream_rate(rtf, divisor)}},
             "map_elites": {"ros__parameters": {
                 "protocol": "paper", "n_shared": budget[0], "n_arm": budget[1],
                 "duration": duration, "cooldown": cooldown, "results_dir": str(results),
@@ -44,38 +110,53 @@ def run(
         params = results / "params.yaml"
         params.write_text(yaml.safe_dump(overrides))
         nodes, variables = load_graph(share_file("tensegrity_bringup", "config", "sim_graph.yaml"))
+        nodes = [n for n in nodes if n.name != "live_view"]  # nobody watches a benchmark
         for node in nodes:
             if node.name == "motor_driver":
                 node.env = {"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={results / 'bus'}"}
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-        sink = open(os.devnull, "w")  # noqa: SIM115
         runner = GraphRunner(
             nodes, [share_file("tensegrity_bringup", "config", "sim_lab.yaml"), params],
-            variables=variables, env=env, out=sink, log_dir=results / "logs", console_nodes=[],
+            variables=variables, env=env, out=open(os.devnull, "w"),  # noqa: SIM115
+            log_dir=results / "logs", console_nodes=[],
         )  # fmt: skip
+        exp = results / "bench"
         stop = threading.Event()
+        codes: list[int] = []
         start = time.monotonic()
+        waiter = threading.Thread(target=lambda: codes.append(runner.wait(stop)), daemon=True)
         try:
             runner.start()
-            code = runner.wait(stop)
+            waiter.start()
+            pids = {r.spec.name: r.process.pid for r in runner.running}
+            while not read_records(exp) and waiter.is_alive():
+                time.sleep(0.2)
+            first = read_records(exp)
+            t0, cpu0 = time.monotonic(), {n: cpu_seconds(p) for n, p in pids.items()}
+            t1, cpu1, last = t0, cpu0, first
+            while waiter.is_alive():
+                now = read_records(exp)
+                if len(now) > len(last):
+                    last, t1 = now, time.monotonic()
+                    cpu1 = {n: cpu_seconds(p) for n, p in pids.items()}
+                time.sleep(0.1)
         finally:
+            stop.set()
             runner.stop()
         wall = time.monotonic() - start
-        records = json.loads((results / "bench" / "checkpoint.json").read_text())["records"]
-        robot = [r for r in records if r["status"] != 1]
-        stamps = [(results / "bench" / "bags" / f"trial_{r['trial_id']:05d}" / "metadata.yaml")
-                  for r in robot]  # fmt: skip
-        times = []
-        for path in stamps:
-            meta = yaml.safe_load(path.read_text())["rosbag2_bagfile_information"]
-            custom = meta.get("custom_data") or {}
-            if "opened_ns" in custom and "closed_ns" in custom:
-                times.append((int(custom["closed_ns"]) - int(custom["opened_ns"])) * 1e-9)
+        measured = [r for r in last[len(first) :] if r["status"] != 1]
+        robot = [r for r in last if r["status"] != 1]
         ons = [r["motors_on"] for r in robot if r.get("motors_on")]
         gaps = [b - a for a, b in itertools.pairwise(ons)]
-        return {"gap": sum(gaps) / len(gaps) if gaps else float("nan"), "code": code, "wall": wall, "trials": len(records), "robot_trials": len(robot),
-                "sim_robot_time": len(robot) * (duration + cooldown),
-                "bag_window_sim_s": sum(times) / max(1, len(times))}  # fmt: skip
+        n = max(1, len(measured))
+        return {
+            "code": codes[0] if codes else -1, "wall": wall, "trials": len(last),
+            "robot": len(robot), "ok": sum(r["status"] == 0 for r in robot),
+            "window_wall": t1 - t0, "window_trials": len(measured),
+            "cpu": {k: (cpu1[k] - cpu0[k]) / n for k in pids},
+            "gap": sum(gaps) / len(gaps) if gaps else float("nan"),
+            **bag_figures(exp, last),
+        }  # fmt: skip
 
 
 def main() -> None:
@@ -83,29 +164,52 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="2 + 2 + 2 trials (default)")
     parser.add_argument("--full", action="store_true", help="the paper's 100 + 400 + 400 trials")
-    parser.add_argument("--rtf", type=float, default=0.0, help="sim real-time factor (0 = max)")
+    parser.add_argument("--skip-latency", action="store_true", help="no mocap latency run")
     args = parser.parse_args()
     budget = (100, 400) if args.full else (2, 2)
     with reserve_domain_id() as domain:
-        fast = run(budget, args.rtf, 10.0, 2.0, domain)
-        real = run((1, 1), 1.0, 10.0, 2.0, domain)
-    per_trial_real = real["gap"]  # motors-on to next motors-on, ROS clock (= wall at 1x)
-    overhead = per_trial_real - 12.0
-    print(f"{'measure':<48} {'value':>12}  goal")
-    print(f"{'budget (shared + per arm)':<48} {f'{budget[0]}+{budget[1]}':>12}")
-    counts = f"{fast['trials']} ({fast['robot_trials']})"
-    print(f"{'trials run (robot trials)':<48} {counts:>12}")
-    print(f"{'wall time of the run (incl. ~start-up), s':<48} {fast['wall']:>12.1f}")
-    rtf = fast["sim_robot_time"] / fast["wall"]
-    print(f"{'real-time factor (robot sim time / wall)':<48} {rtf:>12.2f}  >= 14x")
-    full_estimate = 900 * 12.0 / rtf / 60
-    print(f"{'full 900-trial protocol at this rate, min':<48} {full_estimate:>12.1f}  <= 15 min")
-    print(f"{'real-time mode: wall per trial (10 s + 2 s), s':<48} {per_trial_real:>12.2f}")
-    print(f"{'real-time mode: overhead per trial, s':<48} {overhead:>12.2f}  <= 1 % of trial")
-    label = "real-time mode: overhead, % of 12 s trial"
-    print(f"{label:<48} {100 * overhead / 12.0:>12.2f}")
-    codes = f"{fast['code']}, {real['code']}"
-    print(f"{'exit codes (fast run, real-time run)':<48} {codes:>12}")
+        runs = {
+            "fast /3": run(budget, 0.0, 3, domain),
+            "fast 300Hz": run(budget, 0.0, 1, domain),
+            "real time": run((1, 1), 1.0, 1, domain),
+        }
+    names = list(runs)
+    print(f"\n{'measure':<46}" + "".join(f"{k:>14}" for k in names) + "  goal")
+
+    def row(label: str, values: list[str], goal: str = "") -> None:
+        print(f"{label:<46}" + "".join(f"{v:>14}" for v in values) + f"  {goal}")
+
+    row("budget (shared + per arm)", [f"{budget[0]}+{budget[1]}"] * 2 + ["1+1"])
+    row("trials run (robot trials, OK)",
+        [f"{r['trials']} ({r['robot']}, {r['ok']})" for r in runs.values()])  # fmt: skip
+    row("wall time of the run incl. start-up, s", [f"{r['wall']:.1f}" for r in runs.values()])
+    rtfs = [
+        r["window_trials"] * 12.0 / r["window_wall"] if r["window_wall"] > 0 else float("nan")
+        for r in runs.values()
+    ]
+    row("real-time factor (robot sim time / wall)", [f"{x:.2f}" for x in rtfs], ">= 14x")
+    row("full 900-trial protocol at this rate, min",
+        [f"{900 * 12.0 / x / 60:.1f}" for x in rtfs], "<= 15 min")  # fmt: skip
+    for proc in runs["fast /3"]["cpu"]:
+        row(f"CPU s per trial: {proc}", [f"{r['cpu'].get(proc, 0.0):.2f}" for r in runs.values()])
+    row("CPU s per trial: total", [f"{sum(r['cpu'].values()):.2f}" for r in runs.values()])
+    row("bag per 10 s trial, MB", [f"{r['bag_mb']:.3f}" for r in runs.values()], "<= 0.4 (300 Hz)")
+    row("mocap frames per distinct log time (max)",
+        [f"{r['frames_per_log_time']:.2f}" for r in runs.values()], "1 (was 13)")  # fmt: skip
+    row("|log time - header stamp| max, s", [f"{r['log_lag_s']:.4f}" for r in runs.values()])
+    real = runs["real time"]
+    overhead = real["gap"] - 12.0
+    row("real-time: motors-on to motors-on, s", ["", "", f"{real['gap']:.3f}"])
+    row("real-time: overhead per trial, % of 12 s", ["", "", f"{100 * overhead / 12.0:.2f}"],
+        "<= 1 %")  # fmt: skip
+    row("exit codes", [str(r["code"]) for r in runs.values()])
+    if not args.skip_latency:
+        print("\nmocap latency at 300 Hz (bench_mocap.py --quick):", flush=True)
+        out = subprocess.run([sys.executable, str(HERE / "bench_mocap.py"), "--quick"],
+                             capture_output=True, text=True, check=False)  # fmt: skip
+        for line in out.stdout.splitlines():
+            if "latency" in line.lower() or "p99" in line.lower():
+                print("  " + line)
 
 
 if __name__ == "__main__":

@@ -92,8 +92,10 @@ def test_sigkill_recorder_then_resume_repair(
     assert bag.aborted and bag.trial_id == 7
     counts = bag_io.read_with_mcap(path)
     assert counts == bag.topics and counts["/mocap/rigid_bodies"] == result.messages
-    stamps = [decode_rigid_body_array(raw).stamp
-              for _, _, _, raw in bag.raw_messages(["/mocap/rigid_bodies"])]  # fmt: skip
+    logged = [(log, raw) for _, _, log, raw in bag.raw_messages(["/mocap/rigid_bodies"])]
+    stamps = [decode_rigid_body_array(raw).stamp for _, raw in logged]
+    # log time = header stamp: the bag is paced as the stream was published
+    assert all(log == bag_io.header_stamp_ns(raw) for log, raw in logged)
     assert stamps and max(stamps) >= killed_at - 1.0, (max(stamps), killed_at)
     # every frame sent between OPEN and 1 s before the kill is in the bag
     first = min(stamps)

@@ -27,9 +27,9 @@ from tensegrity_qd.core import (
     TrialRecordData,
     TrialSpec,
     compute_behavior,
-    quaternion_to_matrix,
 )
 from tensegrity_qd.io import bag_io, save_experiment
+from tensegrity_qd.io.frames import rows_to_frames
 
 RBA = "tensegrity_msgs/msg/RigidBodyArray"
 TRIAL = "tensegrity_msgs/msg/TrialRecord"
@@ -148,15 +148,15 @@ def record_message(store: Any, r: TrialRecordData, now_ns: int) -> Any:
 
 
 def frames_of(traj: Trajectory, stamps_ns: list[int]) -> Frames:
-    pos, rot, trk = [], [], []
+    """The window as the live descriptor builds it (tensegrity_qd.io.frames.rows_to_frames)."""
+    values = []
     for ns in stamps_ns:
         p, q, tr = traj.at(ns * 1e-9)
-        pos.append([p[i] if tr[i] else [math.nan] * 3 for i in range(3)])
-        rot.append([quaternion_to_matrix(*q[i]) if tr[i] else np.full((3, 3), math.nan)
-                    for i in range(3)])  # fmt: skip
-        trk.append(tr)
-    return Frames(np.array([ns * 1e-9 for ns in stamps_ns]), np.array(pos), np.array(rot),
-                  np.array(trk))  # fmt: skip
+        row: list[float] = []
+        for i in range(3):
+            row += [*p[i], *q[i]] if tr[i] else [math.nan] * 7
+        values.append(row)
+    return rows_to_frames([ns * 1e-9 for ns in stamps_ns], values, 3)
 
 
 def run_trial(folder: Path, exp: Experiment, spec: TrialSpec, clock_ns: int, rate_hz: float,

@@ -45,7 +45,7 @@ def start_pair(graph: Graph, label: str, port: int, stream_rate: str) -> None:
         args=["--ros-args", "-r", f"__node:=bridge_{label}", "-r", f"__ns:=/{label}"],
     )
     graph.start("tensegrity_qd", "behavior_descriptor", name=f"descriptor_{label}",
-                parameters={"use_sim_time": True, "rigid_bodies_topic": topic},
+                parameters={"use_sim_time": True, "rigid_bodies_topic": topic, "reliable": True},
                 args=["--ros-args", "-r", f"__node:=descriptor_{label}",
                       "-r", f"/behavior/compute:=/{label}/behavior/compute",
                       "-r", f"/behavior:=/{label}/behavior"])  # fmt: skip

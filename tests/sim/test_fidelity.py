@@ -41,6 +41,7 @@ def start_pair(graph: Graph, label: str, port: int, stream_rate: str) -> None:
             "use_sim_time": True,
             "publish_poses": False,
             "max_clock_drift": 30.0,
+            "qos": "reliable",
         },
         args=["--ros-args", "-r", f"__node:=bridge_{label}", "-r", f"__ns:=/{label}"],
     )

@@ -81,7 +81,9 @@ class Feeder:
     def close(self, trial_id: int = 1, experiment_id: str = "exp_it", status: int = 0) -> Any:
         return self.call(command=1, experiment_id=experiment_id, trial_id=trial_id, status=status)
 
-    def publish_frames(self, count: int, rate_hz: float, start: int = 0) -> None:
+    def publish_frames(
+        self, count: int, rate_hz: float, start: int = 0, stamped: bool = True
+    ) -> None:
         from tensegrity_msgs.msg import RigidBody, RigidBodyArray
 
         msg = RigidBodyArray()
@@ -92,7 +94,8 @@ class Feeder:
         for i in range(start, start + count):
             msg.frame_number = i
             # stamped on the publisher's clock, as the bridge does (the recorder logs the stamp)
-            msg.header.stamp = self.node.get_clock().now().to_msg()
+            if stamped:
+                msg.header.stamp = self.node.get_clock().now().to_msg()
             msg.bodies[0].pose.position.x = i * 0.001
             self.rb_pub.publish(msg)
             t_next += period
@@ -341,7 +344,7 @@ def test_sigkilled_planner_process_aborts_bag(graph: Graph, feeder: Feeder, tmp_
 
 
 def test_use_sim_time_log_times(graph: Graph, feeder: Feeder, tmp_path: Path) -> None:
-    """Under use_sim_time the log time of every message is the receive time on /clock."""
+    """Under use_sim_time an unstamped message is logged at its receive time on /clock."""
     from rclpy.qos import qos_profile_system_default
     from rosgraph_msgs.msg import Clock
 
@@ -365,7 +368,7 @@ def test_use_sim_time_log_times(graph: Graph, feeder: Feeder, tmp_path: Path) ->
         time.sleep(0.5)
         path = tmp_path / "sim"
         assert feeder.open(path, trial_id=12).success
-        feeder.publish_frames(60, 300.0)
+        feeder.publish_frames(60, 300.0, stamped=False)  # zero stamp: receive time is logged
         feeder.publish_record(trial_id=12)
         assert feeder.close(trial_id=12).success
     finally:

@@ -306,8 +306,8 @@ def run_demo(
             print(f"demo: live view at ws://127.0.0.1:{args.live_view_port} (Foxglove or "
                   f"Lichtblick: Open connection -> Foxglove WebSocket; layout {layout})",
                   flush=True)  # fmt: skip
-        # The bar replaces the planner's per-trial lines on the console (they stay in its log);
-        # errors of any node still print, above the bar.
+        # The bar stays at the bottom; the planner's per-trial lines and any node's errors
+        # print above it.
         with experiment_progress(exp_dir, total) as console:
             runner = GraphRunner(
                 nodes,
@@ -316,7 +316,7 @@ def run_demo(
                 env=env,
                 out=console,
                 log_dir=exp_dir / "logs",
-                console_nodes=None if args.verbose else [],
+                console_nodes=None if args.verbose else ["map_elites"],
             )
             code = run_graph(runner)
     except Interrupted as exc:

@@ -64,8 +64,7 @@ def read_records(exp: Path) -> list[dict[str, Any]]:
 
 def bag_figures(exp: Path, records: list[dict[str, Any]]) -> dict[str, float]:
     """Mean .mcap size of robot trials and the log-time pacing of their mocap stream."""
-    from tensegrity_qd.io import bag_io
-    from tensegrity_qd.io.frames import decode_rigid_body_array
+    from tensegrity_qd.io import bag_io, decode_rigid_body_array
 
     sizes, per_log, lags = [], [], []
     for r in records:

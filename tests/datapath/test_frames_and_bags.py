@@ -21,9 +21,9 @@ from rclpy.serialization import deserialize_message
 from mocap_bridge.cdr import RigidBodyArrayEncoder
 from tensegrity_msgs.msg import RigidBodyArray
 from tensegrity_qd.core import compute_behavior
-from tensegrity_qd.io import bag_io
-from tensegrity_qd.io.frames import (
+from tensegrity_qd.io import (
     FrameStore,
+    bag_io,
     decode_rigid_body_array,
     frames_from_bag,
     window_frames,
@@ -86,7 +86,7 @@ def test_divided_stream_accounted_at_its_own_rate_with_gaps_as_drops() -> None:
     for raw in stream(400, step=3, drop={100, 101, 250}):
         store.add(raw)
     start, end = 1000 / 300 + 0.5, 1000 / 300 + 3.5  # 3 s of a 100 Hz stream
-    frames, acct = store.window(start, end)
+    frames, acct = store.accounted_window(start, end)
     assert acct.frame_step == 3 and acct.stream_rate_hz == pytest.approx(100.0, rel=1e-3)
     assert acct.dropped == 3 and len(frames) == acct.frames
     assert acct.expected == pytest.approx(300.0, rel=1e-3)
@@ -96,7 +96,7 @@ def test_divided_stream_accounted_at_its_own_rate_with_gaps_as_drops() -> None:
     for k, raw in enumerate(stream(400, step=3)):
         if keep[k]:  # a starved subscriber: two of every three frames lost, at random
             starved.add(raw)
-    _, bad = starved.window(start, end)
+    _, bad = starved.accounted_window(start, end)
     assert bad.fraction < 0.4 and bad.dropped > 150
 
 
@@ -110,7 +110,7 @@ def test_live_store_and_bag_rebuild_give_the_same_behavior(tmp_path: Path) -> No
     all_frames, dropped = frames_from_bag(bag, NAMES)
     assert dropped == 0
     start, end = 1000 / 300 + 0.3, 1000 / 300 + 3.7
-    live, _ = store.window(start, end)
+    live = store.window(start, end)
     offline = window_frames(all_frames, start, end)
     a = compute_behavior(live, "strut_1", NAMES, 0.9)
     b = compute_behavior(offline, "strut_1", NAMES, 0.9)

@@ -18,8 +18,7 @@ import pytest
 from harness import Graph, wait_until
 
 from mocap_bridge.cdr import RigidBodyArrayEncoder
-from tensegrity_qd.io import bag_io
-from tensegrity_qd.io.frames import decode_rigid_body_array
+from tensegrity_qd.io import bag_io, decode_rigid_body_array
 
 pytestmark = pytest.mark.integration
 

@@ -29,7 +29,8 @@ from tensegrity_qd.core import (
     compute_behavior,
 )
 from tensegrity_qd.io import bag_io, save_experiment
-from tensegrity_qd.io.frames import rows_to_frames
+from tensegrity_qd.io.rigid_bodies import Row
+from tensegrity_qd.io.rigid_bodies import frames_of as rows_to_frames
 
 RBA = "tensegrity_msgs/msg/RigidBodyArray"
 TRIAL = "tensegrity_msgs/msg/TrialRecord"
@@ -148,15 +149,15 @@ def record_message(store: Any, r: TrialRecordData, now_ns: int) -> Any:
 
 
 def frames_of(traj: Trajectory, stamps_ns: list[int]) -> Frames:
-    """The window as the live descriptor builds it (tensegrity_qd.io.frames.rows_to_frames)."""
-    values = []
+    """The window as the live descriptor builds it (tensegrity_qd.io.rigid_bodies.frames_of)."""
+    rows: list[Row] = []
     for ns in stamps_ns:
         p, q, tr = traj.at(ns * 1e-9)
-        row: list[float] = []
+        values: list[float] = []
         for i in range(3):
-            row += [*p[i], *q[i]] if tr[i] else [math.nan] * 7
-        values.append(row)
-    return rows_to_frames([ns * 1e-9 for ns in stamps_ns], values, 3)
+            values += [*p[i], *q[i]] if tr[i] else [math.nan] * 7
+        rows.append((ns * 1e-9, values, [bool(v) for v in tr]))
+    return rows_to_frames(rows, 3)
 
 
 def run_trial(folder: Path, exp: Experiment, spec: TrialSpec, clock_ns: int, rate_hz: float,

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from mocap_bridge.cdr import RigidBodyArrayEncoder
 from tensegrity_qd.core import (
     STATUS_ABORTED,
     STATUS_DRIVER_FAULT,
@@ -22,7 +25,7 @@ from tensegrity_qd.core import (
     Scheduler,
     TrialSpec,
 )
-from tensegrity_qd.io import ConfigurationError, load_scheduler
+from tensegrity_qd.io import ConfigurationError, bag_io, load_scheduler
 from tensegrity_qd.lab import DriveResult, DriveStatus, ExperimentRunner, LabStopped, Measurement
 
 
@@ -90,7 +93,7 @@ class FakeLab:
         dx, dy, dpsi = behavior_of(self.params)
         ok = self.script.get(self.trial) != "lost" and not self.lost_now
         return Measurement(ok, dx, dy, dpsi, 1.0 if ok else 0.4, 3001, start + 0.001, end - 0.001,
-                           "" if ok else "tracking 40 % < 90 %")  # fmt: skip
+                           "" if ok else "tracking 40 % < 90 %", dropped_frames=7)  # fmt: skip
 
     def faults(self, start: float, end: float) -> list[str]:
         self._call("faults", (start, end))
@@ -158,6 +161,7 @@ def test_every_status_path_retries_skips_and_cooldown(tmp_path: Path) -> None:
     assert closes == [(r.trial_id, r.status) for r in exp.records]
     ok = next(r for r in robot if r.status == STATUS_OK)
     assert ok.first_frame == pytest.approx(ok.motors_on + 0.001)  # the frames the behavior used
+    assert ok.dropped_frames == 7  # the descriptor's drop count reaches the record
     lost = by_id[6]
     assert lost.dx == behavior_of(lost.parameters)[0] and math.isnan(lost.fitness)
     assert jsonl(tmp_path) == [r.to_dict() for r in exp.records]
@@ -187,6 +191,52 @@ def test_resume_after_a_crash_at_every_step(tmp_path: Path) -> None:
         assert jsonl(folder) == [r.to_dict() for r in exp.records]
 
 
+@dataclass
+class BagLab(FakeLab):
+    """A lab whose recorder writes real bags and dies with the planner (bags left unclosed)."""
+
+    writers: list[bag_io.TrialBagWriter] = field(default_factory=list)
+
+    def open_recording(self, spec: TrialSpec, path: Path, metadata: dict[str, str]) -> None:
+        super().open_recording(spec, path, metadata)
+        meta = {**metadata, "experiment_id": "exp", "trial_id": str(spec.trial_id)}
+        writer = bag_io.TrialBagWriter(path, meta, chunk_period=0.0)  # every write flushed
+        writer.add_topic(bag_io.RIGID_BODIES_TOPIC, "tensegrity_msgs/msg/RigidBodyArray")
+        encoder = RigidBodyArrayEncoder("mocap", ["strut_1", "strut_2", "strut_3"])
+        for k in range(30):
+            ns = 10**9 + k * 3_333_333
+            raw = encoder.encode(
+                1, k * 3_333_333, k, k * 3333, [((0.0, 0.0, 0.05), (0, 0, 0, 1), True, 0.0)] * 3
+            )
+            writer.write(bag_io.RIGID_BODIES_TOPIC, ns, raw)
+        self.writers.append(writer)
+
+    def close_recording(self, spec: TrialSpec, status: int) -> None:
+        super().close_recording(spec, status)
+        self.writers.pop().close(int(status))
+
+
+def test_resume_repairs_the_unclosed_bag_a_dead_recorder_left(tmp_path: Path) -> None:
+    probe = BagLab()
+    run(tmp_path / "probe", probe)
+    first_drive = next(i for i, (name, _) in enumerate(probe.calls) if name == "drive")
+    trial = probe.calls[first_drive][1]
+    with pytest.raises(Crash):
+        run(tmp_path, BagLab(crash_at=first_drive))
+    bag = tmp_path / "exp" / "bags" / f"trial_{trial:05d}"
+    with pytest.raises(bag_io.BagError, match="never closed"):
+        bag_io.read_trial_bag(bag)
+    old = time.time() - 60  # the dead recorder's file has been quiet for a minute
+    os.utime(bag_io.mcap_file(bag), (old, old))
+    resumed = run(tmp_path, FakeLab())
+    record = next(r for r in resumed.experiment.records if r.trial_id == trial)
+    assert record.status == STATUS_ABORTED
+    assert record.status_detail == "planner interrupted (resumed); unclosed bag repaired"
+    repaired = bag_io.read_trial_bag(bag)
+    assert repaired.aborted and repaired.topics == {bag_io.RIGID_BODIES_TOPIC: 30}
+    assert bag_io.read_with_mcap(bag) == repaired.topics
+
+
 def test_trials_jsonl_is_rebuilt_when_a_crash_left_it_behind(tmp_path: Path) -> None:
     lab = FakeLab(crash_at=12)
     with pytest.raises(Crash):
@@ -202,7 +252,11 @@ def test_stop_records_the_trial_aborted_and_a_rerun_finishes(tmp_path: Path) -> 
     runner = ExperimentRunner(lab, config(threshold=0), tmp_path, "exp", report=False)
     assert runner.run() is False
     last = runner.experiment.records[-1]
-    assert (last.trial_id, last.status, last.status_detail) == (1, STATUS_ABORTED, "planner stopped")
+    assert (last.trial_id, last.status, last.status_detail) == (
+        1,
+        STATUS_ABORTED,
+        "planner stopped",
+    )
     assert lab.calls[-1] == ("close", (1, STATUS_ABORTED))
     again = run(tmp_path, FakeLab(), config(threshold=0))
     assert again.experiment.done and again.experiment.records[2].parameters == last.parameters

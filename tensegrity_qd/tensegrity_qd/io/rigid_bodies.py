@@ -131,7 +131,9 @@ def decode_frame(
 
     ``msg`` is raw CDR or a message object; untracked bodies are NaN unless ``keep_untracked``.
     """
-    row = decode_rigid_body_array(msg) if isinstance(msg, bytes | memoryview) else row_of_message(msg)
+    row = (
+        decode_rigid_body_array(msg) if isinstance(msg, bytes | memoryview) else row_of_message(msg)
+    )
     values, tracked, unknown = row_values(row, index, keep_untracked)
     return (row.stamp, values, tracked), unknown
 
@@ -191,7 +193,9 @@ def account(
     return StreamAccount(int(window.size), step, rate, dropped, float(expected))
 
 
-_Stored = tuple[float, int, int, list[float], list[bool]]  # stamp, frame no., QTM µs, values, tracked
+_Stored = tuple[
+    float, int, int, list[float], list[bool]
+]  # stamp, frame no., QTM µs, values, tracked
 
 
 class FrameStore:
@@ -230,13 +234,19 @@ class FrameStore:
 
         Raw CDR that does not decode raises ValueError naming the problem.
         """
-        row = decode_rigid_body_array(msg) if isinstance(msg, bytes | memoryview) else row_of_message(msg)
+        row = (
+            decode_rigid_body_array(msg)
+            if isinstance(msg, bytes | memoryview)
+            else row_of_message(msg)
+        )
         values, tracked, unknown = row_values(row, self.index)
         with self.lock:
             if self.rows and row.stamp < self.rows[-1][0]:
                 self.dropped_out_of_order += 1
             else:
-                self.rows.append((row.stamp, row.frame_number, row.qtm_timestamp_us, values, tracked))
+                self.rows.append(
+                    (row.stamp, row.frame_number, row.qtm_timestamp_us, values, tracked)
+                )
         return unknown
 
     def _rows(self, start: float, end: float) -> tuple[list[_Stored], list[_Stored]]:
@@ -251,8 +261,10 @@ class FrameStore:
         return frames_of([(r[0], r[3], r[4]) for r in rows], len(self.body_names))
 
     def accounted_window(self, start: float, end: float) -> tuple[Frames, StreamAccount]:
-        """Frames with ``start <= stamp <= end`` and their accounting (step and rate learnt from
-        the newest 2000 frames of the stream)."""
+        """Frames with ``start <= stamp <= end`` and their accounting.
+
+        The stream's step and rate are learnt from its newest 2000 frames.
+        """
         rows, recent = self._rows(start, end)
         frames = frames_of([(r[0], r[3], r[4]) for r in rows], len(self.body_names))
         reference = ([r[1] for r in recent], [r[2] for r in recent])

@@ -1,13 +1,24 @@
-"""The one ``main`` of the tensegrity_live nodes: rclpy context, executor, exit codes."""
+"""The one ``main`` of the tensegrity_live nodes: rclpy context, signals, executor, exit codes.
+
+SIGINT/SIGTERM set a Python flag that a short-step spin checks (rclpy's own handlers are off:
+they wake the executor and shut the context down one after the other, and an executor woken
+between the two can wait forever), so the node stops within ``SPIN_STEP_S`` at any moment,
+start-up included.
+"""
 
 from __future__ import annotations
 
+import signal
+import threading
 from collections.abc import Callable
-from typing import Protocol, cast
+from typing import Any, Protocol, cast
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+SPIN_STEP_S = 0.1  # the longest a stop request waits to be seen
 
 
 class ClosableNode(Protocol):
@@ -24,25 +35,29 @@ class ClosableNode(Protocol):
 
 def run(name: str, make_node: Callable[[], ClosableNode], args: list[str] | None = None) -> None:
     """Create the node and spin it until SIGINT/SIGTERM; a bad parameter exits with status 2."""
-    rclpy.init(args=args)
+    stop = threading.Event()
+
+    def on_signal(_signum: int, _frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node: ClosableNode | None = None
+    executor = SingleThreadedExecutor()
     try:
         node = make_node()
-        executor = SingleThreadedExecutor()
         executor.add_node(cast(Node, node))
-        executor.spin()
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=SPIN_STEP_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ValueError as exc:
         print(f"{name}: bad parameter: {exc}", flush=True)
         raise SystemExit(2) from exc
-    except Exception:
-        if rclpy.ok():
-            raise
-        # SIGINT/SIGTERM arrived while the node was starting: rclpy is shut down, a clean exit
     finally:
+        executor.shutdown()
         if node is not None:
             node.close()
             node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        rclpy.try_shutdown()

@@ -17,6 +17,7 @@ DBUS_SYSTEM_BUS_ADDRESS only.
 from __future__ import annotations
 
 import contextlib
+import signal
 import sys
 import threading
 import time
@@ -34,6 +35,7 @@ from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from std_srvs.srv import Trigger
 
@@ -67,6 +69,7 @@ SHARED_DEFAULTS: dict[str, Any] = {
     "telemetry_speed_field": 0,
 }
 FEEDBACK_PERIOD_S = 0.1
+SPIN_STEP_S = 0.1  # the main loop's longest wait: how late a stop request is seen at most
 
 
 def _duration_s(msg: DurationMsg) -> float:
@@ -432,7 +435,7 @@ class MotorDriverNode(Node):
                 now = clock.now()
                 if now >= end:
                     return "done"
-                if self._fault is not None or not self.context.ok():
+                if self._fault is not None or self._shutting_down or not self.context.ok():
                     return "fault"
                 if self._stop_requested:
                     return "stopped"
@@ -450,6 +453,16 @@ class MotorDriverNode(Node):
                 self._wake.wait(min(remaining, FEEDBACK_PERIOD_S))
                 self._wake.clear()
 
+    def end_drive(self, executor: MultiThreadedExecutor, timeout: float = 1.0) -> None:
+        """At shutdown: end a running drive (it stops the motors) and let its result leave."""
+        self._shutting_down = True
+        self._wake.set()
+        deadline = time.monotonic() + timeout
+        while self._driving and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+        for _ in range(5):  # the aborted goal's result and status go out while the context works
+            executor.spin_once(timeout_sec=0.01)
+
     def close(self) -> dict[str, str]:
         """Stop every motor and disconnect (at shutdown, also after exceptions).
 
@@ -466,22 +479,40 @@ class MotorDriverNode(Node):
         return failed
 
 
+def install_stop_handlers() -> threading.Event:
+    """SIGINT and SIGTERM set the returned event (installed before ``rclpy.init``).
+
+    rclpy's own handlers are off: they shut the context down before the motors are stopped (the
+    final stop's log then fails on /rosout), and their executor wake races that shutdown, which
+    can leave the spin waiting forever.
+    """
+    stop = threading.Event()
+
+    def on_signal(_signum: int, _frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    return stop
+
+
 def main(args: list[str] | None = None) -> None:
     """Start the node; spin until SIGINT/SIGTERM; always leave the motors at 0.
 
-    The ros2/examples idiom on Jazzy's rclpy (whose `init` is not a context manager yet): the
-    default context, rclpy's SIGINT/SIGTERM handlers shutting it down, spin ending in
-    KeyboardInterrupt or ExternalShutdownException, and the motors commanded to 0 before the
-    node and the context go.
+    The signal only sets a flag; the executor spins in short steps, so on a stop the motors are
+    commanded to 0 and confirmed while the context still works (a running drive ends aborted,
+    its result delivered), then the executor, the node and the context go.
     """
-    rclpy.init(args=args)
+    stop = install_stop_handlers()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node: MotorDriverNode | None = None
     executor: MultiThreadedExecutor | None = None
     try:
         node = MotorDriverNode()
         executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
-        executor.spin()
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=SPIN_STEP_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as exc:
@@ -489,8 +520,10 @@ def main(args: list[str] | None = None) -> None:
         rclpy.try_shutdown()
         sys.exit(2)
     finally:
+        if node is not None and executor is not None:
+            node.end_drive(executor)
         if node is not None:
-            failed = node.close()  # motors at 0 before anything else goes
+            failed = node.close()  # motors at 0 (and confirmed) before anything else goes
             if failed:
                 node.get_logger().error(
                     "motor_driver stopped; NOT confirmed at 0: "

@@ -8,7 +8,10 @@ start-up included.
 
 from __future__ import annotations
 
+import logging
+import os
 import signal
+import sys
 import threading
 from collections.abc import Callable
 from typing import Any, Protocol, cast
@@ -61,3 +64,9 @@ def run(name: str, make_node: Callable[[], ClosableNode], args: list[str] | None
             node.close()
             node.destroy_node()
         rclpy.try_shutdown()
+    # Nothing is left to release: skip the interpreter's teardown of the rendering modules (most
+    # of viz_publisher's 1 s stop after a demo); stdio and logging are flushed first.
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)

@@ -99,6 +99,10 @@ class DbusDaemon:
             stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL,  # an unread pipe could fill and block the daemon
             preexec_fn=_die_with_parent,  # noqa: PLW1509 (only prctl runs in the child)
+            # Its own process group: a supervisor's SIGINT to the lab's group must not end the
+            # bus under the lab (the BLE struts would log a lost bus); the lab stops it last,
+            # and PR_SET_PDEATHSIG still ends it when the lab dies.
+            process_group=0,
         )
         assert self._process.stdout is not None
         ready, _, _ = select.select([self._process.stdout], [], [], timeout)

@@ -231,7 +231,12 @@ def trials_done(exp_dir: Path) -> int | None:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """Run the demo; exit code 0 when the experiment completed and the report was written."""
+    """Run the demo; exit code 0 when the experiment completed and its strict report passed.
+
+    Other exit codes: 2 bad flags, 3 the report found a trial lost for good (its data, or a
+    budget slot given up: the report's notes name it), 130/143 interrupted (resume hint printed),
+    any other the code of the node that stopped the graph.
+    """
     args = parse_args(argv)
     n_shared = args.n_shared or (PAPER_SHARED if args.full else DEFAULT_SHARED)
     n_arm = args.n_arm or (PAPER_ARM if args.full else DEFAULT_ARM)
@@ -344,7 +349,14 @@ def run_demo(
     else:
         from tensegrity_qd.cli.report import main as report_main
 
-        report_main([str(exp_dir)])
+        try:  # strict: a trial lost for good (data or a given-up slot) is not a clean demo
+            report_main([str(exp_dir)])
+        except SystemExit as exc:
+            if exc.code:
+                print(f"\ndemo: the experiment ran to its end, but its report is not clean (exit "
+                      f"{exc.code}: see the notes above and the report's table1.md); logs in "
+                      f"{exp_dir / 'logs'}", file=sys.stderr, flush=True)  # fmt: skip
+            raise
     print(f"\ndemo: done. Resume or extend with --experiment-id {exp_id}")
 
 

@@ -1,23 +1,41 @@
 """`report` command: rebuild an experiment's report (Table I, figures) from its bags alone.
 
-    report EXPERIMENT_DIR [--out DIR] [--summary]
+    report EXPERIMENT_DIR [--out DIR] [--summary] [--allow-unusable] [--allow-incomplete]
 
 Reads every trial bag under EXPERIMENT_DIR/bags (unreadable or foreign bags are reported and
 skipped), takes the TrialRecord of each, and writes Table I (Markdown, CSV), Fig. 5 and Fig. 6
 per arm and the coverage curve to EXPERIMENT_DIR/report (or --out).
+
+The report is strict: it lists every trial it could not use with its cause (aborted, tracking
+lost, faults, recording missing, bag unreadable; retried ones say so) in Table I's notes, and
+exits with status 3, after writing everything, when the experiment is incomplete (checkpoint
+budget) or holds an unusable trial nothing made good (data lost, or a budget slot given up),
+unless --allow-incomplete / --allow-unusable accept that. Status 2: nothing to report on.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from tensegrity_qd.analysis.audit import Audit, audit_trials
 from tensegrity_qd.core import PROTOCOL as REPEATABILITY
-from tensegrity_qd.core import STATUS_NAMES, GridSpec
-from tensegrity_qd.io import BagError, records_from_bags
+from tensegrity_qd.core import STATUS_NAMES, GridSpec, TrialRecordData
+from tensegrity_qd.io import (
+    CHECKPOINT,
+    BagError,
+    CheckpointError,
+    TrialBag,
+    iter_experiment_bags,
+    load_scheduler,
+    record_from_message_dict,
+)
+
+STRICT_FAILED = 3  # exit status: report written, but the experiment is not complete and clean
 
 
 def grid_of(folder: Path) -> tuple[GridSpec, str | None]:
@@ -30,20 +48,65 @@ def grid_of(folder: Path) -> tuple[GridSpec, str | None]:
     return GridSpec(), None
 
 
+def read_bags(folder: Path) -> tuple[dict[int, TrialRecordData | None], list[TrialBag], dict[str, str]]:
+    """Records of the readable bags (trial id -> record or None), the bags, the unreadable ones."""
+    records: dict[int, TrialRecordData | None] = {}
+    bags: list[TrialBag] = []
+    problems: dict[str, str] = {}
+    for item in iter_experiment_bags(folder):
+        if isinstance(item, BagError):
+            print(f"report: skipping {item}", file=sys.stderr)
+            problems[item.path.name] = item.problem
+            continue
+        bags.append(item)
+        if item.trial_record is None:
+            print(f"report: skipping {item.path}: no TrialRecord in the bag", file=sys.stderr)
+            records[item.trial_id] = None
+            continue
+        record = record_from_message_dict(item.trial_record)
+        records[record.trial_id] = record
+    return records, bags, problems
+
+
+def audit_experiment(
+    folder: Path, bag_records: dict[int, TrialRecordData | None], problems: dict[str, str]
+) -> Audit:
+    """Unusable trials and completeness, from the checkpoint (when readable) and the bags."""
+    planned = slots_done = total = None
+    if (folder / CHECKPOINT).is_file():
+        try:
+            scheduler = load_scheduler(folder / CHECKPOINT)
+            planned = list(scheduler.records)
+            slots_done, total = scheduler.slots_done, scheduler.config.total_slots
+        except (CheckpointError, ValueError, OSError) as exc:
+            print(f"report: cannot read {folder / CHECKPOINT}: {exc}", file=sys.stderr)
+    recorded = True
+    config = folder / "config.json"
+    if config.is_file():
+        with contextlib.suppress(ValueError, OSError, AttributeError):
+            recorded = bool(json.loads(config.read_text()).get("planner", {}).get("record", True))
+    return audit_trials(planned, bag_records, problems, recorded, slots_done, total)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Entry point."""
     parser = argparse.ArgumentParser(prog="report", description=__doc__.split("\n\n")[0])
     parser.add_argument("experiment", type=Path, help="experiment folder (holds bags/)")
     parser.add_argument("--out", type=Path, help="report folder (default EXPERIMENT/report)")
     parser.add_argument("--summary", action="store_true", help="print a per-trial summary too")
+    parser.add_argument("--allow-unusable", action="store_true",
+                        help="exit 0 even when unusable trials were not made good (still listed)")
+    parser.add_argument("--allow-incomplete", action="store_true",
+                        help="exit 0 even when the experiment's budget is not done")  # fmt: skip
     args = parser.parse_args(argv)
     from tensegrity_qd.analysis import table_markdown, table_one, write_report
 
     try:
-        records, bags = records_from_bags(args.experiment)
+        bag_records, bags, problems = read_bags(args.experiment)
     except BagError as exc:
         print(f"report: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
+    records = [r for _, r in sorted(bag_records.items()) if r is not None]
     if args.summary:
         for bag in bags:
             counts = ", ".join(f"{t}={n}" for t, n in sorted(bag.topics.items()))
@@ -60,8 +123,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     spec, protocol = grid_of(args.experiment)
     out = args.out or args.experiment / "report"
     paths = write_report(records, out, spec, protocol)
+    audit = audit_experiment(args.experiment, bag_records, problems)
+    notes = audit.notes()
+    with paths.table_md.open("a", encoding="utf-8") as table:  # the notes belong to Table I
+        table.write("\n" + notes)
     print(table_markdown(table_one(records, spec, protocol)))
-    print(f"\n{len(records)} trials from {len(bags)} bags; report in {out}")
+    print("\n" + notes)
+    print(f"{len(records)} trials from {len(bags)} bags; report in {out}")
     for label, value in (("Table I", paths.table_md), ("Table I (CSV)", paths.table_csv),
                          ("coverage", paths.coverage)):  # fmt: skip
         print(f"  {label}: {value}")
@@ -69,6 +137,12 @@ def main(argv: Sequence[str] | None = None) -> None:
         print(f"  Fig. 5 ({arm}): {path}")
     for arm, path in paths.fig6.items():
         print(f"  Fig. 6 ({arm}): {path}")
+    failed = audit.problems(args.allow_unusable, args.allow_incomplete)
+    if failed:
+        print(f"report: strict check failed for {args.experiment}: " + "; ".join(failed)
+              + " (the report is written; --allow-unusable / --allow-incomplete accept this)",
+              file=sys.stderr, flush=True)  # fmt: skip
+        raise SystemExit(STRICT_FAILED)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,153 @@
+"""Which trials of an experiment a report cannot use, and whether the experiment is complete; ROS-free.
+
+A trial is usable when its outcome is OK or skipped (below the speed threshold, by design) and,
+when the experiment recorded, its bag is readable and holds its trial record. Every other trial
+is listed with its cause: aborted, tracking lost, driver or simulation fault (with the record's
+detail), recording missing, bag unreadable, no trial record in the bag. An unusable trial whose
+budget slot was run again is *retried*; one whose slot was given up, or whose data is lost, is a
+hole in the experiment. Completeness compares the checkpoint's budget slots done with the
+protocol's total.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+from tensegrity_qd.core import STATUS_NAMES, Status, TrialRecordData
+
+USABLE = (Status.OK, Status.SKIPPED)
+_BAG_NAME = re.compile(r"trial_(\d+)$")
+
+
+def bag_trial_id(name: str) -> int | None:
+    """Trial id of a bag folder named like the recorder names them (trial_00012 -> 12)."""
+    found = _BAG_NAME.search(name)
+    return int(found.group(1)) if found else None
+
+
+@dataclass(frozen=True)
+class UnusableTrial:
+    """One trial (or bag) the report could not use."""
+
+    name: str  # "trial 12" or the bag folder's name when the trial is unknown
+    cause: str  # "aborted: planner stopped", "recording missing", "bag unreadable: ..."
+    trial_id: int | None = None
+    slot: int | None = None
+    retried_as: int | None = None  # a later usable trial of the same budget slot
+    data_lost: bool = False  # the recording is missing or unreadable (not a trial outcome)
+
+    def text(self) -> str:
+        """One line for the report's notes."""
+        slot = f" (slot {self.slot})" if self.slot is not None else ""
+        tail = f"; retried as trial {self.retried_as}" if self.retried_as is not None else ""
+        return f"{self.name}{slot}: {self.cause}{tail}"
+
+
+@dataclass(frozen=True)
+class Audit:
+    """The report's view of an experiment: unusable trials and completeness."""
+
+    unusable: list[UnusableTrial] = field(default_factory=list)
+    slots_done: int | None = None  # None: no checkpoint to tell
+    total_slots: int | None = None
+
+    @property
+    def complete(self) -> bool:
+        """Every budget slot done (False when unknown)."""
+        return (
+            self.slots_done is not None
+            and self.total_slots is not None
+            and self.slots_done >= self.total_slots
+        )
+
+    @property
+    def holes(self) -> list[UnusableTrial]:
+        """Unusable trials nothing made good: data lost, or a slot given up."""
+        return [u for u in self.unusable if u.data_lost or u.retried_as is None]
+
+    def completeness_text(self) -> str:
+        """"complete (6 of 6 budget slots)", "incomplete: 4 of 6 ...", or why it is unknown."""
+        if self.slots_done is None or self.total_slots is None:
+            return "completeness unknown: no readable checkpoint.json"
+        counts = f"{self.slots_done} of {self.total_slots} budget slots"
+        return f"complete ({counts})" if self.complete else f"incomplete: {counts} done"
+
+    def notes(self) -> str:
+        """Markdown notes for Table I: every unusable trial with its cause, and completeness."""
+        lines = ["## Notes", "", f"- Experiment {self.completeness_text()}."]
+        if not self.unusable:
+            lines.append("- Every trial was usable.")
+        else:
+            lines.append(f"- {len(self.unusable)} trial(s) could not be used:")
+            lines += [f"  - {u.text()}" for u in self.unusable]
+        return "\n".join(lines) + "\n"
+
+    def problems(self, allow_unusable: bool, allow_incomplete: bool) -> list[str]:
+        """What makes a strict report fail (empty: it passes)."""
+        out = []
+        if not allow_incomplete and not self.complete:
+            out.append(f"experiment {self.completeness_text()}")
+        holes = self.holes
+        if not allow_unusable and holes:
+            out.append(f"{len(holes)} unusable trial(s) not made good: "
+                       + "; ".join(u.text() for u in holes))  # fmt: skip
+        return out
+
+
+def _outcome_cause(record: TrialRecordData) -> str:
+    name = STATUS_NAMES.get(record.status, f"status {record.status}")
+    detail = record.status_detail
+    if not detail:
+        return name
+    return detail if detail.startswith(name) else f"{name}: {detail}"
+
+
+def audit_trials(
+    planned: Iterable[TrialRecordData] | None,
+    bag_records: Mapping[int, TrialRecordData | None],
+    bag_problems: Mapping[str, str],
+    recorded: bool = True,
+    slots_done: int | None = None,
+    total_slots: int | None = None,
+) -> Audit:
+    """Audit an experiment.
+
+    ``planned``: the planner's records (the checkpoint's; None when there is none); ``bag_records``:
+    trial id -> the record its readable bag holds (None: no record in the bag); ``bag_problems``:
+    bag folder name -> why it cannot be read; ``recorded``: whether the experiment recorded bags.
+    """
+    records: dict[int, TrialRecordData] = {}
+    for r in planned if planned is not None else []:
+        records[r.trial_id] = r
+    for trial_id, held in bag_records.items():  # bags fill in what the checkpoint lacks
+        if held is not None:
+            records.setdefault(trial_id, held)
+    unreadable = {bag_trial_id(name): (name, why) for name, why in bag_problems.items()}
+    unusable: list[UnusableTrial] = []
+    for trial_id in sorted(records):
+        r = records[trial_id]
+        cause, lost = "", False
+        if r.status not in USABLE:
+            cause = _outcome_cause(r)
+        elif recorded and trial_id in unreadable and trial_id not in bag_records:
+            cause, lost = f"bag unreadable: {unreadable[trial_id][1]}", True
+        elif recorded and trial_id not in bag_records:
+            cause, lost = "recording missing (no bag)", True
+        elif recorded and bag_records[trial_id] is None:
+            cause, lost = "no trial record in its bag", True
+        if cause:
+            later = [o for o in records.values()
+                     if o.slot == r.slot and o.trial_id > trial_id and o.status in USABLE]  # fmt: skip
+            unusable.append(UnusableTrial(
+                f"trial {trial_id}", cause, trial_id, r.slot,
+                None if lost or not later else later[0].trial_id, lost))  # fmt: skip
+    for trial_id, held in sorted(bag_records.items()):
+        if held is None and trial_id not in records:
+            unusable.append(UnusableTrial(f"trial {trial_id}", "no trial record in its bag",
+                                          trial_id, data_lost=True))  # fmt: skip
+    for name, problem in sorted(bag_problems.items()):
+        if bag_trial_id(name) not in records:
+            unusable.append(UnusableTrial(name, f"bag unreadable: {problem}", data_lost=True))
+    return Audit(unusable, slots_done, total_slots)

@@ -1,0 +1,141 @@
+"""Strict `report`: every unusable trial listed with its cause; non-zero exit for a hole or an
+unfinished budget unless allowed (synthetic experiment folders, no ROS)."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import pytest
+from offline.synth import make_experiment, run_trial
+
+from tensegrity_qd.analysis.audit import audit_trials
+from tensegrity_qd.cli.report import STRICT_FAILED
+from tensegrity_qd.cli.report import main as report_main
+from tensegrity_qd.core import Experiment, ExperimentConfig, Status, TrialOutcome, TrialRecordData
+from tensegrity_qd.io import save_experiment
+
+
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    # trial 2 loses tracking; the scheduler retries its slot as trial 3
+    return make_experiment(tmp_path_factory.mktemp("strict") / "synthetic-paper-s3")
+
+
+def copy_of(experiment: Path, dest: Path) -> Path:
+    shutil.copytree(experiment, dest)
+    shutil.rmtree(dest / "report")
+    return dest
+
+
+def record(trial_id: int, slot: int, status: Status, detail: str = "") -> TrialRecordData:
+    return TrialRecordData("e", trial_id, "paper", "shared_random", "shared", (200, 200, 200),
+                           10.0, int(status), detail, slot=slot, fitness=math.nan)  # fmt: skip
+
+
+def test_a_complete_experiment_passes_and_notes_the_retried_trial(
+    experiment: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = copy_of(experiment, tmp_path / "exp")
+    report_main([str(folder)])  # no SystemExit: complete, and the lost trial was made good
+    out = capsys.readouterr().out
+    table = (folder / "report" / "table1.md").read_text()
+    for text in (out, table):
+        assert "complete (18 of 18 budget slots)" in text
+        assert "trial 2 (slot 2): tracking lost: quality 0.320" in text
+        assert "retried as trial 3" in text
+
+
+def test_lost_and_unreadable_bags_fail_the_strict_report_with_their_causes(
+    experiment: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = copy_of(experiment, tmp_path / "damaged")
+    shutil.rmtree(folder / "bags" / "trial_00005")  # recording missing
+    mcap = folder / "bags" / "trial_00007" / "trial_00007.mcap"
+    mcap.write_bytes(mcap.read_bytes()[:200])  # truncated: unreadable
+    with pytest.raises(SystemExit) as exc:
+        report_main([str(folder)])
+    assert exc.value.code == STRICT_FAILED
+    captured = capsys.readouterr()
+    assert "strict check failed" in captured.err and "2 unusable trial(s)" in captured.err
+    assert "trial 5 (slot" in captured.err and "recording missing" in captured.err
+    assert "trial 7 (slot" in captured.err and "bag unreadable" in captured.err
+    # the report is written all the same, the causes in Table I's notes
+    notes = (folder / "report" / "table1.md").read_text()
+    assert "recording missing" in notes and "bag unreadable" in notes
+    assert "tracking lost" in notes
+    report_main([str(folder), "--allow-unusable"])  # accepted: exit 0, still listed
+    assert "recording missing" in capsys.readouterr().out
+
+
+def unfinished_experiment(folder: Path, trials: int) -> tuple[Path, int]:
+    """A paper experiment interrupted after `trials` trials: the next one aborted, as at Ctrl-C."""
+    cfg = ExperimentConfig.from_mapping({"protocol": "paper", "n_shared": 6, "n_arm": 6, "seed": 3,
+                                         "duration": 1.0, "cooldown": 0.0, "threshold": 100})  # fmt: skip
+    exp = Experiment(cfg, folder.name)
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps({"experiment_id": folder.name,
+                                                    "config": cfg.to_dict(), "planner": {}}))  # fmt: skip
+    clock = 5_000_000_000
+    for _ in range(trials):
+        spec = exp.ask()
+        assert spec is not None
+        _, clock = run_trial(folder, exp, spec, clock, 50.0, False)
+    spec = exp.ask()
+    assert spec is not None
+    exp.tell(TrialOutcome(spec.trial_id, int(Status.ABORTED), status_detail="planner stopped"))
+    save_experiment(folder / "checkpoint.json", exp)
+    return folder, spec.trial_id
+
+
+def test_an_unfinished_experiment_fails_unless_allowed(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder, aborted = unfinished_experiment(tmp_path / "unfinished", 4)
+    with pytest.raises(SystemExit) as exc:
+        report_main([str(folder)])
+    assert exc.value.code == STRICT_FAILED
+    err = capsys.readouterr().err
+    assert "incomplete: 4 of 18 budget slots done" in err
+    assert f"trial {aborted} (slot 4): aborted: planner stopped" in err
+    with pytest.raises(SystemExit):  # the aborted trial is still a hole
+        report_main([str(folder), "--allow-incomplete"])
+    capsys.readouterr()
+    report_main([str(folder), "--allow-incomplete", "--allow-unusable"])
+    out = capsys.readouterr().out
+    assert "incomplete: 4 of 18" in out and "aborted: planner stopped" in out
+
+
+def test_audit_rules() -> None:
+    planned = [
+        record(0, 0, Status.OK),
+        record(1, 1, Status.ABORTED, "descriptor died"),
+        record(2, 1, Status.OK),  # slot 1 retried
+        record(3, 2, Status.DRIVER_FAULT, "strut_2 link lost"),
+        record(4, 2, Status.TRACKING_LOST, "tracking lost: quality 0.1"),  # slot 2 given up
+        record(5, 3, Status.SKIPPED),  # below the threshold: by design, usable
+        record(6, 4, Status.OK),
+    ]
+    bags: dict[int, TrialRecordData | None] = {r.trial_id: r for r in planned}
+    bags[6] = None  # a bag without its trial record
+    bags[9] = None  # a stray bag, unknown to the checkpoint
+    audit = audit_trials(planned, bags, {"trial_00042": "truncated"}, True, 5, 5)
+    lines = [u.text() for u in audit.unusable]
+    assert lines == [
+        "trial 1 (slot 1): aborted: descriptor died; retried as trial 2",
+        "trial 3 (slot 2): driver fault: strut_2 link lost",
+        "trial 4 (slot 2): tracking lost: quality 0.1",
+        "trial 6 (slot 4): no trial record in its bag",
+        "trial 9: no trial record in its bag",
+        "trial_00042: bag unreadable: truncated",
+    ]
+    assert audit.complete
+    assert [u.name for u in audit.holes] == ["trial 3", "trial 4", "trial 6", "trial 9",
+                                             "trial_00042"]  # fmt: skip
+    assert audit.problems(allow_unusable=True, allow_incomplete=False) == []
+    # without bags recorded, a missing bag is no loss; without a checkpoint, completeness unknown
+    unrecorded = audit_trials(planned[:1], {}, {}, recorded=False)
+    assert unrecorded.unusable == [] and not unrecorded.complete
+    assert "unknown" in unrecorded.problems(False, False)[0]

@@ -12,6 +12,7 @@ replay:
     clock_hz: 100.0
     max_gap: 1.0            # cap on the gap between consecutive bags, seconds
     delay: 0.5              # wait before the first message, seconds
+    max_lag: 0.01           # behind schedule by more than this (s): go on from there, no burst
     wait_for_subscribers: 0
     wait_topic: /mocap/rigid_bodies
     wait_timeout: 10.0

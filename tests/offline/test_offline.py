@@ -23,7 +23,7 @@ from tensegrity_qd.analysis import (
 from tensegrity_qd.cli.rebuild import main as rebuild_main
 from tensegrity_qd.cli.summary import main as summary_main
 from tensegrity_qd.core import STATUS_OK, STATUS_TRACKING_LOST, GridSpec
-from tensegrity_qd.io import bag_io, bag_offsets, collect_bags, playlist
+from tensegrity_qd.io import Pacer, bag_io, bag_offsets, collect_bags, playlist
 
 
 @pytest.fixture(scope="module")
@@ -266,3 +266,26 @@ def test_report_of_a_study_lands_in_repeatability_with_summary(
     assert out.count("trial_0000") == 4 and "status=ok" in out  # --summary kept for a study
     assert (folder / "repeatability" / "repeatability.md").is_file()
     assert not (folder / "report").exists()
+
+
+def test_pacer_keeps_the_spacing_after_a_stall() -> None:
+    """A replay starved for 0.3 s goes on at the recorded 300 Hz; bursting would lose frames."""
+
+    def publish_times(max_lag: float) -> list[float]:
+        pacer, now, out = Pacer(start=10.0, max_lag=max_lag), 10.0, []
+        for k in range(600):
+            if k == 100:
+                now += 0.3  # the process got no CPU for 0.3 s
+            now += pacer.wait(k / 300, now)
+            out.append(now)
+        return out
+
+    paced = publish_times(0.01)
+    gaps = [b - a for a, b in itertools.pairwise(paced)]
+    assert min(gaps[100:]) == pytest.approx(1 / 300)  # the recording's spacing, even after
+    assert max(gaps) == pytest.approx(0.3)  # the stall itself: the rest shifts by it
+    assert paced[-1] - paced[0] == pytest.approx(598 / 300 + 0.3)
+    burst = publish_times(1e9)  # never shift (catch up): 90 overdue frames at one instant
+    assert sum(1 for t in burst if t == burst[100]) >= 90
+    fast = Pacer(start=0.0, rate=2.0)
+    assert fast.wait(1.0, 0.2) == pytest.approx(0.3) and fast.slips == 0

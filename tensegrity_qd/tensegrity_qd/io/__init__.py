@@ -28,6 +28,7 @@ from tensegrity_qd.io.bag_io import (
 )
 from tensegrity_qd.io.bag_sets import (
     BagProblem,
+    Pacer,
     PlayItem,
     bag_offsets,
     collect_bags,
@@ -90,6 +91,7 @@ __all__ = [
     "ExperimentFolder",
     "FrameRow",
     "FrameStore",
+    "Pacer",
     "PlayItem",
     "RigidBodySeries",
     "Row",

@@ -187,3 +187,31 @@ def playlist(
             yield PlayItem(play, log_ns, topic, msgtype, raw, k)
 
 
+
+
+@dataclass
+class Pacer:
+    """Wall-clock schedule of a playlist that never bursts (the replay's pacing, ROS-free).
+
+    A message ``play_s`` seconds into the playlist is due at ``start + play_s / rate``. When the
+    player is later than that by more than ``max_lag`` (a busy machine starved it), the rest of
+    the schedule shifts by the delay instead of the overdue messages going out at once: the
+    recording's spacing is kept, which is what a subscriber with a shallow best-effort queue
+    (sensor-data QoS, depth 5) needs to receive every message.
+    """
+
+    start: float
+    rate: float = 1.0
+    max_lag: float = 0.01
+    slips: int = 0  # times the schedule shifted
+    slipped: float = 0.0  # seconds it shifted in all
+
+    def wait(self, play_s: float, now: float) -> float:
+        """Seconds to wait before sending the message at ``play_s`` (0: send it now)."""
+        late = now - (self.start + play_s / self.rate)
+        if late > self.max_lag:
+            self.start += late
+            self.slips += 1
+            self.slipped += late
+            return 0.0
+        return max(0.0, -late)

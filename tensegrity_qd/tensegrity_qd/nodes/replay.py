@@ -2,7 +2,8 @@
 
     replay BAG_OR_EXPERIMENT [...] [--rate R] [--loop] [--start-offset S] [--topics T ...]
            [--exclude-topics T ...] [--trials IDS] [--no-clock] [--clock-hz HZ] [--max-gap S]
-           [--delay S] [--wait-for-subscribers N] [--wait-topic T] [--wait-timeout S]
+           [--delay S] [--max-lag S] [--wait-for-subscribers N] [--wait-topic T]
+           [--wait-timeout S]
            [--ros-args ...]
 
 Each path is one trial bag, an experiment folder (its ``bags/``) or a folder of bags; unreadable
@@ -12,8 +13,14 @@ sim streams, transient-local for /qd/trial and /qd/archive_status); ``/clock`` i
 the messages' log times (the recorder's ROS clock, i.e. sim time), so nodes started with
 ``use_sim_time:=true`` run against the recording. Every flag is also a ROS parameter of the node
 (``bags``, ``rate``, ``loop``, ``start_offset``, ``topics``, ``exclude_topics``, ``trials``,
-``clock``, ``clock_hz``, ``max_gap``, ``delay``, ``wait_for_subscribers``, ``wait_topic``,
-``wait_timeout``), so a ``--params-file`` works too; flags win.
+``clock``, ``clock_hz``, ``max_gap``, ``delay``, ``max_lag``, ``wait_for_subscribers``,
+``wait_topic``, ``wait_timeout``), so a ``--params-file`` works too; flags win.
+
+Pacing keeps the recording's spacing: when the replay falls behind its schedule by more than
+``max_lag`` seconds (a busy machine starved it), it continues from there, the rest of the
+playlist shifted later, instead of publishing the overdue messages in one burst that a
+subscriber with a shallow best-effort queue (sensor-data QoS, depth 5) would mostly lose.
+``/clock`` follows the log times either way, so nodes on sim time see the recording's times.
 
 Bags of a list or experiment play back to back in the order given (trial order within a folder),
 the original gap between two bags kept up to ``--max-gap`` seconds. Time jumps back when a loop
@@ -39,7 +46,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
-from tensegrity_qd.io import TrialBag, collect_bags, playlist
+from tensegrity_qd.io import Pacer, TrialBag, collect_bags, playlist
 from tensegrity_qd.nodes.common import run_node
 
 NODE_NAME = "replay"
@@ -127,6 +134,7 @@ class ReplayNode(Node):
         self.clock_hz = float(self.declare_parameter("clock_hz", 100.0).value)
         self.max_gap = float(self.declare_parameter("max_gap", 1.0).value)
         self.delay = float(self.declare_parameter("delay", 0.5).value)
+        self.max_lag = float(self.declare_parameter("max_lag", 0.01).value)
         self.wait_subs = int(self.declare_parameter("wait_for_subscribers", 0).value)
         self.wait_topic = str(self.declare_parameter("wait_topic", "/mocap/rigid_bodies").value)
         self.wait_timeout = float(self.declare_parameter("wait_timeout", 10.0).value)
@@ -135,8 +143,8 @@ class ReplayNode(Node):
             raise ValueError("no bags given (positional paths or parameter 'bags')")
         if not self.rate > 0:
             raise ValueError(f"rate must be > 0, got {self.rate}")
-        if self.start_offset < 0 or self.max_gap < 0 or self.delay < 0:
-            raise ValueError("start_offset, max_gap and delay must be >= 0")
+        if self.start_offset < 0 or self.max_gap < 0 or self.delay < 0 or self.max_lag < 0:
+            raise ValueError("start_offset, max_gap, delay and max_lag must be >= 0")
         if not self.clock_hz > 0:
             raise ValueError(f"clock_hz must be > 0, got {self.clock_hz}")
         self.trials = parse_trials(trials_text) if trials_text else None
@@ -180,6 +188,8 @@ class ReplayNode(Node):
         self.last_clock_ns = -1
         self._segment_wall = time.monotonic()
         self.counts: Counter[str] = Counter()
+        self.slips = 0  # times the schedule was shifted because the replay fell behind
+        self.slipped_s = 0.0
         self.get_logger().info(
             f"replay: {len(bags)} bag(s), {len(self.publishers_by_topic)} topics, rate "
             f"{self.rate}x, loop={self.loop}, start_offset={self.start_offset}s, clock={self.clock}"
@@ -235,7 +245,7 @@ class ReplayNode(Node):
     def play_once(self) -> int:
         """One pass over the playlist; returns the number of messages published."""
         n = 0
-        start_wall = time.monotonic()
+        pacer = Pacer(time.monotonic(), self.rate, self.max_lag)
         current_bag = -1
         items = playlist(self.bags, self.topics or None, self.exclude, self.start_offset,
                          self.max_gap)  # fmt: skip
@@ -249,19 +259,22 @@ class ReplayNode(Node):
                 self.get_logger().info(
                     f"playing {bag.path} (trial {bag.trial_id}, {bag.duration_s:.2f} s)"
                 )
-            due = start_wall + item.play_ns * 1e-9 / self.rate
-            if due > time.monotonic():
+            now = time.monotonic()
+            wait = pacer.wait(item.play_ns * 1e-9, now)  # late beyond max_lag: no burst
+            if wait > 0:
                 # /clock keeps running between messages, from the last log time towards this one
-                self._segment_wall = time.monotonic()
+                self._segment_wall = now
                 last = self.last_clock_ns if self.last_clock_ns >= 0 else item.log_ns
                 base = last if last <= item.log_ns else item.log_ns
-                self.sleep_until(due, base, item.log_ns)
+                self.sleep_until(now + wait, base, item.log_ns)
             elif self.stop_requested:
                 raise ReplayStoppedError
             self.publish_clock(item.log_ns)
             pub.publish(item.raw)
             self.counts[item.topic] += 1
             n += 1
+        self.slips += pacer.slips
+        self.slipped_s += pacer.slipped
         return n
 
     def flush(self, timeout_s: float = 3.0) -> None:
@@ -293,6 +306,12 @@ class ReplayNode(Node):
             f"replay done: {sum(self.counts.values())} messages in {wall:.2f} s "
             f"({passes} pass(es)): {counts}"
         )
+        if self.slips:
+            self.get_logger().info(
+                f"replay fell behind {self.slips} time(s), {self.slipped_s:.3f} s in all: "
+                "continued from there instead of bursting (max_lag "
+                f"{self.max_lag} s)"
+            )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -311,6 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock-hz", type=float, help="/clock ticks between messages (default 100)")
     p.add_argument("--max-gap", type=float, help="longest gap kept between bags, s (default 1)")
     p.add_argument("--delay", type=float, help="wait before playing, s (default 0.5)")
+    p.add_argument("--max-lag", type=float,
+                   help="behind schedule by more than S: go on from there, no burst (0.01)")  # fmt: skip
     p.add_argument("--wait-for-subscribers", type=int,
                    help="wait until N subscribers match --wait-topic before playing")  # fmt: skip
     p.add_argument("--wait-topic", help="topic of --wait-for-subscribers (/mocap/rigid_bodies)")
@@ -329,7 +350,8 @@ def overrides_from_args(args: argparse.Namespace) -> list[Parameter]:
     add("bags", [str(Path(b)) for b in args.bags] or None)
     add("clock", False if args.no_clock else None)
     for name in ("rate", "loop", "start_offset", "topics", "exclude_topics", "trials", "clock_hz",
-                 "max_gap", "delay", "wait_for_subscribers", "wait_topic", "wait_timeout"):  # fmt: skip
+                 "max_gap", "delay", "max_lag", "wait_for_subscribers", "wait_topic",
+                 "wait_timeout"):  # fmt: skip
         add(name, getattr(args, name))
     return out
 

@@ -67,8 +67,8 @@ class FakeLab:
     def open_recording(self, spec: TrialSpec, path: Path, metadata: dict[str, str]) -> None:
         self._call("open", (spec.trial_id, path.name, metadata))
 
-    def close_recording(self, spec: TrialSpec, status: int) -> None:
-        self._call("close", (spec.trial_id, int(status)))
+    def close_recording(self, spec: TrialSpec, status: int, reason: str = "") -> None:
+        self._call("close", (spec.trial_id, int(status)) + ((reason,) if reason else ()))
 
     def drive(self, spec: TrialSpec) -> DriveResult:
         self._call("drive", spec.trial_id)
@@ -76,7 +76,7 @@ class FakeLab:
         self.lost_now = spec.slot == self.lose_slot and spec.attempt == 0
         what = self.script.get(spec.trial_id, "")
         if what == "stop":
-            raise LabStopped("drive")
+            raise LabStopped("descriptor: behavior_descriptor exited (code 1)")
         if what == "rejected":
             return DriveResult(DriveStatus.REJECTED)
         on = self.clock
@@ -211,9 +211,9 @@ class BagLab(FakeLab):
             writer.write(bag_io.RIGID_BODIES_TOPIC, ns, raw)
         self.writers.append(writer)
 
-    def close_recording(self, spec: TrialSpec, status: int) -> None:
-        super().close_recording(spec, status)
-        self.writers.pop().close(int(status))
+    def close_recording(self, spec: TrialSpec, status: int, reason: str = "") -> None:
+        super().close_recording(spec, status, reason)
+        self.writers.pop().close(int(status), reason)
 
 
 def test_resume_repairs_the_unclosed_bag_a_dead_recorder_left(tmp_path: Path) -> None:
@@ -252,12 +252,9 @@ def test_stop_records_the_trial_aborted_and_a_rerun_finishes(tmp_path: Path) -> 
     runner = ExperimentRunner(lab, config(threshold=0), tmp_path, "exp", report=False)
     assert runner.run() is False
     last = runner.experiment.records[-1]
-    assert (last.trial_id, last.status, last.status_detail) == (
-        1,
-        STATUS_ABORTED,
-        "planner stopped",
-    )
-    assert lab.calls[-1] == ("close", (1, STATUS_ABORTED))
+    cause = "descriptor: behavior_descriptor exited (code 1)"  # the lab's cause, recorded
+    assert (last.trial_id, last.status, last.status_detail) == (1, STATUS_ABORTED, cause)
+    assert lab.calls[-1] == ("close", (1, STATUS_ABORTED, cause))  # and sent to the bag
     again = run(tmp_path, FakeLab(), config(threshold=0))
     assert again.experiment.done and again.experiment.records[2].parameters == last.parameters
 

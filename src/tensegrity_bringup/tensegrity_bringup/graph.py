@@ -36,7 +36,9 @@ import collections
 import contextlib
 import ctypes
 import fcntl
+import json
 import os
+import re
 import signal
 import string
 import subprocess
@@ -55,7 +57,11 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGKILL)
 DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "tensegrity_qd_domains"
 DOMAIN_IDS = range(1, 102)
 PR_SET_PDEATHSIG = 1
+#: env var naming the file where the supervisor names the node whose exit stopped the graph
+#: (read by the planner for its abort cause: tensegrity_qd.nodes.graph_lab.STOP_REPORT_ENV)
+STOP_REPORT_ENV = "TQD_STOP_REPORT"
 TAIL_LINES = 15  # lines of a node's output shown when it exits on its own
+ERROR_LINE = re.compile(r"\[(ERROR|FATAL)\]|^\w+(Error|Exception): ")  # a node's own error
 _held_locks: dict[int, int] = {}  # domain -> fd of its lock file, while reserve_domain_id holds it
 
 
@@ -250,6 +256,9 @@ class GraphRunner:
         self.running: list[Running] = []
         self.stopping = False
         self._write_lock = threading.Lock()
+        # Where the supervisor names the node whose exit stopped the graph (read by the planner).
+        self.stop_report = Path(tempfile.gettempdir()) / f"tqd_graph_{os.getpid()}_stop.json"
+        self.env[STOP_REPORT_ENV] = str(self.stop_report)
 
     def _expand(self, value: str) -> str:
         """Expand ${VAR} from the graph variables (themselves expanded from the environment)."""
@@ -306,6 +315,7 @@ class GraphRunner:
     def start(self) -> None:
         """Start every node in order (after checking every one of them)."""
         paths = self.check()
+        self.stop_report.unlink(missing_ok=True)
         lock_fd = domain_lock_fd(int(self.env.get("ROS_DOMAIN_ID", "-1") or -1))
         for spec in self.nodes:
             path = paths[spec.name]
@@ -361,6 +371,24 @@ class GraphRunner:
             )
             self.out.flush()
 
+    def write_stop_report(self, r: Running, code: int) -> None:
+        """Name the node whose exit stops the graph, for the planner's abort cause.
+
+        Written to the file every node finds in ``TQD_STOP_REPORT``: node, exit code, how it
+        ended, and its last error line.
+        """
+        how = (f"was killed by {signal.Signals(-code).name}" if code < 0
+               else f"exited with code {code}")  # fmt: skip
+        # A node that failed by itself says why in its last error (a log line or an exception);
+        # a killed one said nothing about it.
+        errors = [line.strip() for line in r.tail if code > 0 and ERROR_LINE.search(line)]
+        report = {"node": r.spec.name, "code": code, "how": how,
+                  "detail": errors[-1][-300:] if errors else ""}  # fmt: skip
+        with contextlib.suppress(OSError):
+            tmp = self.stop_report.with_suffix(".tmp")
+            tmp.write_text(json.dumps(report))
+            tmp.replace(self.stop_report)
+
     def wait(self, stop: threading.Event) -> int:
         """Block until a `wait: true` node exits (its code is returned), any node dies, or `stop`."""
         waited = [r for r in self.running if r.spec.wait]
@@ -374,6 +402,7 @@ class GraphRunner:
                         self.report_exit(r, code)
                     return code
                 self.report_exit(r, code)
+                self.write_stop_report(r, code)  # before the planner is stopped: it names it
                 self.out.write(f"[graph] {r.spec.name} exited: stopping the graph\n")
                 return code if code != 0 else 1
             time.sleep(0.1)
@@ -400,6 +429,7 @@ class GraphRunner:
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(r.process.pid, signal.SIGKILL)
             r.pump.join(timeout=2)
+        self.stop_report.unlink(missing_ok=True)
 
 
 def parse_overrides(items: Sequence[str]) -> dict[str, list[str]]:

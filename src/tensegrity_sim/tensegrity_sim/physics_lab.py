@@ -45,7 +45,7 @@ class PhysicsLab:
         """No bag: remember the trial."""
         self.opened.append(spec.trial_id)
 
-    def close_recording(self, spec: TrialSpec, status: int) -> None:
+    def close_recording(self, spec: TrialSpec, status: int, reason: str = "") -> None:
         """No bag: remember the trial and its status."""
         self.closed.append((spec.trial_id, int(status)))
 

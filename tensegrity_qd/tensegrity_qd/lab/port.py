@@ -15,9 +15,28 @@ from typing import Protocol
 
 from tensegrity_qd.core import TrialSpec
 
+#: lab components by the node that implements each in the ROS graph (abort causes name them)
+COMPONENTS = {
+    "motor_driver": "driver",
+    "qtm_bridge": "mocap bridge",
+    "behavior_descriptor": "descriptor",
+    "trial_recorder": "recorder",
+    "sim_lab": "simulated lab",
+    "map_elites": "planner",
+}
+PLANNER_INTERRUPTED = "planner interrupted (SIGINT/SIGTERM; every other part was up)"
+
 
 class LabStopped(Exception):
-    """Shutdown was requested while the lab was busy (the runner records the trial aborted)."""
+    """The lab stopped while busy; the runner records the trial aborted with ``cause``.
+
+    ``cause`` names the component that failed and why ("driver: motor_driver exited, killed by
+    SIGKILL"), or the planner's own interruption (:data:`PLANNER_INTERRUPTED`).
+    """
+
+    def __init__(self, cause: str = PLANNER_INTERRUPTED) -> None:
+        super().__init__(cause)
+        self.cause = cause
 
 
 class DriveStatus(IntEnum):
@@ -70,8 +89,8 @@ class Lab(Protocol):
         """Start the trial's bag at ``path`` (may wait for the previous bag to close)."""
         ...
 
-    def close_recording(self, spec: TrialSpec, status: int) -> None:
-        """Close the trial's bag with its final status (may return before it is closed)."""
+    def close_recording(self, spec: TrialSpec, status: int, reason: str = "") -> None:
+        """Close the trial's bag with its status and abort cause (may return before it closes)."""
         ...
 
     def drive(self, spec: TrialSpec) -> DriveResult:

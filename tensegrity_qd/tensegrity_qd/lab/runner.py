@@ -121,6 +121,7 @@ class ExperimentRunner:
                 f"differing parameter(s) {list(self.folder.ignored)}"
             )
         self.timing: list[tuple[str, float]] = []
+        self.stop_cause = ""  # why the last run() stopped early (LabStopped's cause)
 
     @property
     def experiment(self) -> Scheduler:
@@ -158,8 +159,9 @@ class ExperimentRunner:
                 if spec is None:
                     break
                 self.run_trial(spec)
-        except LabStopped:
-            self.log.info("shutdown requested: experiment stopped, checkpoint kept")
+        except LabStopped as exc:
+            self.stop_cause = exc.cause
+            self.log.info(f"experiment stopped: {exc.cause}; checkpoint kept")
             return False
         if not exp.done:
             return False
@@ -202,8 +204,8 @@ class ExperimentRunner:
             self.mark("bag open")
         try:
             outcome = self.experiment.skipped_outcome(spec) if spec.skip else self.measure(spec)
-        except LabStopped:
-            outcome = TrialOutcome(spec.trial_id, Status.ABORTED, status_detail="planner stopped")
+        except LabStopped as exc:  # the cause names the component that failed
+            outcome = TrialOutcome(spec.trial_id, Status.ABORTED, status_detail=exc.cause)
             self.finish_trial(spec, outcome)
             raise
         record = self.finish_trial(spec, outcome)
@@ -234,7 +236,8 @@ class ExperimentRunner:
         if self.on_record is not None:
             self.on_record(record, self.experiment)
         if close and self.record:
-            self.lab.close_recording(spec, outcome.status)
+            reason = outcome.status_detail if outcome.status == Status.ABORTED else ""
+            self.lab.close_recording(spec, outcome.status, reason)
             self.mark("close sent")
         self.log_progress(record)
         return record

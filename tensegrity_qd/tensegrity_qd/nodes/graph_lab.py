@@ -10,6 +10,8 @@ thread can have its answer dropped); the experiment thread waits, interruptible 
 from __future__ import annotations
 
 import json
+import math
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -17,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.action import ActionClient
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.duration import Duration
@@ -32,6 +35,30 @@ from tensegrity_msgs.srv import ComputeBehavior, RecordTrial
 from tensegrity_qd.core import TrialSpec
 from tensegrity_qd.io import stamp_seconds, to_stamp
 from tensegrity_qd.lab import DriveResult, DriveStatus, LabStopped, Measurement
+from tensegrity_qd.lab.port import COMPONENTS, PLANNER_INTERRUPTED
+
+PART_SILENT_S = 3.0  # a part whose status topic is silent this long counts as failed
+DRIVER_SILENT_S = 5.0  # a drive is given up when /motors/state is silent this long
+STOP_REPORT_ENV = "TQD_STOP_REPORT"  # file in which the supervisor names the node that exited
+
+
+def supervisor_report() -> str:
+    """The supervisor's account of the node whose exit stopped the graph ("" when none).
+
+    ``graph``/``demo`` write ``{"node": ..., "code": ..., "detail": ...}`` to the file named by
+    ``TQD_STOP_REPORT`` before they stop the other nodes.
+    """
+    path = os.environ.get(STOP_REPORT_ENV, "")
+    try:
+        report = json.loads(Path(path).read_text()) if path else None
+    except (OSError, ValueError):
+        return ""
+    if not isinstance(report, dict) or "node" not in report:
+        return ""
+    node = str(report["node"])
+    detail = str(report.get("detail", "")).strip()
+    text = f"{COMPONENTS.get(node, node)}: {node} {report.get('how', 'exited')}"
+    return text + (f" ({detail})" if detail else "")
 
 
 class GraphLab(Node):
@@ -49,12 +76,56 @@ class GraphLab(Node):
         self.create_subscription(String, "/sim/faults", self.on_sim_fault, 10)
         self.ready = {"motors": False, "mocap": False}
         self.create_subscription(MotorState, "/motors/state", self.on_motor_state, 10)
+        # Health of the parts, for abort causes: last /motors/state, last bridge diagnostics.
+        self.motor_state_seen = math.nan  # monotonic time of the last /motors/state
+        self.bridge_seen, self.bridge_status = math.nan, (0, "")
+        self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, 10)
         self.stop_event = threading.Event()
         self.pending_close: Future | None = None
 
     def on_motor_state(self, msg: MotorState) -> None:
         """Pre-flight: the driver reports every strut connected."""
         self.ready["motors"] = bool(msg.all_connected)
+        self.motor_state_seen = time.monotonic()
+
+    def on_diagnostics(self, msg: DiagnosticArray) -> None:
+        """Remember the bridge's last QTM stream status (level, message)."""
+        for status in msg.status:
+            if status.name.startswith("qtm_bridge"):
+                self.bridge_seen = time.monotonic()
+                self.bridge_status = (int.from_bytes(status.level, "little")
+                                      if isinstance(status.level, bytes) else int(status.level),
+                                      status.message)  # fmt: skip
+
+    # -- abort causes ---------------------------------------------------------------------
+    def stop_cause(self, what: str) -> str:
+        """Why the lab stopped while waiting for ``what``, naming the component.
+
+        The supervisor's word first (``graph``/``demo`` write which node exited, and how, to the
+        file named by ``TQD_STOP_REPORT`` before they stop the rest), then a part the planner
+        sees gone or silent, else the planner's own interruption.
+        """
+        return (supervisor_report() or self.failed_part() or PLANNER_INTERRUPTED) + (
+            f" (while waiting for the {what})"
+        )
+
+    def failed_part(self, silent_after: float = PART_SILENT_S) -> str:
+        """The first part that is gone or silent ("" when every part looks up)."""
+        now = time.monotonic()
+        if not self.drive_client.server_is_ready():
+            return "driver: the /motors/drive action server is gone"
+        if now - self.motor_state_seen > silent_after:
+            return f"driver: no /motors/state for {now - self.motor_state_seen:.1f} s"
+        if now - self.bridge_seen > silent_after:
+            return f"mocap bridge: no qtm_bridge diagnostics for {now - self.bridge_seen:.1f} s"
+        level, message = self.bridge_status
+        if level >= 2:  # DiagnosticStatus.ERROR
+            return f"mocap bridge: {message}"
+        if not self.compute.service_is_ready():
+            return "descriptor: the /behavior/compute service is gone"
+        if self.record and not self.recorder.service_is_ready():
+            return "recorder: the /recorder/trial service is gone"
+        return ""
 
     def on_mocap(self, msg: RigidBodyArray) -> None:
         """Pre-flight: mocap frames with every body tracked arrive."""
@@ -65,17 +136,32 @@ class GraphLab(Node):
         self.sim_faults.append((self.now(), msg.data))
 
     # -- waiting on the graph -------------------------------------------------------------
-    def call(self, request: Callable[[], Future], timeout: float, what: str) -> Any:
-        """Send a request from the executor's thread (closes rclpy's action-client race), wait."""
+    def call(
+        self,
+        request: Callable[[], Future],
+        timeout: float,
+        what: str,
+        component: str = "",
+        watch_driver: bool = False,
+    ) -> Any:
+        """Send a request from the executor's thread (closes rclpy's action-client race), wait.
+
+        LabStopped on shutdown names the cause (:meth:`stop_cause`), also when, with
+        ``watch_driver``, the driver's /motors/state went silent (it would never answer);
+        TimeoutError after ``timeout`` names the part that failed, else ``component``.
+        """
         executor, done = self.executor, threading.Event()
         future = request() if executor is None else self._in_executor(executor, request)
         future.add_done_callback(lambda _f: done.set())
         deadline = time.monotonic() + timeout
         while not done.wait(0.05):
             if self.stop_event.is_set():
-                raise LabStopped(what)
+                raise LabStopped(self.stop_cause(what))
             if time.monotonic() > deadline:
-                raise TimeoutError(f"{what}: no answer within {timeout:.0f} s")
+                part = self.failed_part() or f"{component}: no answer within {timeout:.0f} s"
+                raise TimeoutError(f"{part} (while waiting for the {what})")
+            if watch_driver and time.monotonic() - self.motor_state_seen > DRIVER_SILENT_S:
+                raise LabStopped(self.stop_cause(what))  # a dead driver never answers
         return future.result()
 
     @staticmethod
@@ -92,7 +178,7 @@ class GraphLab(Node):
         """Wait until ``ready()``; LabStopped on shutdown, TimeoutError naming ``what``."""
         while not ready():
             if self.stop_event.is_set():
-                raise LabStopped(what)
+                raise LabStopped(self.stop_cause(what))
             if time.monotonic() > deadline:
                 raise TimeoutError(f"no {what} after {self.server_timeout:.0f} s")
             time.sleep(poll)
@@ -132,7 +218,7 @@ class GraphLab(Node):
             response = self.call(lambda: self.recorder.call_async(request), 30.0, what)
             if not response.success:
                 self.get_logger().error(f"trial_recorder: {response.message}")
-        except TimeoutError as exc:  # a missing bag must not stop a run
+        except TimeoutError as exc:  # the executor did not send it; a missing bag must not stop a run
             self.get_logger().error(str(exc))
 
     def flush_recording(self, timeout: float = 30.0) -> None:
@@ -157,10 +243,10 @@ class GraphLab(Node):
                                            parameters=list(spec.parameters),
                                            metadata_json=json.dumps(metadata)), "trial_recorder")  # fmt: skip
 
-    def close_recording(self, spec: TrialSpec, status: int) -> None:
-        """CLOSE the bag; it overlaps the cooldown (the next OPEN waits for it)."""
+    def close_recording(self, spec: TrialSpec, status: int, reason: str = "") -> None:
+        """CLOSE the bag (with the abort cause); it overlaps the cooldown (the next OPEN waits)."""
         request = RecordTrial.Request(command=RecordTrial.Request.CLOSE, trial_id=spec.trial_id,
-                                      experiment_id=self.experiment_id,
+                                      experiment_id=self.experiment_id, reason=reason,
                                       status=int(status))  # fmt: skip
         executor = self.executor
         self.pending_close = self._in_executor(executor, lambda: self.recorder.call_async(request)) \
@@ -170,14 +256,21 @@ class GraphLab(Node):
         """Run the drive action; on shutdown cancel it (the driver stops the motors)."""
         goal = DriveMotors.Goal(speeds=list(spec.parameters),
                                 duration=Duration(seconds=spec.duration).to_msg())  # fmt: skip
-        handle = self.call(lambda: self.drive_client.send_goal_async(goal), 30.0, "drive goal")
+        try:
+            handle = self.call(lambda: self.drive_client.send_goal_async(goal), 30.0, "drive goal",
+                               "driver")  # fmt: skip
+        except TimeoutError as exc:
+            raise LabStopped(str(exc)) from exc
         if not handle.accepted:
             return DriveResult(DriveStatus.REJECTED)
         try:
             timeout = spec.duration * 50 + self.drive_margin
-            result = self.call(handle.get_result_async, timeout, "drive result").result
-        except LabStopped:
-            self._in_executor(self.executor, handle.cancel_goal_async)
+            result = self.call(handle.get_result_async, timeout, "drive result", "driver",
+                               watch_driver=True).result  # fmt: skip
+        except (LabStopped, TimeoutError) as exc:
+            self._in_executor(self.executor, handle.cancel_goal_async)  # the driver stops them
+            if isinstance(exc, TimeoutError):
+                raise LabStopped(str(exc)) from exc
             raise
         return DriveResult(DriveStatus(result.status), stamp_seconds(result.motors_on),
                            stamp_seconds(result.motors_off), result.message)  # fmt: skip
@@ -186,7 +279,11 @@ class GraphLab(Node):
         """Call /behavior/compute for the window."""
         request = ComputeBehavior.Request()
         request.start, request.end = to_stamp(start), to_stamp(end)
-        r = self.call(lambda: self.compute.call_async(request), 30.0, "behavior compute")
+        try:
+            r = self.call(lambda: self.compute.call_async(request), 30.0, "behavior compute",
+                          "descriptor")  # fmt: skip
+        except TimeoutError as exc:
+            raise LabStopped(str(exc)) from exc
         b = r.behavior
         return Measurement(r.success, b.dx, b.dy, b.dpsi, b.tracking_quality, b.frames,
                            stamp_seconds(b.start), stamp_seconds(b.end), r.message,

@@ -125,13 +125,17 @@ class MapElitesNode(GraphLab):
         """The experiment thread: pre-flight, run, wait for the last bag, stay up if asked."""
         try:
             self.wait_for_servers()
-            self.runner.run(self.stop_event.is_set)
+            finished = self.runner.run(self.stop_event.is_set)
             self.flush_recording(5.0 if self.stop_event.is_set() else 30.0)
-        except LabStopped:
-            self.get_logger().info("shutdown requested before the experiment started")
+        except LabStopped as exc:
+            self.get_logger().info(f"stopped before the experiment started: {exc.cause}")
+            return
         except Exception as exc:
             self.get_logger().error(f"experiment stopped: {type(exc).__name__}: {exc}")
             raise
+        if not finished and not self.stop_event.is_set():  # a part failed: not a clean exit
+            self.get_logger().error(f"experiment stopped: {self.runner.stop_cause}")
+            raise RuntimeError(self.runner.stop_cause)
         while not self.exit_when_done and not self.stop_event.is_set():
             time.sleep(0.2)
 

@@ -406,7 +406,7 @@ class TrialRecorder(Node):
                 f"no TrialRecord for trial {trial.trial_id} on {TRIAL_TOPIC} within "
                 f"{self.close_timeout}s; closing without it"
             )
-        count = self._finish(trial, int(request.status), "")
+        count = self._finish(trial, int(request.status), str(request.reason))
         response.success, response.message = True, ""
         response.bag_path, response.messages = str(trial.bag.path), count
 

@@ -1,0 +1,101 @@
+"""Every aborted trial names the part that failed, in its record and its bag (real processes).
+
+Each node of a running `demo` is killed with SIGKILL mid-drive (and, last, the demo itself is
+interrupted): the trial that was running is recorded aborted with the component and how it ended,
+and the bag's metadata carries the same abort cause.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+import yaml
+from harness import wait_until
+from safety.test_supervisor import Demo, demo_env
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
+
+# node killed -> the start of the abort cause its trial must carry
+CASES = {
+    "motor_driver": "driver: motor_driver was killed by SIGKILL",
+    "qtm_bridge": "mocap bridge: qtm_bridge was killed by SIGKILL",
+    "behavior_descriptor": "descriptor: behavior_descriptor was killed by SIGKILL",
+    "trial_recorder": "recorder: trial_recorder was killed by SIGKILL",
+    "sim_lab": "simulated lab: sim_lab was killed by SIGKILL",
+    "demo (SIGINT)": "planner interrupted (SIGINT/SIGTERM",
+}
+
+
+def node_pid(demo: Demo, executable: str) -> int:
+    """PID of the graph process running `executable`."""
+    for pid in demo.graph_pids():
+        with contextlib.suppress(psutil.NoSuchProcess):
+            cmdline = psutil.Process(pid).cmdline()
+            if any(part.endswith(f"/{executable}") for part in cmdline[:2]):
+                return pid
+    raise AssertionError(f"no {executable} process under the demo: {demo.text()[-3000:]}")
+
+
+@pytest.mark.parametrize("victim", list(CASES))
+def test_an_aborted_trial_names_the_part_that_failed(tmp_path: Path, victim: str) -> None:
+    results = tmp_path / "results"
+    # Real time, 6 s drives: a kill 2 s after the first trial's line lands mid-drive.
+    demo = Demo(["--n-shared", "4", "--n-arm", "2", "--duration", "6", "--cooldown", "0.5",
+                 "--rtf", "1", "--no-live-view", "--results", str(results),
+                 "--experiment-id", "abort-1"], demo_env())  # fmt: skip
+    try:
+        assert wait_until(lambda: "[1/" in demo.text(), 200.0), demo.text()
+        time.sleep(2.0)
+        if victim.startswith("demo"):
+            demo.process.send_signal(signal.SIGINT)
+        else:
+            os.kill(node_pid(demo, victim), signal.SIGKILL)
+        demo.process.wait(120)
+        demo._reader.join(5)
+    finally:
+        demo.kill_all()
+    assert demo.process.returncode != 0, demo.text()
+    exp = results / "abort-1"
+    records = [json.loads(line) for line in (exp / "trials.jsonl").read_text().splitlines()]
+    last = records[-1]
+    print(f"{victim}: trial {last['trial_id']} status {last['status']} "
+          f"detail {last['status_detail']!r}")  # fmt: skip
+    if victim == "sim_lab" and last["status"] == 3:
+        # The lab's death drops the struts' BLE links: the driver may fault the drive before the
+        # supervisor stops the planner; that cause names the driver and its link failure.
+        assert last["status_detail"].startswith("driver: strut_"), last["status_detail"]
+        return
+    assert last["status"] == 4, records  # aborted
+    assert last["status_detail"].startswith(CASES[victim]), last["status_detail"]
+    assert "while waiting for the" in last["status_detail"]
+    if victim != "trial_recorder":  # a dead recorder cannot write the cause into its bag
+        meta = yaml.safe_load((exp / "bags" / f"trial_{last['trial_id']:05d}" /
+                               "metadata.yaml").read_text())  # fmt: skip
+        custom = meta["rosbag2_bagfile_information"]["custom_data"]
+        assert custom["status_name"] == "aborted", custom
+        assert custom["abort_reason"] == last["status_detail"], custom
+
+
+def test_the_supervisor_report_names_the_component(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from tensegrity_qd.nodes.graph_lab import STOP_REPORT_ENV, supervisor_report
+
+    report = tmp_path / "stop.json"
+    monkeypatch.setenv(STOP_REPORT_ENV, str(report))
+    assert supervisor_report() == ""  # no node exited
+    report.write_text(json.dumps({"node": "behavior_descriptor", "code": 1,
+                                  "how": "exited with code 1",
+                                  "detail": "ValueError: bad window"}))  # fmt: skip
+    assert supervisor_report() == (
+        "descriptor: behavior_descriptor exited with code 1 (ValueError: bad window)"
+    )
+    report.write_text("{not json")
+    assert supervisor_report() == ""

@@ -17,7 +17,7 @@ from pathlib import Path
 import psutil
 import pytest
 import yaml
-from harness import wait_until
+from harness import Graph, start_lab, wait_until
 from safety.test_supervisor import Demo, demo_env
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
@@ -99,3 +99,28 @@ def test_the_supervisor_report_names_the_component(
     )
     report.write_text("{not json")
     assert supervisor_report() == ""
+
+
+def test_without_a_supervisor_the_planner_names_a_dead_driver(graph: Graph, tmp_path: Path) -> None:
+    """Nodes started by hand (no supervisor to tell): the planner sees the driver go silent."""
+    from integration.test_paper_experiment import start_planner, write_params
+
+    results = tmp_path / "results"
+    params, bus = write_params(tmp_path, results, "alone", duration=8.0, n_shared=3, n_arm=1)
+    overrides = yaml.safe_load(params.read_text())
+    overrides["sim_lab"]["ros__parameters"]["real_time_factor"] = 1.0  # 8 s drives, wall time
+    params.write_text(yaml.safe_dump(overrides))
+    start_lab(graph, params, bus)
+    planner = start_planner(graph, params)
+    driver = next(n for n in graph.nodes if n.name.endswith("motor_driver"))
+    assert wait_until(lambda: "[1/" in planner.log(), 200.0), planner.log()[-3000:]
+    time.sleep(2.0)  # mid-drive of trial 1
+    os.kill(driver.pid, signal.SIGKILL)
+    assert wait_until(lambda: not planner.alive(), 60.0), planner.log()[-3000:]
+    records = [json.loads(x) for x in (results / "alone" / "trials.jsonl").read_text().splitlines()]
+    last = records[-1]
+    print(f"no supervisor: trial {last['trial_id']} status {last['status']} "
+          f"detail {last['status_detail']!r}; planner exit {planner.process.returncode}")  # fmt: skip
+    assert last["status"] == 4 and last["status_detail"].startswith("driver: "), last
+    assert planner.process.returncode == 1, planner.log()[-3000:]  # a part failed: not clean
+    assert "experiment stopped: driver: " in planner.log()

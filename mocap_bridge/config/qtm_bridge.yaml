@@ -21,3 +21,4 @@ qtm_bridge:
     stall_timeout: 1.0           # s without frames while streaming = stalled, reconnect
     diagnostics_period: 1.0      # s
     startup_grace: 15.0          # s: "QTM not listening" is INFO this long after start, then ERROR
+    float32_precision: true      # poses rounded to the float32 precision QTM sends (bags compress 2x)

@@ -183,6 +183,29 @@ def decode_body(
     return BodySample(True, (x * 1e-3, y * 1e-3, z * 1e-3), q, residual)
 
 
+_F32_POSE = struct.Struct("<7f")
+
+
+def float32_pose(
+    position: Sequence[float], orientation: Sequence[float]
+) -> tuple[tuple[float, float, float], Quaternion]:
+    """Position and quaternion rounded to float32 precision (still float64 in the message).
+
+    The RT protocol sends 6DOF data as float32 (mm, matrix or Euler degrees): the extra digits
+    of the mm -> m and rotation -> quaternion conversions in float64 are not information, but
+    they make every float of a recorded frame incompressible. Rounding what the conversion
+    derived back to float32 (relative error <= 2**-24, 60 nm at 1 m) keeps what QTM measured
+    and lets zstd halve the mocap stream in a bag. NaN (a lost body) stays NaN.
+    """
+    try:
+        x, y, z, qx, qy, qz, qw = _F32_POSE.unpack(_F32_POSE.pack(*position, *orientation))
+    except (OverflowError, struct.error):  # beyond float32's range: leave it as it is
+        px, py, pz = (float(v) for v in position)
+        ox, oy, oz, ow = (float(v) for v in orientation)
+        return (px, py, pz), (ox, oy, oz, ow)
+    return (x, y, z), (qx, qy, qz, qw)
+
+
 _BODY_FORMATS: dict[tuple[str, int], struct.Struct] = {}
 
 

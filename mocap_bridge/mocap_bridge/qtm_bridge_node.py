@@ -7,7 +7,8 @@ publishes straight from the packet callback (the rclpy executor only runs timers
 the /clock subscription), which keeps frame-to-publish latency at the cost of one thread.
 Frames are published as CDR bytes packed in one call by a per-session encoder
 (:mod:`mocap_bridge.cdr`): the subscribers get the very messages rclpy would send, at a fifth of
-the cost.
+the cost. Poses carry the float32 precision of QTM's RT data (``float32_precision``, see
+:func:`mocap_bridge.conversion.float32_pose`).
 
 Until the first session streams, "QTM not listening yet" is expected (the lab or QTM may start
 after the bridge): it is logged at INFO for `startup_grace` seconds, then as an ERROR.
@@ -43,6 +44,7 @@ from mocap_bridge.conversion import (
     LatencyWindow,
     TimestampMapper,
     TrackingStats,
+    float32_pose,
     parse_rename_map,
     topic_token,
 )
@@ -92,6 +94,7 @@ class QtmBridgeNode(Node):
         self._streamed = False
         self._qos = qos
         self._publish_poses: bool = p["publish_poses"]
+        self._float32: bool = bool(p["float32_precision"])
         config = StreamConfig(
             host=p["host"],
             port=p["port"],
@@ -162,6 +165,7 @@ class QtmBridgeNode(Node):
             "stall_timeout": 1.0,
             "diagnostics_period": 1.0,
             "startup_grace": 15.0,
+            "float32_precision": True,
         }
         values = {
             name: self.declare_parameter(name, value).value for name, value in defaults.items()
@@ -238,17 +242,22 @@ class QtmBridgeNode(Node):
             self._tracking.update([b.tracked for b in frame.bodies])
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         bodies = frame.bodies
+        if self._float32:
+            poses = [float32_pose(b.position, b.orientation) for b in bodies]
+        else:
+            poses = [(b.position, b.orientation) for b in bodies]
         self._array_pub.publish(
             self._encoder.encode(
                 sec, nanosec, frame.frame_number, max(0, frame.timestamp_us),
-                [(b.position, b.orientation, b.tracked, b.residual) for b in bodies],
+                [(p, q, b.tracked, b.residual) for (p, q), b in zip(poses, bodies, strict=True)],
             )
         )  # fmt: skip
         if self._publish_poses:
-            for token, body in zip(self._topics, bodies, strict=True):
+            for token, body, pose in zip(self._topics, bodies, poses, strict=True):
                 if body.tracked:  # lost bodies get no PoseStamped in this frame
+                    position, orientation = pose
                     self._pose_pubs[token].publish(
-                        self._pose_encoder.encode(sec, nanosec, body.position, body.orientation)
+                        self._pose_encoder.encode(sec, nanosec, position, orientation)
                     )
         done = time.monotonic_ns()
         with self._lock:

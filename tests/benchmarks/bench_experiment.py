@@ -90,7 +90,7 @@ def bag_figures(exp: Path, records: list[dict[str, Any]]) -> dict[str, float]:
 
 def run(
     budget: tuple[int, int], rtf: float, divisor: int, domain: int, duration: float = 10.0,
-    cooldown: float = 2.0,
+    cooldown: float = 2.0, bridge: dict[str, Any] | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """Run one experiment through every process; figures of the trials after the first."""
     with tempfile.TemporaryDirectory(prefix="tqd-bench-") as tmp:
@@ -100,7 +100,7 @@ def run(
             "sim_lab": {"ros__parameters": {"real_time_factor": rtf, "qtm_port": port,
                                             "dbus_socket": str(results / "bus")}},
             "qtm_bridge": {"ros__parameters": {
-                "port": port, "stream_rate": mocap_stream_rate(rtf, divisor)}},
+                "port": port, "stream_rate": mocap_stream_rate(rtf, divisor), **(bridge or {})}},
             "map_elites": {"ros__parameters": {
                 "protocol": "paper", "n_shared": budget[0], "n_arm": budget[1],
                 "duration": duration, "cooldown": cooldown, "results_dir": str(results),

@@ -18,6 +18,7 @@ from mocap_bridge.conversion import (
     TrackingStats,
     check_packet_layout,
     decode_body,
+    float32_pose,
     normalize_component,
     normalize_stream_rate,
     parse_parameters_xml,
@@ -269,3 +270,23 @@ def test_fast_decoder_equals_sdk_getters() -> None:
                 assert a.position == pytest.approx(b.position)
                 assert quaternion_angle(a.orientation, b.orientation) < 1e-9
         assert fast[0].tracked and (kind != "6d" or not fast[1].tracked)
+
+
+def test_float32_pose_keeps_what_qtm_sent() -> None:
+    # QTM sends float32 mm and a float32 matrix: the pose rounded back to float32 differs from the
+    # float64 conversion by at most one float32 rounding, and its float64 bytes end in zeros.
+    for k in range(0, 200, 13):
+        rot = RANDOM_ROTATIONS[k]
+        wire_pos = struct.unpack("<3f", struct.pack("<3f", *RNG.uniform(-3000, 3000, 3)))
+        wire_rot = struct.unpack("<9f", struct.pack("<9f", *rot.as_matrix().flatten(order="F")))
+        exact = decode_body(wire_pos, wire_rot, False)
+        position, orientation = float32_pose(exact.position, exact.orientation)
+        for a, b in zip(position + orientation, exact.position + exact.orientation, strict=True):
+            assert abs(a - b) <= 2**-24 * abs(b) + 1e-45
+            assert struct.pack("<d", a)[:3] == b"\0\0\0"  # low mantissa bits cleared
+        assert quaternion_angle(orientation, exact.orientation) < 3e-7
+        assert math.isclose(sum(v * v for v in orientation), 1.0, rel_tol=3e-7)
+    lost_p, lost_q = float32_pose((math.nan,) * 3, (math.nan,) * 4)
+    assert all(math.isnan(v) for v in lost_p + lost_q)
+    huge = float32_pose((1e300, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+    assert huge[0][0] == 1e300  # beyond float32: left as it is

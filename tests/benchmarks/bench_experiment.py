@@ -13,7 +13,7 @@ Prints, side by side in one run:
 
 The machine is shared: every figure is noisy; compare the columns of one run.
 
-    python tests/benchmarks/bench_experiment.py [--quick | --full] [--skip-latency]
+    python tests/benchmarks/bench_experiment.py [--quick | --demo | --full] [--skip-latency]
 """
 
 from __future__ import annotations
@@ -163,9 +163,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="2 + 2 + 2 trials (default)")
     parser.add_argument("--full", action="store_true", help="the paper's 100 + 400 + 400 trials")
+    parser.add_argument("--demo", action="store_true", help="make demo's 10 + 20 + 20 trials")
     parser.add_argument("--skip-latency", action="store_true", help="no mocap latency run")
     args = parser.parse_args()
-    budget = (100, 400) if args.full else (2, 2)
+    budget = (100, 400) if args.full else (10, 20) if args.demo else (2, 2)
     with reserve_domain_id() as domain:
         runs = {
             "fast /3": run(budget, 0.0, 3, domain),

@@ -78,7 +78,7 @@ class GraphLab(Node):
         self.create_subscription(MotorState, "/motors/state", self.on_motor_state, 10)
         # Health of the parts, for abort causes: last /motors/state, last bridge diagnostics.
         self.motor_state_seen = math.nan  # monotonic time of the last /motors/state
-        self.bridge_seen, self.bridge_status = math.nan, (0, "")
+        self.bridge_seen, self.bridge_seen_ros, self.bridge_status = math.nan, math.nan, (0, "")
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, 10)
         self.stop_event = threading.Event()
         self.pending_close: Future | None = None
@@ -92,7 +92,7 @@ class GraphLab(Node):
         """Remember the bridge's last QTM stream status (level, message)."""
         for status in msg.status:
             if status.name.startswith("qtm_bridge"):
-                self.bridge_seen = time.monotonic()
+                self.bridge_seen, self.bridge_seen_ros = time.monotonic(), self.now()
                 self.bridge_status = (int.from_bytes(status.level, "little")
                                       if isinstance(status.level, bytes) else int(status.level),
                                       status.message)  # fmt: skip
@@ -116,7 +116,9 @@ class GraphLab(Node):
             return "driver: the /motors/drive action server is gone"
         if now - self.motor_state_seen > silent_after:
             return f"driver: no /motors/state for {now - self.motor_state_seen:.1f} s"
-        if now - self.bridge_seen > silent_after:
+        # The bridge's diagnostics timer runs on the ROS clock: silent in wall AND ROS time (a
+        # slow simulated lab is not a dead bridge).
+        if now - self.bridge_seen > silent_after and self.now() - self.bridge_seen_ros > silent_after:
             return f"mocap bridge: no qtm_bridge diagnostics for {now - self.bridge_seen:.1f} s"
         level, message = self.bridge_status
         if level >= 2:  # DiagnosticStatus.ERROR

@@ -176,6 +176,11 @@ def test_sigterm_exits_143(tmp_path):
         (["--experiment-id", "a/b"], "--experiment-id must be a plain name"),
         (["--experiment-id", ".."], "--experiment-id must be a plain name"),
         (["--live-view-port", "70000"], "port must be in 1..65535"),
+        (["--emitter", "evolve"], "unknown emitter 'evolve'; valid emitters: ['bop_elites'"),
+        (["--emitter-options", "[1]"], "expected a JSON object"),
+        (["--emitter-options", "{sigma"], "not JSON"),
+        (["--emitter-options", '{"sigma": -1}'], "--emitter gaussian: gaussian emitter: sigma"),
+        (["--emitter", "iso_line", "--emitter-options", '{"pace": 2}'], "bad options ['pace']"),
     ],
 )
 def test_bad_flags_are_refused_before_anything_starts(tmp_path, flags, message):
@@ -249,3 +254,13 @@ def test_a_path_like_experiment_id_makes_no_folder_anywhere(tmp_path: Path):
     )
     assert done.returncode == 2
     assert not any(tmp_path.rglob("x"))
+
+
+def test_default_flags_parse() -> None:
+    """`make demo` with no flags: every default passes its own validation (argparse runs string
+    defaults through ``type``), a new experiment id is made later, the paper's emitter is used."""
+    from tensegrity_bringup.demo import parse_args
+
+    args = parse_args(["--no-live-view"])
+    assert args.experiment_id == "" and args.protocol == "paper" and args.emitter == "gaussian"
+    assert args.emitter_options == {}

@@ -14,6 +14,7 @@ exits 130 or 143 with "interrupted after N of M trials; resume with --experiment
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import re
@@ -133,13 +134,29 @@ def port_number(text: str) -> int:
 
 
 def experiment_id(text: str) -> str:
-    """Argparse type: a plain folder name (no path separators, no '..', no leading dot)."""
+    """Argparse type: a plain folder name (no path separators, no '..', no leading dot).
+
+    The empty default (argparse passes string defaults through ``type`` too) means: a new id.
+    """
+    if text == "":
+        return text
     if not EXPERIMENT_ID.match(text) or ".." in text:
         raise argparse.ArgumentTypeError(
             f"--experiment-id must be a plain name (letters, digits, '_', '-', '.'; no '/', "
             f"no '..', at most 128 characters), got {text!r}"
         )
     return text
+
+
+def json_object(text: str) -> dict[str, Any]:
+    """Argparse type: a JSON object (keyword options)."""
+    try:
+        value = json.loads(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"not JSON: {text!r} ({exc})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object like '{{\"sigma\": 10}}', got {text!r}")
+    return value
 
 
 def port_free(port: int) -> bool:
@@ -178,6 +195,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--n-arm", type=positive_int, help=f"trials per arm (default {DEFAULT_ARM})")
     p.add_argument("--protocol", default="paper",
                    choices=["paper", "map_elites", "random", "repeatability"])  # fmt: skip
+    p.add_argument("--emitter", default="gaussian",
+                   help="emitter of the MAP-Elites arm (gaussian: the paper's; iso_line, "
+                        "curiosity, surrogate, bop_elites)")  # fmt: skip
+    p.add_argument("--emitter-options", type=json_object, default={},
+                   help='JSON keyword options of the emitter, e.g. \'{"sigma": 10}\'')  # fmt: skip
     p.add_argument("--n-sets", type=positive_int,
                    help=f"repeatability: parameter sets (default {DEFAULT_SETS})")  # fmt: skip
     p.add_argument("--repeats", type=positive_int,
@@ -209,6 +231,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--live-view-port", type=port_number, default=8765,
                    help="live_view port on 127.0.0.1 (default 8765)")  # fmt: skip
     args = p.parse_args(argv)
+    try:  # a bad emitter or option stops here, before anything starts
+        from tensegrity_qd.core.emitters import make_emitter
+
+        make_emitter(args.emitter, **args.emitter_options)
+    except ValueError as exc:
+        p.error(f"--emitter {args.emitter}: {exc}")
     if not args.no_live_view and not port_free(args.live_view_port):
         p.error(
             f"--live-view-port {args.live_view_port}: 127.0.0.1:{args.live_view_port} is in use "
@@ -277,7 +305,8 @@ def run_demo(
         "map_elites": {"ros__parameters": {
             "protocol": args.protocol, "n_shared": n_shared, "n_arm": n_arm,
             "seed": args.seed, "duration": args.duration, "cooldown": args.cooldown,
-            "results_dir": str(results), "experiment_id": exp_id}},
+            "results_dir": str(results), "experiment_id": exp_id,
+            "emitter": args.emitter, "emitter_options": json.dumps(args.emitter_options)}},
     }  # fmt: skip
     study = args.protocol == "repeatability"
     if study:

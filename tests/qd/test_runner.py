@@ -237,6 +237,47 @@ def test_resume_repairs_the_unclosed_bag_a_dead_recorder_left(tmp_path: Path) ->
     assert bag_io.read_with_mcap(bag) == repaired.topics
 
 
+@dataclass
+class DeadRecorderLab(BagLab):
+    """The recorder process dies during trial ``dies_at``: its bag is never closed."""
+
+    dies_at: int = -1
+    dead: list[bag_io.TrialBagWriter] = field(default_factory=list)
+
+    def drive(self, spec: TrialSpec) -> DriveResult:
+        if spec.trial_id == self.dies_at:
+            self.dead.append(self.writers.pop())  # kept referenced: nothing writes a footer
+            raise LabStopped("recorder: trial_recorder was killed by SIGKILL")
+        return super().drive(spec)
+
+    def close_recording(self, spec: TrialSpec, status: int, reason: str = "") -> None:
+        if spec.trial_id == self.dies_at:  # asked, but nobody answers
+            FakeLab.close_recording(self, spec, status, reason)
+            return
+        super().close_recording(spec, status, reason)
+
+
+def test_resume_repairs_the_bag_of_a_trial_aborted_by_a_dead_recorder(tmp_path: Path) -> None:
+    probe = BagLab()
+    run(tmp_path / "probe", probe)
+    trial = probe.calls[next(i for i, (name, _) in enumerate(probe.calls) if name == "drive")][1]
+    stopped = run(tmp_path, DeadRecorderLab(dies_at=trial))
+    cause = "recorder: trial_recorder was killed by SIGKILL"
+    assert stopped.stop_cause == cause and stopped.experiment.pending is None
+    bag = tmp_path / "exp" / "bags" / f"trial_{trial:05d}"
+    with pytest.raises(bag_io.BagError, match="never closed"):
+        bag_io.read_trial_bag(bag)
+    old = time.time() - 60
+    os.utime(bag_io.mcap_file(bag), (old, old))
+    resumed = run(tmp_path, FakeLab())
+    assert resumed.experiment.done
+    record = next(r for r in resumed.experiment.records if r.trial_id == trial)
+    assert (record.status, record.status_detail) == (STATUS_ABORTED, cause)
+    repaired = bag_io.read_trial_bag(bag)
+    assert repaired.aborted and repaired.topics == {bag_io.RIGID_BODIES_TOPIC: 30}
+    assert bag_io.read_with_mcap(bag) == repaired.topics
+
+
 def test_trials_jsonl_is_rebuilt_when_a_crash_left_it_behind(tmp_path: Path) -> None:
     lab = FakeLab(crash_at=12)
     with pytest.raises(Crash):

@@ -149,6 +149,8 @@ class ExperimentRunner:
                 outcome = TrialOutcome(interrupted.trial_id, Status.ABORTED,
                                        status_detail=detail)  # fmt: skip
                 self.finish_trial(interrupted, outcome, close=False)
+            if self.record and self.resumed:
+                self.repair_left_bags()
             self.log.info(
                 f"experiment {exp.experiment_id} ({exp.config.protocol}) "
                 f"{'resumed at' if self.resumed else 'starting with'} {len(exp.records)} trials; "
@@ -185,6 +187,28 @@ class ExperimentRunner:
             f"{repaired.messages} messages recovered"
         )
         return "; unclosed bag repaired"
+
+    def repair_left_bags(self) -> None:
+        """Close every earlier trial's bag a dead recorder left unclosed, with its record's status.
+
+        (A recorder killed mid-trial aborts the trial; its bag has every flushed chunk but no
+        footer until repaired, and readers refuse it.)
+        """
+        for r in self.experiment.records:
+            bag = self.folder.bag_path(r.trial_id)
+            if not bag.is_dir():
+                continue
+            reason = r.status_detail or "recording interrupted"
+            try:
+                repaired = repair_interrupted_bag(bag, int(r.status), reason)
+            except Exception as exc:  # the bag stays as it is; `report` lists it
+                self.log.error(f"cannot repair trial {r.trial_id}'s unclosed bag {bag}: {exc}")
+                continue
+            if repaired is not None:
+                self.log.warning(
+                    f"repaired trial {r.trial_id}'s unclosed bag {bag} ({reason}): "
+                    f"{repaired.messages} messages recovered"
+                )
 
     def mark(self, label: str) -> None:
         """Software-time checkpoint of the current trial (for the overhead figures)."""

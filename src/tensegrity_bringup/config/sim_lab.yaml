@@ -41,6 +41,9 @@ trial_recorder:
   ros__parameters:
     use_sim_time: true
     close_timeout: 10.0
+    # reliable /mocap/rigid_bodies on this graph: a queue deep enough for the backlog of a
+    # recorder starved on a busy machine at speed (1000 lost frames mid-trial under load)
+    queue_depth: 10000
     best_effort_topics: [/mocap/strut_1/pose, /mocap/strut_2/pose, /mocap/strut_3/pose,
                          /sim/rigid_bodies, /sim/robot_pose, /motors/telemetry]
 viz_publisher:

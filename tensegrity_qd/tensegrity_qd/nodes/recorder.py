@@ -8,8 +8,10 @@ published on the graph's clock; for any other message the receive time on the no
 (sim time under use_sim_time). A recorder whose own clock lags at speed therefore still records
 the stream's real pacing, and `replay` (which paces by log time) replays it as it was published.
 Chunks are zstd-compressed and flushed to disk at least every `chunk_period` wall seconds
-(a killed recorder loses at most that; `repair_bag` / resume recovers the rest). CLOSE waits up to `close_timeout` (steady clock) for the
-trial's TrialRecord on /qd/trial, then closes the bag with the request's status in its metadata.
+(a killed recorder loses at most that; `repair_bag` / resume recovers the rest). CLOSE waits up
+to `close_timeout` (steady clock) for the trial's TrialRecord on /qd/trial and for the mocap
+stream written to reach the record's last frame used (a queue lagging at speed drains into the
+bag), then closes the bag with the request's status in its metadata.
 
 A bag still open is closed as aborted (status TrialRecord.STATUS_ABORTED = 4, reason in
 `abort_reason`) when a new OPEN arrives, when no CLOSE came within `max_trial_seconds` (steady
@@ -142,6 +144,13 @@ class OpenTrial:
     closing: bool = False
     record_received: bool = False
     record_waiter: Future | None = None
+    frames_until_ns: int = 0  # the record's last frame used: the bag holds the stream up to it
+    latest_frame_ns: int = 0  # newest mocap frame written
+
+    @property
+    def complete(self) -> bool:
+        """The TrialRecord arrived and the mocap stream written reached its last frame used."""
+        return self.record_received and self.latest_frame_ns >= self.frames_until_ns
 
 
 class TrialRecorder(Node):
@@ -248,6 +257,7 @@ class TrialRecorder(Node):
         """
         topic, msgtype, msg_class = spec.topic, spec.msgtype, spec.msg_class
         is_trial_topic = topic == TRIAL_TOPIC
+        is_frames_topic = topic == bag_io.RIGID_BODIES_TOPIC
         drain_limit = self.drain_limit
         stamped = bag_io.is_stamped(self.store, msgtype)
         clock = self._ros_clock
@@ -257,14 +267,19 @@ class TrialRecorder(Node):
             try:
                 if not bag.has_topic(topic):
                     bag.add_topic(topic, msgtype, self._offered_qos(topic))
-                log_time = bag_io.header_stamp_ns(raw) if stamped else 0
-                bag.write(topic, log_time or clock.now().nanoseconds, raw)
+                log_time = (bag_io.header_stamp_ns(raw) if stamped else 0) or clock.now().nanoseconds
+                bag.write(topic, log_time, raw)
             except Exception as exc:
                 self.get_logger().error(f"writing {topic} to {bag.path} failed: {exc}")
                 self._abort(f"write failed on {topic}: {exc}")
                 return False
             if is_trial_topic:
                 self._on_trial_record(trial, raw)
+            elif is_frames_topic and log_time > trial.latest_frame_ns:
+                trial.latest_frame_ns = log_time
+                waiter = trial.record_waiter
+                if waiter is not None and trial.complete and not waiter.done():
+                    waiter.set_result(True)
             return True
 
         def callback(raw: bytes) -> None:
@@ -293,8 +308,10 @@ class TrialRecorder(Node):
             return
         if record.trial_id == trial.trial_id and record.experiment_id == trial.experiment_id:
             trial.record_received = True
+            end = record.behavior.end
+            trial.frames_until_ns = int(end.sec) * 1_000_000_000 + int(end.nanosec)
             waiter = trial.record_waiter
-            if waiter is not None and not waiter.done():
+            if waiter is not None and not waiter.done() and trial.complete:
                 waiter.set_result(True)
 
     def _make_qos_warning(self, topic: str) -> Callable[[Any], None]:
@@ -395,7 +412,8 @@ class TrialRecorder(Node):
             )
             return
         trial.closing = True
-        if not trial.record_received and self.close_timeout > 0:
+        if not trial.complete and self.close_timeout > 0:
+            # the record, and the mocap stream up to its last frame (a lagging queue drains)
             await self._wait_for_record(trial)
         if self.trial is not trial:  # aborted while waiting (shutdown)
             response.success = False
@@ -405,6 +423,12 @@ class TrialRecorder(Node):
             self.get_logger().warning(
                 f"no TrialRecord for trial {trial.trial_id} on {TRIAL_TOPIC} within "
                 f"{self.close_timeout}s; closing without it"
+            )
+        elif not trial.complete:
+            self.get_logger().warning(
+                f"trial {trial.trial_id}: the bag's mocap stream ends at "
+                f"{trial.latest_frame_ns * 1e-9:.3f} s, before the last frame the behavior used "
+                f"({trial.frames_until_ns * 1e-9:.3f} s), after {self.close_timeout}s"
             )
         count = self._finish(trial, int(request.status), str(request.reason))
         response.success, response.message = True, ""

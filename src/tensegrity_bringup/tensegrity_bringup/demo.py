@@ -326,7 +326,7 @@ def run_demo(
     override_file.write_text(yaml.safe_dump(overrides))
     print(
         f"demo: {args.protocol} protocol, {budget} "
-        f"on the simulated lab at {args.rtf or 'max'}x real time\n"
+        f"on the simulated lab {f'at {args.rtf:g}x real time' if args.rtf else 'as fast as the graph keeps up'}\n"
         f"demo: experiment {exp_id} in {exp_dir} (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, "
         f"QTM port {port}); node logs in {exp_dir / 'logs'}",
         flush=True,

@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 
 from tensegrity_sim.model import ModelSpec, build_mjcf
-from tensegrity_sim.mujoco_log import route_warnings
+from tensegrity_sim.mujoco_warnings import route_warnings
 
 route_warnings()  # never a MUJOCO_LOG.TXT in the working directory
 

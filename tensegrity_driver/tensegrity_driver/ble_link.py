@@ -26,6 +26,7 @@ import asyncio
 import contextlib
 import enum
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable, Coroutine, Sequence
@@ -47,7 +48,15 @@ from tensegrity_driver.strut_protocol import (
 
 LOG = logging.getLogger("tensegrity_driver.ble_link")
 TELEMETRY_GRACE_S = 0.5  # s a telemetry report may lag a new command before it contradicts it
+BUS_WAIT_LOG_PERIOD_S = 10.0  # s between two "waiting for the D-Bus system bus" lines
+DEFAULT_SYSTEM_BUS = "unix:path=/var/run/dbus/system_bus_socket"
+VERIFY_TIMEOUT_S = 0.5  # s the end-of-drive check waits for a strut's telemetry read
 T = TypeVar("T")
+
+
+def system_bus_address() -> str:
+    """The D-Bus system bus BlueZ is reached on (DBUS_SYSTEM_BUS_ADDRESS, else the default)."""
+    return os.environ.get("DBUS_SYSTEM_BUS_ADDRESS") or DEFAULT_SYSTEM_BUS
 
 
 class LinkState(enum.IntEnum):
@@ -109,11 +118,14 @@ class _Link:
         self.device: BLEDevice | None = None
         self.client: BleakClient | None = None
         self.command: BleakGATTCharacteristic | None = None
+        self.telemetry: BleakGATTCharacteristic | None = None  # readable telemetry, if any
         self.lock = asyncio.Lock()
         self.speed = 0
         self.confirmed: int | None = None
         self.confirmed_by = Confirmation.NONE
         self.last_write = 0.0  # monotonic time of the last successful write
+        self.last_sent = 0.0  # monotonic time the last write was sent (the keep-alive clock)
+        self.keepalive_due = False  # a keep-alive is waiting for the link (one at a time)
         self.last_change = 0.0  # monotonic time the commanded speed last changed
         self.keepalives = 0
         self.pinned = config.address  # address in use: configured, or chosen by the first scan
@@ -149,6 +161,8 @@ class MotorBus:
         self._started = threading.Event()
         self._supervisor: asyncio.Task[None] | None = None
         self._tasks: set[asyncio.Task[Any]] = set()
+        self._bus_missing = False  # the last scan found no D-Bus system bus to talk to
+        self._bus_wait_logged = -BUS_WAIT_LOG_PERIOD_S
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -205,6 +219,7 @@ class MotorBus:
         for link in self._links:
             link.client = None
             link.command = None
+            link.telemetry = None
             link.state = LinkState.DISCONNECTED
         await asyncio.gather(
             *(asyncio.wait_for(c.disconnect(), 2.0) for c in clients), return_exceptions=True
@@ -274,6 +289,21 @@ class MotorBus:
         """
         return self._submit(self._stop_all(), timeout or self.timing.write_timeout * 3)
 
+    def verify_running(self, timeout: float = VERIFY_TIMEOUT_S) -> dict[str, str]:
+        """Ask every strut that should run whether it does; return {name: reason} of those stopped.
+
+        Reads each running strut's telemetry characteristic (where it is readable and a speed
+        field is configured). The answer comes after every notification the strut sent before it,
+        so a watchdog stop or reset during a drive is seen even when this host was too busy to
+        handle the notifications in time. A strut without readable telemetry, or one that does
+        not answer within `timeout`, is not reported (nothing confirmed either way).
+        """
+        try:
+            return self._submit(self._verify_running(timeout), timeout + 1.0)
+        except Exception as exc:  # the loop is gone or overloaded: nothing learned
+            LOG.warning("running check failed: %r", exc)
+            return {}
+
     # ------------------------------------------------------------ in-loop
     def _spawn(self, coro: Coroutine[Any, Any, Any]) -> None:
         task = asyncio.get_running_loop().create_task(coro)
@@ -313,6 +343,7 @@ class MotorBus:
                 link.confirmed, link.confirmed_by = None, Confirmation.NONE
             if changed:
                 self._on_state()
+            link.last_sent = time.monotonic()
             try:
                 await asyncio.wait_for(
                     client.write_gatt_char(char, payload, response=response),
@@ -345,19 +376,28 @@ class MotorBus:
             LOG.exception("on_link_lost callback failed")
 
     async def _keepalive_loop(self) -> None:
-        """Feed every running strut's firmware watchdog while its motor runs."""
+        """Feed every running strut's firmware watchdog while its motor runs.
+
+        A keep-alive is due `keepalive_period` after the last write was *sent*, not after it was
+        acknowledged: a slow acknowledgement (a loaded host, a busy radio) must not stretch the
+        gaps the strut's watchdog sees to period + round trip. A keep-alive that falls due while a
+        write is in flight queues behind it (one at a time), so the strut still gets one write
+        after another and never an old speed after a new one.
+        """
         period = self.timing.keepalive_period
         while not self._closing:
-            await asyncio.sleep(period / 2)
             now = time.monotonic()
+            wait = period / 2
             for link in self._links:
-                if (
-                    link.speed > 0
-                    and link.state == LinkState.CONNECTED
-                    and not link.lock.locked()
-                    and now - link.last_write >= period
-                ):
+                if link.speed <= 0 or link.state != LinkState.CONNECTED or link.keepalive_due:
+                    continue
+                due = link.last_sent + period - now
+                if due <= 0:
+                    link.keepalive_due = True
                     self._spawn(self._keepalive(link, link.speed))
+                else:
+                    wait = min(wait, due)
+            await asyncio.sleep(max(wait, 0.005))
 
     async def _keepalive(self, link: _Link, speed: int) -> None:
         try:
@@ -369,6 +409,33 @@ class MotorBus:
                 self._on_link_lost(link.index, f"{link.config.name}: keep-alive failed: {exc}")
             except Exception:
                 LOG.exception("on_link_lost callback failed")
+        finally:
+            link.keepalive_due = False
+
+    async def _verify_running(self, timeout: float) -> dict[str, str]:
+        stopped: dict[str, str] = {}
+
+        async def check(link: _Link) -> None:
+            client, char = link.client, link.telemetry
+            field_index = link.config.telemetry_speed_field
+            if client is None or char is None or field_index < 0 or link.speed <= 0:
+                return
+            commanded = link.speed
+            try:
+                data = await asyncio.wait_for(client.read_gatt_char(char), timeout)
+            except Exception as exc:
+                LOG.warning("%s: telemetry read failed: %r", link.config.name, exc)
+                return
+            values = parse_telemetry(bytes(data))[1]
+            if field_index < len(values) and values[field_index] == 0 and link.speed == commanded:
+                link.confirmed, link.confirmed_by = 0, Confirmation.TELEMETRY
+                stopped[link.config.name] = (
+                    f"{link.config.name}: the strut reports its motor stopped while commanded "
+                    f"{commanded} (firmware watchdog or reset)"
+                )
+
+        await asyncio.gather(*(check(link) for link in self._links))
+        return stopped
 
     async def _stop_all(self) -> dict[str, str]:
         failed: dict[str, str] = {}
@@ -445,6 +512,7 @@ class MotorBus:
             return
         link.client = None
         link.command = None
+        link.telemetry = None
         link.confirmed, link.confirmed_by = None, Confirmation.NONE
         link.drops += 1
         link.last_error = "link dropped"
@@ -498,8 +566,21 @@ class MotorBus:
         window = max(self.timing.scan_timeout, self.timing.name_scan_window if by_name else 0.0)
         try:
             async with BleakScanner(detection_callback=detected):
+                self._bus_up()
                 with contextlib.suppress(asyncio.TimeoutError):
                     await asyncio.wait_for(wait_complete(), window)
+        except (FileNotFoundError, ConnectionRefusedError) as exc:
+            # No bus (yet): BlueZ's D-Bus socket is missing or nobody listens on it, e.g. the
+            # simulated lab is still starting. Not a scan failure: say so, now and then.
+            self._bus_missing = True
+            what = f"waiting for the D-Bus system bus at {system_bus_address()}"
+            for link in links:
+                link.last_error = f"{what} ({exc.strerror or type(exc).__name__})"
+            now = time.monotonic()
+            if now - self._bus_wait_logged >= BUS_WAIT_LOG_PERIOD_S:
+                self._bus_wait_logged = now
+                LOG.warning("%s (%s); retrying", what, exc.strerror or type(exc).__name__)
+            return
         except Exception as exc:
             for link in links:
                 link.last_error = f"scan failed: {exc!r}"
@@ -528,9 +609,15 @@ class MotorBus:
                     )
                     link.pinned = address
 
+    def _bus_up(self) -> None:
+        if self._bus_missing:
+            self._bus_missing = False
+            LOG.info("D-Bus system bus at %s is up; scanning", system_bus_address())
+
     async def _connect(self, link: _Link) -> None:
         assert link.device is not None
         cfg = link.config
+        telemetry: BleakGATTCharacteristic | None = None
 
         def on_notify(_: BleakGATTCharacteristic, data: bytearray) -> None:
             if self._closing or link.client is None:
@@ -572,6 +659,8 @@ class MotorBus:
                     await asyncio.wait_for(
                         client.start_notify(tel, on_notify), self.timing.connect_timeout
                     )
+                if tel is not None and "read" in tel.properties:
+                    telemetry = tel
         except Exception as exc:
             link.last_error = f"connect failed: {exc!r}"
             LOG.warning("%s: connect failed: %r", cfg.name, exc)
@@ -580,6 +669,7 @@ class MotorBus:
             return
         link.client = client
         link.command = char
+        link.telemetry = telemetry
         link.connects += 1
         link.last_error = ""
         link.state = LinkState.CONNECTED
@@ -621,7 +711,11 @@ class MotorBus:
             still = [link for link in missing if link.state != LinkState.CONNECTED]
             for link in still:
                 self._set_state(link, LinkState.DISCONNECTED)
-            if still:
+            if still and self._bus_missing:  # said (rate-limited) by the scan; retry soon
+                with contextlib.suppress(asyncio.TimeoutError):
+                    await asyncio.wait_for(self._wake.wait(), self.timing.backoff_initial)
+                self._wake.clear()
+            elif still:
                 LOG.warning(
                     "not connected: %s; retrying in %.1f s",
                     ", ".join(f"{lk.config.name} ({lk.last_error})" for lk in still),

@@ -194,8 +194,15 @@ class MotorDriverNode(Node):
         self.get_logger().error(f"{reason}; all other struts commanded to 0; reconnecting")
         with self._lock:
             if self._driving:
-                self._fault = reason
+                self._add_fault(reason)
         self._wake.set()
+
+    def _add_fault(self, reason: str) -> None:
+        """Record why the running drive failed (every strut that failed is named once)."""
+        if self._fault is None:
+            self._fault = reason
+        elif reason not in self._fault:
+            self._fault = f"{self._fault}; {reason}"
 
     def _on_telemetry(self, index: int, payload: bytes) -> None:
         if self._shutting_down or not self.context.ok():
@@ -387,12 +394,22 @@ class MotorDriverNode(Node):
         self._publish_state()
         end = on + Duration(seconds=duration)
         outcome = self._hold(goal_handle, end, on)
+        if outcome == "done":
+            # A strut stopped by its watchdog or a reset during the drive fails it, even when
+            # this process was too busy to see its telemetry before the drive's end.
+            stopped = self.bus.verify_running()
+            if stopped:
+                with self._lock:
+                    for reason in stopped.values():
+                        self._add_fault(reason)
+            if self._fault is not None:
+                outcome = "fault"
         failed = self.bus.stop_all()
         off = clock.now()
         result.motors_off = off.to_msg()
         if failed and outcome == "done":
             outcome = "fault"
-            self._fault = f"could not stop {failed}"
+            self._add_fault(f"could not stop {failed}")
         if outcome == "done":
             result.status = DriveMotors.Result.STATUS_SUCCEEDED
             goal_handle.succeed()
@@ -433,10 +450,11 @@ class MotorDriverNode(Node):
         with clock.create_jump_callback(threshold, post_callback=on_jump):
             while True:
                 now = clock.now()
-                if now >= end:
-                    return "done"
+                # A fault first: one seen late (after a stall of this process) still counts.
                 if self._fault is not None or self._shutting_down or not self.context.ok():
                     return "fault"
+                if now >= end:
+                    return "done"
                 if self._stop_requested:
                     return "stopped"
                 if goal_handle.is_cancel_requested:

@@ -166,3 +166,45 @@ def test_by_name_the_chosen_address_is_kept_for_reconnects(lab_factory, caplog):
         assert wait_until(bus.all_connected, 10.0)
     finally:
         bus.close()
+
+
+def test_a_missing_system_bus_is_waited_for_quietly_then_used(tmp_path, monkeypatch, caplog):
+    """Before the simulated lab's bus exists: one clear "waiting" line, no scan-failure noise."""
+    import logging
+    import shutil
+
+    from tensegrity_sim.ble_struts import BleStrutLab
+    from tensegrity_sim.dbus_bus import DbusDaemon
+
+    if shutil.which("dbus-daemon") is None:
+        pytest.skip("dbus-daemon missing (apt-get install dbus)")
+    sock = tmp_path / "bus.sock"
+    address = f"unix:path={sock}"
+    monkeypatch.setenv("DBUS_SYSTEM_BUS_ADDRESS", address)
+    caplog.set_level(logging.INFO, logger="tensegrity_driver.ble_link")
+    bus = make_bus()
+    bus.start()
+    daemon = lab = None
+    try:
+        assert wait_until(lambda: "waiting for the D-Bus system bus" in bus.link_summary(), 5.0)
+        time.sleep(1.5)  # several retries (backoff 0.1 s) while the bus is missing
+        warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+        waiting = [m for m in warnings if "waiting for the D-Bus system bus" in m]
+        assert len(waiting) == 1, warnings  # rate-limited: one line, not one per retry
+        assert address in waiting[0], waiting
+        assert not [m for m in warnings if "scan failed" in m or "not connected" in m], warnings
+        assert f"strut_1: DISCONNECTED (waiting for the D-Bus system bus at {address}" in (
+            bus.link_summary()
+        )
+        daemon = DbusDaemon(sock)
+        daemon.start()
+        lab = BleStrutLab(default_struts(), address, lambda i, s: None)
+        lab.start()
+        assert wait_until(bus.all_connected, 15.0), bus.link_summary()
+        assert any("is up" in r.getMessage() for r in caplog.records), caplog.text
+    finally:
+        bus.close()
+        if lab is not None:
+            lab.stop()
+        if daemon is not None:
+            daemon.stop()

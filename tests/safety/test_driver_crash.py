@@ -215,3 +215,34 @@ def test_a_hung_driver_is_stopped_by_the_watchdog_and_cannot_restart_the_motors(
     finally:
         client.close()
         watch.close()
+
+
+def test_a_driver_hung_across_the_end_of_a_drive_reports_the_stopped_struts(
+    lab_graph, rclpy_context
+):
+    """SIGSTOP from mid-drive to past its end: the watchdog stops the struts while the driver is
+    frozen; when it wakes the drive is over on the clock, yet it must not report success."""
+    graph, bus, lab = lab_graph
+    client = DriverClient(rclpy_context)
+    try:
+        driver = start_driver(graph, bus)
+        assert client.wait_connected(30.0), driver.log()
+        handle = client.send([220, 200, 180], 2.0)
+        assert client.wait_for(lambda: client.last_state().driving, 5.0)
+        time.sleep(0.8)
+        os.kill(driver.pid, signal.SIGSTOP)
+        try:
+            time.sleep(2.5)  # the watchdog trips 0.5 s in; the drive's end passes at ~1.2 s
+            assert "watchdog: no command" in lab.log(), lab.log()[-3000:]
+        finally:
+            os.kill(driver.pid, signal.SIGCONT)
+        result = client.result(handle, timeout=20.0)
+        print(f"drive result {result.status}: {result.message}")
+        assert result.status == Result.STATUS_DRIVER_FAULT, result.message
+        for name in ("strut_1", "strut_2", "strut_3"):
+            assert f"{name}: the strut reports its motor stopped" in result.message, result.message
+        # The driver's stop re-armed the struts: the next drive runs and succeeds.
+        assert client.wait_connected(10.0)
+        assert client.drive([200, 200, 200], 1.0).status == Result.STATUS_SUCCEEDED
+    finally:
+        client.close()

@@ -114,6 +114,11 @@ def decode_command(payload: bytes, encoding: str, terminator: str = "") -> int |
     return value if value <= 255 else None
 
 
+def telemetry_text(speed: int) -> bytes:
+    """Firmware emulation: the telemetry payload "speed,rpm" of a motor at `speed`."""
+    return f"{speed},{speed * RPM_PER_UNIT:.0f}".encode()
+
+
 class _Adapter(ServiceInterface):
     def __init__(self, lab: "BleStrutLab") -> None:
         super().__init__("org.bluez.Adapter1")
@@ -600,6 +605,8 @@ class BleStrutLab:
             strut.speed = speed
         if strut.command is not None:
             strut.command.value = str(speed).encode()
+        if strut.telemetry is not None:  # a read returns the motor's state now
+            strut.telemetry.value = telemetry_text(speed)
         if changed and reason:
             LOG.warning("strut %s: motor stopped (%s)", strut.spec.name, reason)
         try:
@@ -661,13 +668,23 @@ class BleStrutLab:
             strut.ignored_after_trip = 0
         self._set_speed(strut, speed)
 
+    def _starved(self, strut: "_Strut", now: float) -> bool:
+        timeout = strut.spec.watchdog_timeout
+        return timeout > 0 and strut.speed > 0 and now - strut.last_command > timeout
+
     async def _watchdog_loop(self) -> None:
         while True:
             await asyncio.sleep(WATCHDOG_POLL_S)
+            if not any(self._starved(strut, time.monotonic()) for strut in self._struts):
+                continue
+            # Before a stop, read what reached the bus meanwhile: a real strut's MCU sees a
+            # command when it arrives; this emulation shares its process (and the GIL) with the
+            # physics and may have been held up while the keep-alive waited in its socket.
+            for _ in range(3):
+                await asyncio.sleep(0)
             now = time.monotonic()
             for strut in self._struts:
-                timeout = strut.spec.watchdog_timeout
-                if timeout > 0 and strut.speed > 0 and now - strut.last_command > timeout:
+                if self._starved(strut, now):
                     strut.watchdog_trips += 1
                     strut.tripped = True
                     self._set_speed(
@@ -695,8 +712,7 @@ class BleStrutLab:
             for strut in self._struts:
                 tel = strut.telemetry
                 if tel is not None and tel.notifying:
-                    rpm = strut.speed * RPM_PER_UNIT
-                    tel.notify(f"{strut.speed},{rpm:.0f}".encode())
+                    tel.notify(telemetry_text(strut.speed))
 
     # ---------------------------------------------------------------- thread-safe API
     def _strut(self, name: str) -> _Strut:

@@ -139,3 +139,56 @@ def test_audit_rules() -> None:
     unrecorded = audit_trials(planned[:1], {}, {}, recorded=False)
     assert unrecorded.unusable == [] and not unrecorded.complete
     assert "unknown" in unrecorded.problems(False, False)[0]
+
+
+def study_folder(folder: Path, trials: int | None = None, lose: int | None = None) -> Path:
+    """A repeatability study's folder with bags: `trials` run (all: None); trial `lose` loses
+    tracking and, with no retries, its slot is given up."""
+    from tensegrity_qd.core import RepeatabilityConfig, RepeatabilityStudy
+
+    cfg = RepeatabilityConfig.from_mapping({"n_sets": 2, "repeats": 3, "durations": [1.0],
+                                            "seed": 5, "max_retries": 0})  # fmt: skip
+    study = RepeatabilityStudy(cfg, folder.name)
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps({"experiment_id": folder.name,
+                                                    "config": cfg.to_dict(), "planner": {}}))  # fmt: skip
+    clock = 5_000_000_000
+    while (trials is None or len(study.records) < trials) and (spec := study.ask()) is not None:
+        _, clock = run_trial(folder, study, spec, clock, 50.0, spec.trial_id == lose)  # type: ignore[arg-type]
+    save_experiment(folder / "checkpoint.json", study)
+    return folder
+
+
+def test_the_repeatability_report_is_strict_too(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from tensegrity_qd.cli.repeatability_report import main as study_main
+
+    clean = study_folder(tmp_path / "clean")
+    report_main([str(clean)])  # dispatches to the study's report; complete and clean: exit 0
+    out = capsys.readouterr().out
+    assert "Recommended:" in out and "complete (6 of 6 budget slots)" in out, out
+    assert "Every trial was usable." in (clean / "repeatability" / "repeatability.md").read_text()
+
+    holed = study_folder(tmp_path / "holed", lose=2)
+    for run_report in (report_main, study_main):
+        with pytest.raises(SystemExit) as exc:
+            run_report([str(holed)])
+        assert exc.value.code == STRICT_FAILED
+        err = capsys.readouterr().err
+        assert "strict check failed" in err and "1 unusable trial(s)" in err, err
+        assert "trial 2 (slot 2): tracking lost" in err, err
+    md = (holed / "repeatability" / "repeatability.md").read_text()
+    assert "Recommended:" in md and "trial 2 (slot 2): tracking lost" in md
+    report_main([str(holed), "--allow-unusable"])  # accepted (still listed)
+    assert "tracking lost" in capsys.readouterr().out
+    study_main([str(holed), "--from-records", "--allow-unusable"])  # from the checkpoint too
+    capsys.readouterr()
+
+    unfinished = study_folder(tmp_path / "unfinished", trials=4)
+    with pytest.raises(SystemExit) as exc:
+        report_main([str(unfinished)])
+    assert exc.value.code == STRICT_FAILED
+    assert "incomplete: 4 of 6 budget slots done" in capsys.readouterr().err
+    report_main([str(unfinished), "--allow-incomplete"])
+    assert "incomplete: 4 of 6" in capsys.readouterr().out

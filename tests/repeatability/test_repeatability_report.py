@@ -148,7 +148,14 @@ def test_report_files_and_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     exp = tmp_path / "exp"
     exp.mkdir()
     (exp / "checkpoint.json").write_text(json.dumps({"records": [r.to_dict() for r in records]}))
-    main([str(exp), "--from-records", "--bins", "6x6x3,12x12x6", "--target", "0.6"])
+    # (a bare record list, no scheduler state: completeness unknown, which the strict report
+    # refuses after writing everything; --allow-incomplete accepts it)
+    with pytest.raises(SystemExit) as strict:
+        main([str(exp), "--from-records", "--bins", "6x6x3,12x12x6", "--target", "0.6"])
+    assert strict.value.code == 3
+    assert "completeness unknown" in capsys.readouterr().err
+    main([str(exp), "--from-records", "--bins", "6x6x3,12x12x6", "--target", "0.6",
+          "--allow-incomplete"])  # fmt: skip
     printed = capsys.readouterr().out
     assert "Recommended:" in printed and (exp / "repeatability" / "repeatability.png").exists()
     rec2 = json.loads((exp / "repeatability" / "recommendation.json").read_text())

@@ -371,21 +371,17 @@ def run_demo(
               file=sys.stderr)  # fmt: skip
         raise SystemExit(code)
     print("\ndemo: rebuilding the report from the trial bags alone\n", flush=True)
-    if study:
-        from tensegrity_qd.cli.repeatability_report import main as study_report_main
+    from tensegrity_qd.cli.report import main as report_main
 
-        study_report_main([str(exp_dir)])
-    else:
-        from tensegrity_qd.cli.report import main as report_main
-
-        try:  # strict: a trial lost for good (data or a given-up slot) is not a clean demo
-            report_main([str(exp_dir)])
-        except SystemExit as exc:
-            if exc.code:
-                print(f"\ndemo: the experiment ran to its end, but its report is not clean (exit "
-                      f"{exc.code}: see the notes above and the report's table1.md); logs in "
-                      f"{exp_dir / 'logs'}", file=sys.stderr, flush=True)  # fmt: skip
-            raise
+    try:  # strict (a study's report too): a trial lost for good is not a clean demo
+        report_main([str(exp_dir)])  # a repeatability study: its own report, as strict
+    except SystemExit as exc:
+        if exc.code:
+            notes = "repeatability.md" if study else "table1.md"
+            print(f"\ndemo: the experiment ran to its end, but its report is not clean (exit "
+                  f"{exc.code}: see the notes above and the report's {notes}); logs in "
+                  f"{exp_dir / 'logs'}", file=sys.stderr, flush=True)  # fmt: skip
+        raise
     print(f"\ndemo: done. Resume or extend with --experiment-id {exp_id}")
 
 

@@ -69,9 +69,15 @@ def read_bags(folder: Path) -> tuple[dict[int, TrialRecordData | None], list[Tri
 
 
 def audit_experiment(
-    folder: Path, bag_records: dict[int, TrialRecordData | None], problems: dict[str, str]
+    folder: Path,
+    bag_records: dict[int, TrialRecordData | None],
+    problems: dict[str, str],
+    recorded: bool | None = None,
 ) -> Audit:
-    """Unusable trials and completeness, from the checkpoint (when readable) and the bags."""
+    """Unusable trials and completeness, from the checkpoint (when readable) and the bags.
+
+    ``recorded``: whether bags are expected (None: as the experiment's config.json says).
+    """
     planned = slots_done = total = None
     if (folder / CHECKPOINT).is_file():
         try:
@@ -80,11 +86,13 @@ def audit_experiment(
             slots_done, total = scheduler.slots_done, scheduler.config.total_slots
         except (CheckpointError, ValueError, OSError) as exc:
             print(f"report: cannot read {folder / CHECKPOINT}: {exc}", file=sys.stderr)
-    recorded = True
     config = folder / "config.json"
-    if config.is_file():
-        with contextlib.suppress(ValueError, OSError, AttributeError):
-            recorded = bool(json.loads(config.read_text()).get("planner", {}).get("record", True))
+    if recorded is None:
+        recorded = True
+        if config.is_file():
+            with contextlib.suppress(ValueError, OSError, AttributeError):
+                planner = json.loads(config.read_text()).get("planner", {})
+                recorded = bool(planner.get("record", True))
     return audit_trials(planned, bag_records, problems, recorded, slots_done, total)
 
 
@@ -112,10 +120,12 @@ def main(argv: Sequence[str] | None = None) -> None:
             counts = ", ".join(f"{t}={n}" for t, n in sorted(bag.topics.items()))
             print(f"{bag.path.name}: status={STATUS_NAMES.get(bag.status, bag.status)} "
                   f"{bag.duration_s:.1f} s {counts}")  # fmt: skip
-    if grid_of(args.experiment)[1] == REPEATABILITY:  # a study, not a repertoire
+    if grid_of(args.experiment)[1] == REPEATABILITY:  # a study, not a repertoire (as strict)
         from tensegrity_qd.cli.repeatability_report import main as study_main
 
-        study_main([str(args.experiment)] + (["--out", str(args.out)] if args.out else []))
+        study_main([str(args.experiment)] + (["--out", str(args.out)] if args.out else [])
+                   + (["--allow-unusable"] if args.allow_unusable else [])
+                   + (["--allow-incomplete"] if args.allow_incomplete else []))  # fmt: skip
         return
     if not records:
         print(f"report: no trial records in {args.experiment}/bags", file=sys.stderr)

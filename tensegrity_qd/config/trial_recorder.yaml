@@ -33,6 +33,7 @@ trial_recorder:
       - /sim/robot_pose
       - /motors/telemetry
     queue_depth: 1000          # KEEP_LAST depth of every subscription (0.33 s at 3 kHz)
+    open_timeout: 2.0          # s (steady clock): OPEN answers once the bag has its first mocap frame
     close_timeout: 2.0         # s (steady clock): CLOSE waits this long for the trial's TrialRecord
     max_trial_seconds: 120.0   # s (steady clock): no CLOSE by then -> bag closed as aborted; 0 = off
     planner_node: /map_elites  # bag closed as aborted when this node leaves the graph; "" = off

@@ -371,3 +371,33 @@ def test_frozen_config_names_the_package_version(tmp_path: Path) -> None:
     xml = Path(__file__).resolve().parents[2] / "tensegrity_qd" / "package.xml"
     assert frozen["code_version"].split("+")[0] == ET.parse(xml).findtext("version")
     assert frozen["config"]["emitter"] == "gaussian"
+
+
+@dataclass
+class LateBagLab(FakeLab):
+    """A recorder whose bag starts after the (lagging) driver's motors_on stamp of some trials."""
+
+    late: float = 0.24  # s between motors_on and the bag's first frame, on even trials
+
+    def open_recording(self, spec: TrialSpec, path: Path, metadata: dict[str, str]) -> float:
+        super().open_recording(spec, path, metadata)
+        # motors_on will be self.clock (the drive starts now); odd trials: the bag began earlier
+        return self.clock + (self.late if spec.trial_id % 2 == 0 else -1.0)
+
+
+def test_the_behavior_window_never_starts_before_the_bag(tmp_path: Path) -> None:
+    lab = LateBagLab()
+    runner = run(tmp_path, lab, config(n_shared=2, n_arm=1))
+    by_off = {r.motors_off: r for r in runner.experiment.records}
+    measured = [arg for name, arg in lab.calls if name == "measure"]
+    assert {by_off[end].trial_id % 2 for _, end in measured} == {0, 1}, measured  # both cases
+    for start, end in measured:
+        record = by_off[end]
+        if record.trial_id % 2 == 0:  # the bag's first frame, not the driver's earlier stamp
+            assert start == pytest.approx(record.motors_on + lab.late), (start, record)
+        else:  # the bag began before the motors: the driver's stamp
+            assert start == record.motors_on, (start, record)
+    # the frame-stamp handshake of the recorder's OPEN answer
+    assert bag_io.first_frame_of(bag_io.first_frame_message(1_234_567_890)) == 1_234_567_890
+    assert bag_io.first_frame_of("recording; no mocap frame within 2 s") is None
+    assert bag_io.first_frame_of(bag_io.FIRST_FRAME_PREFIX + "x") is None

@@ -129,7 +129,8 @@ def feeder(rclpy_context: Any) -> Iterator[Feeder]:
 
 
 def start_recorder(graph: Graph, **parameters: Any) -> NodeProcess:
-    params = {"max_trial_seconds": 60.0, **parameters}
+    # Most tests OPEN before they publish: a short wait for the first frame (it names none).
+    params = {"max_trial_seconds": 60.0, "open_timeout": 0.2, **parameters}
     proc = graph.start("tensegrity_qd", "trial_recorder", parameters=params)
     assert proc.wait_for_log(READY, 30.0), proc.log()
     return proc
@@ -151,15 +152,23 @@ def wait_closed(path: Path, timeout: float = 10.0) -> bag_io.TrialBag:
 
 
 def test_open_close_records_everything(graph: Graph, feeder: Feeder, tmp_path: Path) -> None:
-    start_recorder(graph)
+    start_recorder(graph, open_timeout=10.0)
     feeder.wait_for_recorder()
     path = tmp_path / "exp" / "bags" / "trial_000001"
     feeder.publish_frames(20, 200.0, start=0)  # before OPEN: not recorded
-    resp = feeder.open(path)
-    assert resp.success, resp.message
-    assert resp.bag_path == str(path)
-    assert sidecar_state(path) == "recording" and (path / "metadata.yaml").exists()
+    # OPEN answers once the bag holds its first frame, and names that frame's stamp
+    answer: dict[str, Any] = {}
+    opening = threading.Thread(target=lambda: answer.update(resp=feeder.open(path)))
+    opening.start()
+    assert wait_until(lambda: sidecar_state(path) == "recording", 10.0)
+    time.sleep(0.3)
+    assert "resp" not in answer, "OPEN answered before the bag had a frame"
     feeder.publish_frames(300, 300.0, start=1000)
+    opening.join(10.0)
+    opened = answer["resp"]
+    assert opened.success, opened.message
+    assert opened.bag_path == str(path)
+    assert (path / "metadata.yaml").exists()
     from tensegrity_msgs.msg import MotorCommand
 
     feeder.cmd_pub.publish(MotorCommand(names=["strut_1"], speeds=[200]))
@@ -189,6 +198,9 @@ def test_open_close_records_everything(graph: Graph, feeder: Feeder, tmp_path: P
     assert bag.trial_record is not None and bag.trial_record["behavior"]["dx"] == 0.25
     series = bag.rigid_bodies()
     assert series.frame_numbers.min() >= 1000  # nothing from before OPEN
+    first = bag_io.first_frame_of(opened.message)
+    assert first is not None, opened.message
+    assert first * 1e-9 == pytest.approx(series.stamps[0], abs=1e-6), opened.message
     assert series.positions[0, 0, 0] == pytest.approx(series.frame_numbers[0] * 0.001)
     assert series.names == ("strut_1", "strut_2", "strut_3")
     assert 0.5 < bag.duration_s < 5.0

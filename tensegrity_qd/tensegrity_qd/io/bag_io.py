@@ -35,6 +35,23 @@ from tensegrity_qd.core.records import Status
 
 MSG_PACKAGE = "tensegrity_msgs"
 RIGID_BODIES_TOPIC = "/mocap/rigid_bodies"
+# The recorder's OPEN answer names the first mocap frame its bag holds (RecordTrial's message).
+FIRST_FRAME_PREFIX = "recording; first frame stamp_ns="
+
+
+def first_frame_message(stamp_ns: int) -> str:
+    """The OPEN answer's message for a bag whose first mocap frame has header stamp `stamp_ns`."""
+    return f"{FIRST_FRAME_PREFIX}{int(stamp_ns)}"
+
+
+def first_frame_of(message: str) -> int | None:
+    """The first frame stamp (ns) an OPEN answer names, or None when it names none."""
+    if not message.startswith(FIRST_FRAME_PREFIX):
+        return None
+    try:
+        return int(message[len(FIRST_FRAME_PREFIX) :].split(maxsplit=1)[0])
+    except (ValueError, IndexError):
+        return None
 TRIAL_TOPIC = "/qd/trial"
 SIDECAR = "trial.json"
 OUR_TOPIC_PREFIXES = ("/mocap/", "/qd/", "/motors/", "/sim/", "/behavior")

@@ -85,8 +85,14 @@ class Lab(Protocol):
         """Wait ``seconds`` on the lab clock."""
         ...
 
-    def open_recording(self, spec: TrialSpec, path: Path, metadata: dict[str, str]) -> None:
-        """Start the trial's bag at ``path`` (may wait for the previous bag to close)."""
+    def open_recording(
+        self, spec: TrialSpec, path: Path, metadata: dict[str, str]
+    ) -> float | None:
+        """Start the trial's bag at ``path`` (may wait for the previous bag to close).
+
+        Returns the lab-clock stamp of the first mocap frame the bag holds when the recorder
+        names it (None: unknown): the behavior window starts there at the earliest.
+        """
         ...
 
     def close_recording(self, spec: TrialSpec, status: int, reason: str = "") -> None:

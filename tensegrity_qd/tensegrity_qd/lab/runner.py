@@ -121,6 +121,7 @@ class ExperimentRunner:
                 f"differing parameter(s) {list(self.folder.ignored)}"
             )
         self.timing: list[tuple[str, float]] = []
+        self.recording_from: float | None = None  # first frame stamp the trial's bag holds
         self.stop_cause = ""  # why the last run() stopped early (LabStopped's cause)
 
     @property
@@ -217,6 +218,7 @@ class ExperimentRunner:
     def run_trial(self, spec: TrialSpec) -> TrialRecordData:
         """Run one trial end to end (LabStopped: recorded aborted, then re-raised)."""
         self.timing = [("start", time.monotonic())]
+        self.recording_from = None
         self.folder.save()  # the pending spec is durable before anything moves
         if self.record:
             metadata = {
@@ -224,7 +226,9 @@ class ExperimentRunner:
                 "skip": str(spec.skip), "duration": str(spec.duration),
                 "attempt": str(spec.attempt), "slot": str(spec.slot),
             }  # fmt: skip
-            self.lab.open_recording(spec, self.folder.bag_path(spec.trial_id), metadata)
+            self.recording_from = self.lab.open_recording(
+                spec, self.folder.bag_path(spec.trial_id), metadata
+            )
             self.mark("bag open")
         try:
             outcome = self.experiment.skipped_outcome(spec) if spec.skip else self.measure(spec)
@@ -245,7 +249,13 @@ class ExperimentRunner:
             return classify(spec, drive, None, [])
         before, after = self.fault_margin
         faults = self.lab.faults(drive.motors_on - before, drive.motors_off + after)
-        measurement = self.lab.measure(drive.motors_on, drive.motors_off)
+        # Never before the bag's first frame: a lagging driver clock can stamp motors_on before
+        # the OPEN, but the motors start after it, so only still frames are left out, and the
+        # bag holds every frame the behavior uses.
+        start = drive.motors_on
+        if self.recording_from is not None and self.recording_from > start:
+            start = self.recording_from
+        measurement = self.lab.measure(start, drive.motors_off)
         self.mark("behavior")
         return classify(spec, drive, measurement, faults)
 

@@ -33,7 +33,7 @@ from tensegrity_msgs.action import DriveMotors
 from tensegrity_msgs.msg import MotorState, RigidBodyArray
 from tensegrity_msgs.srv import ComputeBehavior, RecordTrial
 from tensegrity_qd.core import TrialSpec
-from tensegrity_qd.io import stamp_seconds, to_stamp
+from tensegrity_qd.io import bag_io, stamp_seconds, to_stamp
 from tensegrity_qd.lab import DriveResult, DriveStatus, LabStopped, Measurement
 from tensegrity_qd.lab.port import COMPONENTS, PLANNER_INTERRUPTED
 
@@ -215,13 +215,15 @@ class GraphLab(Node):
         end = self.now() + seconds
         self.until(lambda: self.now() >= end, time.monotonic() + 1e9, "cooldown", poll=0.01)
 
-    def _recorder(self, request: Any, what: str) -> None:
+    def _recorder(self, request: Any, what: str) -> Any:
         try:
             response = self.call(lambda: self.recorder.call_async(request), 30.0, what)
             if not response.success:
                 self.get_logger().error(f"trial_recorder: {response.message}")
+            return response
         except TimeoutError as exc:  # the executor did not send it; a missing bag must not stop a run
             self.get_logger().error(str(exc))
+            return None
 
     def flush_recording(self, timeout: float = 30.0) -> None:
         """Wait for the previous trial's bag to be closed (also while stopping)."""
@@ -236,14 +238,20 @@ class GraphLab(Node):
         if not future.result().success:
             self.get_logger().error(f"trial_recorder: {future.result().message}")
 
-    def open_recording(self, spec: TrialSpec, path: Path, metadata: dict[str, str]) -> None:
-        """OPEN the trial's bag (after the previous one is closed)."""
+    def open_recording(
+        self, spec: TrialSpec, path: Path, metadata: dict[str, str]
+    ) -> float | None:
+        """OPEN the trial's bag (after the previous one is closed); its first frame's stamp."""
         self.flush_recording()
         exp_id = self.experiment_id
-        self._recorder(RecordTrial.Request(command=RecordTrial.Request.OPEN, experiment_id=exp_id,
+        response = self._recorder(RecordTrial.Request(command=RecordTrial.Request.OPEN, experiment_id=exp_id,
                                            trial_id=spec.trial_id, bag_path=str(path),
                                            parameters=list(spec.parameters),
                                            metadata_json=json.dumps(metadata)), "trial_recorder")  # fmt: skip
+        if response is None or not response.success:
+            return None
+        first = bag_io.first_frame_of(response.message)
+        return None if first is None else first * 1e-9
 
     def close_recording(self, spec: TrialSpec, status: int, reason: str = "") -> None:
         """CLOSE the bag (with the abort cause); it overlaps the cooldown (the next OPEN waits)."""

@@ -2,7 +2,10 @@
 
 Serves `/recorder/trial` (tensegrity_msgs/srv/RecordTrial). OPEN creates the bag at `bag_path`
 (refused if it exists or its parent is not writable); while it is open, every message on the
-configured topics is written as received, raw CDR. Log time: for a stamped message (its first
+configured topics is written as received, raw CDR. OPEN answers once the bag holds its first
+mocap frame (at most `open_timeout` steady seconds) and names that frame's stamp in its message
+(`bag_io.first_frame_message`): the planner starts the behavior window there at the earliest, so
+the window never reaches before the bag. Log time: for a stamped message (its first
 field a std_msgs/Header with a non-zero stamp) the header stamp, i.e. when the data was
 published on the graph's clock; for any other message the receive time on the node's ROS clock
 (sim time under use_sim_time). A recorder whose own clock lags at speed therefore still records
@@ -146,6 +149,8 @@ class OpenTrial:
     record_waiter: Future | None = None
     frames_until_ns: int = 0  # the record's last frame used: the bag holds the stream up to it
     latest_frame_ns: int = 0  # newest mocap frame written
+    first_frame_ns: int = 0  # first mocap frame written (0: none yet)
+    first_frame_waiter: Future | None = None  # the OPEN answer waits for the first frame
 
     @property
     def complete(self) -> bool:
@@ -163,6 +168,7 @@ class TrialRecorder(Node):
         self.queue_depth = int(self.declare_parameter("queue_depth", 1000).value)
         self.drain_limit = int(self.declare_parameter("drain_limit", 500).value)
         self.close_timeout = float(self.declare_parameter("close_timeout", 2.0).value)
+        self.open_timeout = float(self.declare_parameter("open_timeout", 2.0).value)
         self.compression = str(self.declare_parameter("compression", "zstd").value)
         self.chunk_period = float(self.declare_parameter("chunk_period", 1.0).value)
         if self.compression not in ("zstd", "none"):
@@ -176,8 +182,8 @@ class TrialRecorder(Node):
         service_name = str(self.declare_parameter("service", "/recorder/trial").value)
         if self.queue_depth < 1:
             raise ValueError(f"queue_depth must be >= 1, got {self.queue_depth}")
-        if self.close_timeout < 0 or watchdog_period <= 0:
-            raise ValueError("close_timeout must be >= 0 and watchdog_period > 0")
+        if self.close_timeout < 0 or self.open_timeout < 0 or watchdog_period <= 0:
+            raise ValueError("close_timeout, open_timeout must be >= 0 and watchdog_period > 0")
         if self.planner_node and not self.planner_node.startswith("/"):
             self.planner_node = "/" + self.planner_node
 
@@ -187,6 +193,7 @@ class TrialRecorder(Node):
             if spec.topic in seen:
                 raise ValueError(f"topic {spec.topic} listed twice in 'topics'")
             seen.add(spec.topic)
+        self.records_frames = bag_io.RIGID_BODIES_TOPIC in seen
         self.store = bag_io.typestore()
         unknown = [s.msgtype for s in self.specs if s.msgtype not in self.store.fielddefs]
         if unknown:
@@ -276,6 +283,11 @@ class TrialRecorder(Node):
             if is_trial_topic:
                 self._on_trial_record(trial, raw)
             elif is_frames_topic and log_time > trial.latest_frame_ns:
+                if not trial.first_frame_ns:
+                    trial.first_frame_ns = log_time
+                    opened = trial.first_frame_waiter
+                    if opened is not None and not opened.done():
+                        opened.set_result(True)
                 trial.latest_frame_ns = log_time
                 waiter = trial.record_waiter
                 if waiter is not None and trial.complete and not waiter.done():
@@ -293,7 +305,10 @@ class TrialRecorder(Node):
                 with handle:  # between trials the backlog is taken and dropped
                     for _ in range(drain_limit):
                         taken = handle.take_message(msg_class, True)
-                        if taken is None or (trial is not None and not write(trial, taken[0])):
+                        if taken is None:
+                            break
+                        trial = self.trial  # an OPEN while the backlog drains: record from then
+                        if trial is not None and not write(trial, taken[0]):
                             break
             except Exception:  # subscription destroyed at shutdown
                 return
@@ -328,6 +343,8 @@ class TrialRecorder(Node):
     async def _on_request(self, request: Any, response: Any) -> Any:
         if request.command == RecordTrial.Request.OPEN:
             self._open(request, response)
+            if response.success and self.trial is not None and self.records_frames:
+                await self._wait_for_first_frame(self.trial, response)
         elif request.command == RecordTrial.Request.CLOSE:
             await self._close(request, response)
         else:
@@ -433,6 +450,41 @@ class TrialRecorder(Node):
         count = self._finish(trial, int(request.status), str(request.reason))
         response.success, response.message = True, ""
         response.bag_path, response.messages = str(trial.bag.path), count
+
+    async def _wait_for_first_frame(self, trial: OpenTrial, response: Any) -> None:
+        """Answer OPEN once the bag holds its first mocap frame, and name that frame's stamp.
+
+        The planner starts the behavior window there at the earliest: a driver whose clock lags
+        may stamp motors_on before the OPEN, and the frames from then to the OPEN are not in the
+        bag. The motors start after this answer, so the window never loses motion by it.
+        """
+        if not trial.first_frame_ns and self.open_timeout > 0:
+            waiter = Future()
+            trial.first_frame_waiter = waiter
+
+            def expire() -> None:
+                if not waiter.done():
+                    waiter.set_result(False)
+
+            timer = self.create_timer(
+                self.open_timeout, expire, callback_group=self._data_group, clock=self.steady
+            )
+            try:
+                await waiter
+            finally:
+                timer.cancel()
+                self.destroy_timer(timer)
+                trial.first_frame_waiter = None
+        if self.trial is not trial:  # aborted while waiting (a new OPEN, a timeout, shutdown)
+            response.success = False
+            response.message = f"bag was closed as aborted while waiting: {self.last_abort}"
+        elif trial.first_frame_ns:
+            response.message = bag_io.first_frame_message(trial.first_frame_ns)
+        else:
+            response.message = f"recording; no mocap frame within {self.open_timeout:g} s"
+            self.get_logger().warning(
+                f"trial {trial.trial_id}: {response.message} on {bag_io.RIGID_BODIES_TOPIC}"
+            )
 
     async def _wait_for_record(self, trial: OpenTrial) -> None:
         waiter = Future()

@@ -62,6 +62,8 @@ _LEVEL = {
     State.STOPPED: DiagnosticStatus.STALE,
 }
 
+RELIABLE_DEPTH = 10000  # frames a reliable /mocap/rigid_bodies writer keeps for slow readers
+
 
 class QtmBridgeNode(Node):
     """Thin ROS shell around `QtmStreamClient` and the pure helpers of `conversion`."""
@@ -77,9 +79,12 @@ class QtmBridgeNode(Node):
         if qos_name == "sensor_data":
             qos = qos_profile_sensor_data
         elif qos_name == "reliable":
+            # A reliable KEEP_LAST writer drops what a stalled reader has not acknowledged once
+            # its history is full: deep enough for a reader starved for seconds at speed (with
+            # 1000, a descriptor held up ~1 s on a loaded machine lost 107 frames of a trial).
             qos = QoSProfile(
                 history=HistoryPolicy.KEEP_LAST,
-                depth=1000,
+                depth=RELIABLE_DEPTH,
                 reliability=ReliabilityPolicy.RELIABLE,
                 durability=DurabilityPolicy.VOLATILE,
             )

@@ -37,6 +37,9 @@ behavior_descriptor:
     yaw_reference: strut_1
     min_tracking_quality: 0.9
     reliable: true
+    # as deep as the bridge's reliable writer: a descriptor starved on a busy machine at speed
+    # catches up instead of losing frames its trial's bag holds
+    queue_depth: 10000
 trial_recorder:
   ros__parameters:
     use_sim_time: true

@@ -53,43 +53,46 @@ def qtm_matrix_to_rotation(m: Sequence[float]) -> np.ndarray:
     return np.asarray(m, dtype=np.float64).reshape(3, 3).T
 
 
+def _shepperd(
+    m00: float,
+    m01: float,
+    m02: float,
+    m10: float,
+    m11: float,
+    m12: float,
+    m20: float,
+    m21: float,
+    m22: float,
+) -> Quaternion:
+    """Unnormalised quaternion (x, y, z, w) of a row-major rotation (Shepperd's method)."""
+    trace = m00 + m11 + m22
+    if trace > 0.0:
+        s = 2.0 * math.sqrt(trace + 1.0)
+        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 1e-300))
+        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(max(1.0 + m11 - m00 - m22, 1e-300))
+        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
+    else:
+        s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 1e-300))
+        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
+    return (x, y, z, w)
+
+
 def rotation_to_quaternion(r: np.ndarray) -> Quaternion:
     """Unit quaternion (x, y, z, w), w >= 0, of a 3x3 rotation matrix (Shepperd's method)."""
     m00, m01, m02 = float(r[0, 0]), float(r[0, 1]), float(r[0, 2])
     m10, m11, m12 = float(r[1, 0]), float(r[1, 1]), float(r[1, 2])
     m20, m21, m22 = float(r[2, 0]), float(r[2, 1]), float(r[2, 2])
-    trace = m00 + m11 + m22
-    if trace > 0.0:
-        s = 2.0 * math.sqrt(trace + 1.0)
-        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
-    elif m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 1e-300))
-        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
-    elif m11 > m22:
-        s = 2.0 * math.sqrt(max(1.0 + m11 - m00 - m22, 1e-300))
-        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
-    else:
-        s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 1e-300))
-        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
-    return normalize_quaternion((x, y, z, w))
+    return normalize_quaternion(_shepperd(m00, m01, m02, m10, m11, m12, m20, m21, m22))
 
 
 def qtm_matrix_to_quaternion(m: Sequence[float]) -> Quaternion:
     """Unit quaternion of a QTM 6D rotation (nine column-major floats; pure Python, fast)."""
     m00, m10, m20, m01, m11, m21, m02, m12, m22 = m
-    trace = m00 + m11 + m22
-    if trace > 0.0:
-        s = 2.0 * math.sqrt(trace + 1.0)
-        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
-    elif m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 1e-300))
-        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
-    elif m11 > m22:
-        s = 2.0 * math.sqrt(max(1.0 + m11 - m00 - m22, 1e-300))
-        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
-    else:
-        s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 1e-300))
-        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
+    x, y, z, w = _shepperd(m00, m01, m02, m10, m11, m12, m20, m21, m22)
     n = math.sqrt(x * x + y * y + z * z + w * w)
     if not n > 0.0 or not math.isfinite(n):
         raise ValueError(f"cannot convert rotation matrix {tuple(m)} to a quaternion")

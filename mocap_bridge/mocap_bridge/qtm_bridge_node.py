@@ -373,7 +373,7 @@ def main(args: list[str] | None = None) -> None:
         while not stop.is_set():
             executor.spin_once(timeout_sec=SPIN_STEP_S)
     except BridgeConfigError as exc:
-        rclpy.logging.get_logger("qtm_bridge").fatal(f"bad configuration: {exc}")
+        rclpy.logging.get_logger("qtm_bridge").fatal(f"configuration error: {exc}")
         raise SystemExit(2) from exc
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

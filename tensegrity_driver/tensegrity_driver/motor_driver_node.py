@@ -534,7 +534,7 @@ def main(args: list[str] | None = None) -> None:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as exc:
-        print(f"motor_driver: bad configuration: {exc}", file=sys.stderr)
+        print(f"motor_driver: configuration error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         sys.exit(2)
     finally:

@@ -56,7 +56,7 @@ def run(name: str, make_node: Callable[[], ClosableNode], args: list[str] | None
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ValueError as exc:
-        print(f"{name}: bad parameter: {exc}", flush=True)
+        print(f"{name}: configuration error: {exc}", flush=True)
         raise SystemExit(2) from exc
     finally:
         executor.shutdown()

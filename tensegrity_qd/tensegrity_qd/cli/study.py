@@ -171,18 +171,27 @@ def _run_trial(
     return _trial(p, behave(p, noise_seed), False, ask_s)
 
 
+def _random_trials(
+    settings_d: Mapping[str, Any], n: int, rng_key: tuple[int, int], noise_base: int
+) -> list[Trial]:
+    """Trials k = 0..n-1 of uniform random p (rng [*rng_key, k], noise seed noise_base + k)."""
+    settings = StudySettings.from_mapping(settings_d)
+    behave = behavior_of(settings.world, settings.duration)
+    return [
+        _run_trial(
+            _random_p(np.random.default_rng([*rng_key, k])), noise_base + k, settings, behave, 0.0
+        )
+        for k in range(n)
+    ]
+
+
 # ------------------------------------------------------------------------------------- jobs
 def job_shared(out: str, settings_d: Mapping[str, Any], protocol: str, n1: int, seed: int) -> str:
     """The shared first phase of one seed: N1 uniform random trials."""
     path = Path(out) / "shared" / protocol / f"seed{seed}.json"
     if path.exists():
         return str(path)
-    settings = StudySettings.from_mapping(settings_d)
-    behave = behavior_of(settings.world, settings.duration)
-    trials = []
-    for k in range(n1):
-        p = _random_p(np.random.default_rng([seed, 0, k]))
-        trials.append(_run_trial(p, NOISE_ARM + seed * 100_000 + k, settings, behave, 0.0))
+    trials = _random_trials(settings_d, n1, (seed, 0), NOISE_ARM + seed * 100_000)
     _write_json(path, {"format": FORMAT, "protocol": protocol, "seed": seed, "trials": trials})
     return str(path)
 
@@ -257,12 +266,7 @@ def job_union(out: str, settings_d: Mapping[str, Any], chunk: int) -> str:
     path = Path(out) / "union" / f"chunk{chunk}.json"
     if path.exists():
         return str(path)
-    settings = StudySettings.from_mapping(settings_d)
-    behave = behavior_of(settings.world, settings.duration)
-    trials = []
-    for k in range(UNION_CHUNK):
-        p = _random_p(np.random.default_rng([chunk, 2, k]))
-        trials.append(_run_trial(p, NOISE_UNION + chunk * UNION_CHUNK + k, settings, behave, 0.0))
+    trials = _random_trials(settings_d, UNION_CHUNK, (chunk, 2), NOISE_UNION + chunk * UNION_CHUNK)
     _write_json(path, {"format": FORMAT, "chunk": chunk, "trials": trials})
     return str(path)
 

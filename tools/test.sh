@@ -7,7 +7,7 @@ cd "$ROOT"
 [ -f .tqd-env.sh ] || { echo "[test] run tools/setup.sh first (make test does)" >&2; exit 1; }
 # shellcheck disable=SC1091
 source .tqd-env.sh
-PACKAGES=(tensegrity_driver/tensegrity_driver mocap_bridge/mocap_bridge tensegrity_qd/tensegrity_qd
+PACKAGES=(src/tensegrity_common/tensegrity_common tensegrity_driver/tensegrity_driver mocap_bridge/mocap_bridge tensegrity_qd/tensegrity_qd
           src/tensegrity_sim/tensegrity_sim src/tensegrity_bringup/tensegrity_bringup
           src/tensegrity_live/tensegrity_live src/tensegrity_nav/tensegrity_nav)
 LINT_ONLY=0

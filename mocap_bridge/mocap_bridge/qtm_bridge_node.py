@@ -17,7 +17,6 @@ after the bridge): it is logged at INFO for `startup_grace` seconds, then as an 
 from __future__ import annotations
 
 import math
-import signal
 import threading
 import time
 from typing import Any
@@ -26,7 +25,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -35,7 +34,6 @@ from rclpy.qos import (
     ReliabilityPolicy,
     qos_profile_sensor_data,
 )
-from rclpy.signals import SignalHandlerOptions
 
 from mocap_bridge.cdr import PoseStampedEncoder, RigidBodyArrayEncoder
 from mocap_bridge.conversion import (
@@ -49,9 +47,14 @@ from mocap_bridge.conversion import (
     topic_token,
 )
 from mocap_bridge.qtm_client import Frame, QtmStreamClient, Session, State, StreamConfig
+from tensegrity_common import (
+    init_without_signal_handlers,
+    install_stop_handlers,
+    make_executor,
+    spin_until_stopped,
+)
 from tensegrity_msgs.msg import RigidBodyArray
 
-SPIN_STEP_S = 0.1  # the main loop's longest wait: how late a stop request is seen at most
 _STRING_ARRAY = ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY)
 _LEVEL = {
     State.STREAMING: DiagnosticStatus.OK,
@@ -345,33 +348,16 @@ class QtmBridgeNode(Node):
         super().destroy_node()
 
 
-def install_stop_handlers() -> threading.Event:
-    """SIGINT and SIGTERM set the returned event (installed before ``rclpy.init``).
-
-    rclpy's own handlers are off: their executor wake races their context shutdown, which can
-    leave the spin waiting forever (seen as a lab process that never ends on SIGTERM).
-    """
-    stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: Any) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    return stop
-
-
 def main(args: list[str] | None = None) -> None:
     """Run the bridge until SIGINT/SIGTERM (a flag; the executor spins in short steps)."""
     stop = install_stop_handlers()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    init_without_signal_handlers(args)
     node: QtmBridgeNode | None = None
     try:
         node = QtmBridgeNode()
-        executor = SingleThreadedExecutor()  # timers, parameters, /clock; frames: the SDK thread
+        executor = make_executor()  # timers, parameters, /clock; frames: the SDK thread
         executor.add_node(node)
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=SPIN_STEP_S)
+        spin_until_stopped(executor, stop)
     except BridgeConfigError as exc:
         rclpy.logging.get_logger("qtm_bridge").fatal(f"configuration error: {exc}")
         raise SystemExit(2) from exc

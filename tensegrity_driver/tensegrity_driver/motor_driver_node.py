@@ -17,7 +17,6 @@ DBUS_SYSTEM_BUS_ADDRESS only.
 from __future__ import annotations
 
 import contextlib
-import signal
 import sys
 import threading
 import time
@@ -32,14 +31,21 @@ from rclpy.action.server import ServerGoalHandle
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType, JumpThreshold
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from std_srvs.srv import Trigger
 
+from tensegrity_common import (
+    init_without_signal_handlers,
+    install_stop_handlers,
+    make_executor,
+    shutdown_executor,
+    spin_until_stopped,
+)
 from tensegrity_driver.ble_link import LinkState, LinkTiming, MotorBus, StrutWriteError
+from tensegrity_driver.sim_lockstep import SimLockstep
 from tensegrity_driver.strut_protocol import (
     COMMAND_UUID,
     DEFAULT_STRUT_NAMES,
@@ -69,7 +75,6 @@ SHARED_DEFAULTS: dict[str, Any] = {
     "telemetry_speed_field": 0,
 }
 FEEDBACK_PERIOD_S = 0.1
-SPIN_STEP_S = 0.1  # the main loop's longest wait: how late a stop request is seen at most
 
 
 def _duration_s(msg: DurationMsg) -> float:
@@ -116,6 +121,9 @@ class MotorDriverNode(Node):
         self._wake = threading.Event()
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        # Simulated lab only: hold its physics at motors-on and motors-off, so a drive is as
+        # long in the physics as stamped at any speed-up (sim_lockstep.py). Off in the real lab.
+        self.lockstep = SimLockstep(self) if bool(p("sim_lockstep", False).value) else None
         self.state_pub = self.create_publisher(MotorState, "/motors/state", reliable)
         self.telemetry_pub = self.create_publisher(
             StrutTelemetry, "/motors/telemetry", qos_profile_sensor_data
@@ -380,32 +388,43 @@ class MotorDriverNode(Node):
         result: DriveMotors.Result,
     ) -> DriveMotors.Result:
         clock = self.get_clock()
+        lockstep = self.lockstep
+        if lockstep is not None:
+            lockstep.hold_now()  # the start lands at the sim time stamped as motors-on
         try:
             applied = self.bus.start_drive(speeds)
         except StrutWriteError as exc:
             result.status = DriveMotors.Result.STATUS_DRIVER_FAULT
             result.message = f"start failed, all struts stopped: {exc}"
             result.motors_off = clock.now().to_msg()
+            if lockstep is not None:
+                lockstep.release()
             goal_handle.abort()
             return result
         on = clock.now()
+        end = on + Duration(seconds=duration)
+        if lockstep is not None:
+            lockstep.hold_at(end)  # the physics stops at the end until the stop is written
         result.speeds = applied
         result.motors_on = on.to_msg()
         self._publish_state()
-        end = on + Duration(seconds=duration)
-        outcome = self._hold(goal_handle, end, on)
-        if outcome == "done":
-            # A strut stopped by its watchdog or a reset during the drive fails it, even when
-            # this process was too busy to see its telemetry before the drive's end.
-            stopped = self.bus.verify_running()
-            if stopped:
-                with self._lock:
-                    for reason in stopped.values():
-                        self._add_fault(reason)
-            if self._fault is not None:
-                outcome = "fault"
-        failed = self.bus.stop_all()
-        off = clock.now()
+        try:
+            outcome = self._hold(goal_handle, end, on)
+            if outcome == "done":
+                # A strut stopped by its watchdog or a reset during the drive fails it, even
+                # when this process was too busy to see its telemetry before the drive's end.
+                stopped = self.bus.verify_running()
+                if stopped:
+                    with self._lock:
+                        for reason in stopped.values():
+                            self._add_fault(reason)
+                if self._fault is not None:
+                    outcome = "fault"
+            failed = self.bus.stop_all()
+            off = clock.now()
+        finally:
+            if lockstep is not None:
+                lockstep.release()
         result.motors_off = off.to_msg()
         if failed and outcome == "done":
             outcome = "fault"
@@ -471,7 +490,7 @@ class MotorDriverNode(Node):
                 self._wake.wait(min(remaining, FEEDBACK_PERIOD_S))
                 self._wake.clear()
 
-    def end_drive(self, executor: MultiThreadedExecutor, timeout: float = 1.0) -> None:
+    def end_drive(self, executor: Executor, timeout: float = 1.0) -> None:
         """At shutdown: end a running drive (it stops the motors) and let its result leave."""
         self._shutting_down = True
         self._wake.set()
@@ -497,23 +516,6 @@ class MotorDriverNode(Node):
         return failed
 
 
-def install_stop_handlers() -> threading.Event:
-    """SIGINT and SIGTERM set the returned event (installed before ``rclpy.init``).
-
-    rclpy's own handlers are off: they shut the context down before the motors are stopped (the
-    final stop's log then fails on /rosout), and their executor wake races that shutdown, which
-    can leave the spin waiting forever.
-    """
-    stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: Any) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    return stop
-
-
 def main(args: list[str] | None = None) -> None:
     """Start the node; spin until SIGINT/SIGTERM; always leave the motors at 0.
 
@@ -522,15 +524,14 @@ def main(args: list[str] | None = None) -> None:
     its result delivered), then the executor, the node and the context go.
     """
     stop = install_stop_handlers()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    init_without_signal_handlers(args)
     node: MotorDriverNode | None = None
-    executor: MultiThreadedExecutor | None = None
+    executor: Executor | None = None
     try:
         node = MotorDriverNode()
-        executor = MultiThreadedExecutor(num_threads=4)
+        executor = make_executor(threads=4)  # the drive blocks in its action callback
         executor.add_node(node)
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=SPIN_STEP_S)
+        spin_until_stopped(executor, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as exc:
@@ -553,7 +554,7 @@ def main(args: list[str] | None = None) -> None:
                     "motor_driver stopped; all struts commanded to 0 and acknowledged"
                 )
         if executor is not None:
-            executor.shutdown(timeout_sec=2.0)
+            shutdown_executor(executor, 2.0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -1,6 +1,9 @@
 """Benchmark: the `paper` protocol through the whole graph on the simulated lab.
 
 Prints, side by side in one run:
+- "before /3": the accelerated graph as it was before the EventsExecutor / driver lockstep /
+  visualisation rate caps (SingleThreadedExecutor everywhere, no lockstep, /viz/* recorded at
+  their live rate), for the before/after ratio;
 - accelerated (as fast as the graph keeps up) with the divided mocap stream (the demo's default,
   FrequencyDivisor:3) and with all 300 Hz frames (the graph before the stream division): wall
   time, real-time factor (robot sim time per wall second; goal >= 14x so the full 900-trial
@@ -88,11 +91,25 @@ def bag_figures(exp: Path, records: list[dict[str, Any]]) -> dict[str, float]:
             "log_lag_s": max(lags, default=0.0)}  # fmt: skip
 
 
+# The graph as it was before this session's changes, for the side-by-side column: rclpy's
+# SingleThreadedExecutor in every node, no driver lockstep, visualisation topics recorded at
+# their live rate.
+BEFORE_ENV = {"TQD_EXECUTOR": "single"}
+BEFORE_PARAMS: dict[str, dict[str, Any]] = {
+    "motor_driver": {"sim_lockstep": False},
+    "trial_recorder": {"max_rates": ["/viz/markers:1000", "/viz/struts:1000",
+                                     "/viz/archive_image:1000"]},
+}  # fmt: skip
+
+
 def run(
     budget: tuple[int, int], rtf: float, divisor: int, domain: int, duration: float = 10.0,
-    cooldown: float = 2.0, bridge: dict[str, Any] | None = None,
+    cooldown: float = 2.0, bridge: dict[str, Any] | None = None, before: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
-    """Run one experiment through every process; figures of the trials after the first."""
+    """Run one experiment through every process; figures of the trials after the first.
+
+    ``before``: the graph as it was before the executor/lockstep/rate-cap changes.
+    """
     with tempfile.TemporaryDirectory(prefix="tqd-bench-") as tmp:
         results = Path(tmp)
         port = free_port()
@@ -106,6 +123,9 @@ def run(
                 "duration": duration, "cooldown": cooldown, "results_dir": str(results),
                 "experiment_id": "bench"}},
         }  # fmt: skip
+        if before:
+            for name, values in BEFORE_PARAMS.items():
+                overrides.setdefault(name, {"ros__parameters": {}})["ros__parameters"].update(values)
         params = results / "params.yaml"
         params.write_text(yaml.safe_dump(overrides))
         nodes, variables = load_graph(share_file("tensegrity_bringup", "config", "sim_graph.yaml"))
@@ -113,7 +133,8 @@ def run(
         for node in nodes:
             if node.name == "motor_driver":
                 node.env = {"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={results / 'bus'}"}
-        env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                   **(BEFORE_ENV if before else {}))  # fmt: skip
         runner = GraphRunner(
             nodes, [share_file("tensegrity_bringup", "config", "sim_lab.yaml"), params],
             variables=variables, env=env, out=open(os.devnull, "w"),  # noqa: SIM115
@@ -154,6 +175,8 @@ def run(
             "window_wall": t1 - t0, "window_trials": len(measured),
             "cpu": {k: (cpu1[k] - cpu0[k]) / n for k in pids},
             "gap": sum(gaps) / len(gaps) if gaps else float("nan"),
+            "drive_error": max((abs(r["motors_off"] - r["motors_on"] - duration) for r in robot
+                                if r.get("motors_on") and r.get("motors_off")), default=float("nan")),
             **bag_figures(exp, last),
         }  # fmt: skip
 
@@ -169,6 +192,7 @@ def main() -> None:
     budget = (100, 400) if args.full else (10, 20) if args.demo else (2, 2)
     with reserve_domain_id() as domain:
         runs = {
+            "before /3": run(budget, 0.0, 3, domain, before=True),
             "fast /3": run(budget, 0.0, 3, domain),
             "fast 300Hz": run(budget, 0.0, 1, domain),
             "real time": run((1, 1), 1.0, 1, domain),
@@ -179,7 +203,7 @@ def main() -> None:
     def row(label: str, values: list[str], goal: str = "") -> None:
         print(f"{label:<46}" + "".join(f"{v:>14}" for v in values) + f"  {goal}")
 
-    row("budget (shared + per arm)", [f"{budget[0]}+{budget[1]}"] * 2 + ["1+1"])
+    row("budget (shared + per arm)", [f"{budget[0]}+{budget[1]}"] * 3 + ["1+1"])
     row("trials run (robot trials, OK)",
         [f"{r['trials']} ({r['robot']}, {r['ok']})" for r in runs.values()])  # fmt: skip
     row("wall time of the run incl. start-up, s", [f"{r['wall']:.1f}" for r in runs.values()])
@@ -199,9 +223,11 @@ def main() -> None:
     row("|log time - header stamp| max, s", [f"{r['log_lag_s']:.4f}" for r in runs.values()])
     real = runs["real time"]
     overhead = real["gap"] - 12.0
-    row("real-time: motors-on to motors-on, s", ["", "", f"{real['gap']:.3f}"])
-    row("real-time: overhead per trial, % of 12 s", ["", "", f"{100 * overhead / 12.0:.2f}"],
+    row("motors-on to motors-on, sim s (12 s nominal)", [f"{r['gap']:.3f}" for r in runs.values()])
+    row("real-time: overhead per trial, % of 12 s", ["", "", "", f"{100 * overhead / 12.0:.2f}"],
         "<= 1 %")  # fmt: skip
+    row("drive length in physics, s (10 s asked), max |error|",
+        [f"{r['drive_error']:.3f}" for r in runs.values()], "one /clock period (0.02)")  # fmt: skip
     row("exit codes", [str(r["code"]) for r in runs.values()])
     if not args.skip_latency:
         print("\nmocap latency at 300 Hz (bench_mocap.py --quick):", flush=True)

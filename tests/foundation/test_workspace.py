@@ -20,6 +20,7 @@ PACKAGES = [
     "tensegrity_sim",
     "tensegrity_bringup",
     "tensegrity_live",
+    "tensegrity_common",
 ]
 EXECUTABLES = [
     ("tensegrity_driver", "motor_driver", "motor_driver"),

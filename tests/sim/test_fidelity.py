@@ -108,3 +108,72 @@ def test_divided_stream_gives_the_full_rate_behavior(
         driver.close()
         executor.shutdown(timeout_sec=2.0)
         node.destroy_node()
+
+
+def measure_once(graph: Graph, rclpy_context: Any, fast: bool, speeds: list[int]) -> Any:
+    """One lab (seed 3) + driver + bridge + descriptor; one drive; its behavior."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from tensegrity_msgs.srv import ComputeBehavior
+
+    label = "fast" if fast else "rt"
+    folder = Path(tempfile.mkdtemp(prefix=f"tqd_fid_{label}_", dir="/tmp"))
+    sock = folder / "bus.sock"
+    port = free_port()
+    # Fast: as fast as the graph keeps up, a divided stream, the driver in lockstep (the demo's
+    # accelerated mode). Real time: 1x, every 300 Hz frame (a real-time run's stream).
+    lab = graph.start("tensegrity_sim", "sim_lab", name=f"sim_lab_{label}", parameters={
+        "qtm_port": port, "dbus_socket": str(sock), "seed": 3,
+        "real_time_factor": 0.0 if fast else 1.0, "max_mocap_lag": 0.25})  # fmt: skip
+    assert lab.wait_for_log("sim_lab ready", 30.0), lab.log()
+    graph.start("tensegrity_driver", "motor_driver", name=f"driver_{label}",
+                parameters={"use_sim_time": True, "sim_lockstep": fast},
+                env={"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={sock}"})  # fmt: skip
+    start_pair(graph, label, port, "FrequencyDivisor:3" if fast else "AllFrames")
+    driver = DriverClient(rclpy_context, f"fidelity_client_{label}")
+    node = rclpy.create_node(f"fidelity_probe_{label}", context=rclpy_context)
+    client = node.create_client(ComputeBehavior, f"/{label}/behavior/compute")
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    try:
+        assert driver.wait_connected(60.0), graph.logs()
+        assert client.wait_for_service(timeout_sec=30.0)
+        result = driver.drive(speeds, 4.0, timeout=60.0)
+        assert result.status == 0, result.message
+        held = stamp_s(result.motors_off) - stamp_s(result.motors_on)
+        future = client.call_async(
+            ComputeBehavior.Request(start=result.motors_on, end=result.motors_off)
+        )
+        executor.spin_until_future_complete(future, timeout_sec=30.0)
+        assert future.done() and future.result().success, f"{label}: {future.result()}"
+        return held, future.result().behavior
+    finally:
+        driver.close()
+        executor.shutdown(timeout_sec=2.0)
+        node.destroy_node()
+        graph.stop_all()
+
+
+def stamp_s(stamp: Any) -> float:
+    return float(stamp.sec) + float(stamp.nanosec) * 1e-9
+
+
+@pytest.mark.timeout(300)
+def test_fast_mode_gives_the_real_time_behavior(
+    graph: Graph, rclpy_context: Any
+) -> None:
+    """The same seed and parameter set, at 1x with 300 Hz and flat out with 100 Hz + lockstep.
+
+    Flat out, the physics runs ahead of the graph; the lockstep holds it within one /clock
+    period of what the driver has acted on, so the drive is as long in physics as in real time
+    and the behaviors agree within 2 mm and 0.5 deg.
+    """
+    speeds = [200, 120, 60]
+    held_rt, rt = measure_once(graph, rclpy_context, fast=False, speeds=speeds)
+    held_fast, fast = measure_once(graph, rclpy_context, fast=True, speeds=speeds)
+    assert math.hypot(rt.dx, rt.dy) > 0.01, "the robot barely moved: no test"
+    assert held_fast == pytest.approx(4.0, abs=0.025), held_fast  # one /clock period
+    assert held_rt == pytest.approx(4.0, abs=0.025), held_rt
+    assert abs(rt.dx - fast.dx) <= 0.002 and abs(rt.dy - fast.dy) <= 0.002, (rt, fast)
+    assert abs(math.degrees(rt.dpsi - fast.dpsi)) <= 0.5, (rt, fast)

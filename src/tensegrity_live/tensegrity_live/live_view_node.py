@@ -328,7 +328,7 @@ class LiveView(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of the `live_view` executable."""
-    run("live_view", LiveView, args)
+    run("live_view", LiveView, args, events=False)  # its guard condition: not with events
 
 
 if __name__ == "__main__":

@@ -1,27 +1,25 @@
 """The one ``main`` of the tensegrity_live nodes: rclpy context, signals, executor, exit codes.
 
-SIGINT/SIGTERM set a Python flag that a short-step spin checks (rclpy's own handlers are off:
-they wake the executor and shut the context down one after the other, and an executor woken
-between the two can wait forever), so the node stops within ``SPIN_STEP_S`` at any moment,
-start-up included.
+The stop flag, executor and short-step spin are tensegrity_common's (see there), so the node
+stops within ``SPIN_STEP_S`` of SIGINT/SIGTERM at any moment, start-up included.
 """
 
 from __future__ import annotations
 
-import logging
-import os
-import signal
-import sys
-import threading
 from collections.abc import Callable
-from typing import Any, Protocol, cast
+from typing import Protocol, cast
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 
-SPIN_STEP_S = 0.1  # the longest a stop request waits to be seen
+from tensegrity_common import (
+    exit_now,
+    init_without_signal_handlers,
+    install_stop_handlers,
+    make_executor,
+    spin_until_stopped,
+)
 
 
 class ClosableNode(Protocol):
@@ -36,23 +34,24 @@ class ClosableNode(Protocol):
         ...
 
 
-def run(name: str, make_node: Callable[[], ClosableNode], args: list[str] | None = None) -> None:
-    """Create the node and spin it until SIGINT/SIGTERM; a bad parameter exits with status 2."""
-    stop = threading.Event()
+def run(
+    name: str,
+    make_node: Callable[[], ClosableNode],
+    args: list[str] | None = None,
+    events: bool = True,
+) -> None:
+    """Create the node and spin it until SIGINT/SIGTERM; a bad parameter exits with status 2.
 
-    def on_signal(_signum: int, _frame: Any) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    ``events=False``: ``SingleThreadedExecutor`` (a node with guard conditions).
+    """
+    stop = install_stop_handlers()
+    init_without_signal_handlers(args)
     node: ClosableNode | None = None
-    executor = SingleThreadedExecutor()
+    executor = make_executor(events=events)
     try:
         node = make_node()
         executor.add_node(cast(Node, node))
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=SPIN_STEP_S)
+        spin_until_stopped(executor, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ValueError as exc:
@@ -66,7 +65,4 @@ def run(name: str, make_node: Callable[[], ClosableNode], args: list[str] | None
         rclpy.try_shutdown()
     # Nothing is left to release: skip the interpreter's teardown of the rendering modules (most
     # of viz_publisher's 1 s stop after a demo); stdio and logging are flushed first.
-    logging.shutdown()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(0)
+    exit_now(0)

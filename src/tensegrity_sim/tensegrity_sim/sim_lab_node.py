@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
 import struct
 import sys
 import threading
@@ -29,14 +28,19 @@ import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
-from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
+from tensegrity_common import (
+    init_without_signal_handlers,
+    install_stop_handlers,
+    make_executor,
+    spin_until_stopped,
+)
 from tensegrity_msgs.msg import RigidBody, RigidBodyArray
 from tensegrity_sim.ble_struts import BleStrutLab, StrutSpec
 from tensegrity_sim.dbus_bus import DbusDaemon
@@ -49,7 +53,8 @@ from tensegrity_sim.physics import (
 )
 from tensegrity_sim.qtm_server import QtmServer
 
-SPIN_STEP_S = 0.1  # the main loop's longest wait: how late a stop request is seen at most
+LOCKSTEP_TOPIC = "/sim/lockstep/motor_driver"  # the driver's `sim_lockstep` heartbeat
+DRIVER_SILENT_S = 1.0  # wall seconds without a lockstep message: the driver no longer holds the lab
 
 
 class StartupInterrupted(Exception):
@@ -175,12 +180,26 @@ class SimLabNode(Node):
         self.mocap_stamp = math.nan
         self.mocap_seen = 0.0  # monotonic time of the last /mocap/rigid_bodies message
         self.waited = 0.0  # wall seconds the lab waited for the graph
+        self.waited_driver = 0.0  # wall seconds the lab waited for the driver (lockstep)
         self.mocap_event = threading.Event()  # set by every /mocap/rigid_bodies message
         if self.max_mocap_lag > 0:
             self.create_subscription(
                 RigidBodyArray, "/mocap/rigid_bodies", self.on_mocap, qos_profile_sensor_data,
                 raw=True,
             )  # fmt: skip
+        # Lockstep with the motor driver (its `sim_lockstep`): the physics does not run more than
+        # `max_driver_lag` sim seconds past the ROS time up to which the driver has written and
+        # acknowledged every command, so a drive starts and ends at the sim time the driver
+        # stamps (within that lag) however fast the lab runs. A silent driver (none yet, dead,
+        # killed) does not hold the lab: its struts' watchdog stops the motors.
+        self.max_driver_lag = float(d("max_driver_lag", 0.02).value)
+        self.driver_time = -math.inf
+        self.driver_seen = -math.inf  # monotonic time of the last lockstep message
+        self.driver_event = threading.Event()
+        if self.max_driver_lag > 0:
+            self.create_subscription(
+                Clock, LOCKSTEP_TOPIC, self.on_driver_time, QoSProfile(depth=10), raw=True
+            )
 
         struts = [
             StrutSpec(
@@ -235,6 +254,30 @@ class SimLabNode(Node):
         self.mocap_stamp = sec + nanosec * 1e-9
         self.mocap_seen = time.monotonic()
         self.mocap_event.set()
+
+    def on_driver_time(self, raw: bytes) -> None:
+        """The driver's lockstep time (rosgraph_msgs/Clock CDR: 4-byte header, sec, nanosec)."""
+        sec, nanosec = struct.unpack_from("<iI", raw, 4)
+        self.driver_time = sec + nanosec * 1e-9
+        self.driver_seen = time.monotonic()
+        self.driver_event.set()
+
+    def wait_for_driver(self, sim_time: float) -> None:
+        """Hold the physics at `sim_time` (just on /clock) until the driver acted on the clock.
+
+        It must have confirmed the clock up to `max_driver_lag` before `sim_time` (one /clock
+        period: one tick pipelined).
+        """
+        start = time.monotonic()
+        while not self.stop_event.is_set():
+            self.driver_event.clear()
+            if not (
+                sim_time - self.driver_time > self.max_driver_lag
+                and time.monotonic() - self.driver_seen < DRIVER_SILENT_S
+            ):
+                break
+            self.driver_event.wait(0.01)
+        self.waited_driver += time.monotonic() - start
 
     def wait_for_graph(self, sim_time: float) -> None:
         """Hold the physics while the mocap stream in the graph lags more than `max_mocap_lag`.
@@ -352,6 +395,7 @@ class SimLabNode(Node):
         applied = (0, 0, 0)
         qtm = self.qtm
         self.publish_clock(0.0)
+        lockstep = self.max_driver_lag > 0
         while not self.stop_event.is_set():
             with self.lock:
                 wanted = (self.commanded[0], self.commanded[1], self.commanded[2])
@@ -390,6 +434,9 @@ class SimLabNode(Node):
             if sim_time >= next_clock:
                 self.publish_clock(sim_time)
                 next_clock = sim_time + self.clock_period
+                if lockstep and sim_time - self.driver_time > self.max_driver_lag:
+                    qtm.flush()  # the graph sees every frame so far while the lab waits
+                    self.wait_for_driver(sim_time)
             if check_arena:
                 centroid, _ = physics.robot_pose()
                 if math.hypot(centroid[0], centroid[1]) > self.arena_radius:
@@ -481,38 +528,18 @@ class SimLabNode(Node):
                 self.get_logger().error(f"stopping {stop}: {exc}")
 
 
-def install_stop_handlers() -> threading.Event:
-    """SIGINT and SIGTERM set the returned event; nothing is raised inside the lab's code.
-
-    rclpy's own handlers are not used: they trigger the executor's guard condition and shut the
-    context down one after the other from a thread of their own, and an executor woken between
-    the two waits again, forever (the context's shutdown does not wake it): the intermittent
-    "sim_lab does not exit on SIGTERM". A Python-level flag checked by a short-step spin has no
-    such window, and a signal during start-up stops the lab at its next start-up step.
-    """
-    stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: Any) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    return stop
-
-
 def main(args: list[str] | None = None) -> None:
     """Run the simulated lab until SIGINT/SIGTERM; every child process is stopped on exit."""
     stop = install_stop_handlers()  # before rclpy.init: a signal from now on is a clean stop
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    init_without_signal_handlers(args)
     node: SimLabNode | None = None
-    executor: SingleThreadedExecutor | None = None
+    executor: Executor | None = None
     code = 0
     try:  # one try: a signal between start-up and spin must still close the lab's servers
         node = SimLabNode(stop)
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=SPIN_STEP_S)
+        spin_until_stopped(executor, stop)
     except (StartupInterrupted, KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, OSError, RuntimeError) as exc:

@@ -18,48 +18,26 @@ down, the process ends with :func:`exit_now`: the interpreter's teardown of a pl
 
 from __future__ import annotations
 
-import contextlib
-import logging
-import os
-import signal
 import sys
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, NoReturn, TypeVar
+from typing import TypeVar
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
+
+from tensegrity_common import (
+    exit_now,
+    init_without_signal_handlers,
+    install_stop_handlers,
+    make_executor,
+    shutdown_executor,
+)
 
 N = TypeVar("N", bound=Node)
 CALLBACK_WAIT_S = 2.0  # at stop: longest wait for callbacks still running
-
-
-def install_stop_handlers() -> threading.Event:
-    """SIGINT and SIGTERM set the returned event (call before ``rclpy.init``)."""
-    stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: Any) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    return stop
-
-
-def exit_now(code: int) -> NoReturn:
-    """End the process once the node is gone: flush stdio and logging, skip the teardown.
-
-    Only for the very end of a node's ``main``: every file the node wrote is closed by then (the
-    recorder's bag in ``on_stop``, the planner's checkpoint after each trial).
-    """
-    logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(Exception):
-            stream.flush()
-    os._exit(code)
 
 
 def run_node(
@@ -79,14 +57,14 @@ def run_node(
     configuration error or one of ``usage_errors`` raised by ``work``.
     """
     stop = install_stop_handlers()  # first: a signal from now on is a clean stop
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    init_without_signal_handlers(args)
     try:
         node = make_node()
     except ValueError as exc:
         print(f"{name}: configuration error: {exc}", file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         raise SystemExit(2) from exc
-    executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
+    executor = make_executor(threads)
     executor.add_node(node)
     failed: list[BaseException] = []
 
@@ -118,13 +96,7 @@ def run_node(
         if on_stop is not None and not stopping:
             on_stop(node)
     finally:
-        executor.shutdown()
-        # Jazzy's Executor.shutdown never waits for running callbacks (it tests the flag it has
-        # just set): wait here, so no service answer runs into the destroyed node ("cannot use
-        # Destroyable because destruction was requested").
-        tracker = getattr(executor, "_work_tracker", None)
-        if tracker is not None:
-            tracker.wait(CALLBACK_WAIT_S)
+        shutdown_executor(executor, CALLBACK_WAIT_S)  # waits for callbacks still running
         node.destroy_node()
         rclpy.try_shutdown()
     code = 0

@@ -24,6 +24,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 
+from tensegrity_common import answer_coroutines
 from tensegrity_msgs.msg import Behavior, RigidBodyArray, TrialRecord
 from tensegrity_msgs.srv import ComputeBehavior
 from tensegrity_qd.core import FITTED, compute_behavior
@@ -84,9 +85,9 @@ class BehaviorDescriptorNode(Node):
             callback_group=self.group,
         )
         self.behavior_pub = self.create_publisher(Behavior, "/behavior", QoSProfile(depth=10))
-        self.create_service(
+        answer_coroutines(self, self.create_service(
             ComputeBehavior, "/behavior/compute", self.on_compute, callback_group=self.group
-        )
+        ))  # fmt: skip
         self.get_logger().info(
             f"behavior_descriptor ready: bodies={self.body_names} yaw_reference="
             f"{self.yaw_reference} min_tracking_quality={self.min_quality} "

@@ -27,9 +27,10 @@ from __future__ import annotations
 
 import importlib
 import json
+import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +47,7 @@ from rclpy.qos import (
 from rclpy.serialization import deserialize_message
 from rclpy.task import Future
 
+from tensegrity_common import answer_coroutines
 from tensegrity_msgs.msg import TrialRecord
 from tensegrity_msgs.srv import RecordTrial
 from tensegrity_qd.io import bag_io
@@ -73,6 +75,10 @@ DEFAULT_TOPICS = [
     "/viz/struts:geometry_msgs/msg/PoseArray",
     "/viz/archive_image:sensor_msgs/msg/CompressedImage",
 ]
+# Derived visualisation topics are recorded at most this often (log time): they restate the
+# mocap stream the bag holds at full rate (a replay through viz_publisher redraws them at any
+# rate), and at their live rate they were a third of a 300 Hz trial's bag.
+DEFAULT_MAX_RATES = ["/viz/markers:2", "/viz/struts:2", "/viz/archive_image:0.2"]
 DEFAULT_BEST_EFFORT = [
     "/mocap/rigid_bodies",
     "/mocap/strut_1/pose",
@@ -104,6 +110,23 @@ def parse_topic_spec(spec: str) -> TopicSpec:
     except (ImportError, AttributeError) as exc:
         raise ValueError(f"topic spec {spec!r}: message type {msgtype} not found ({exc})") from exc
     return TopicSpec(topic, msgtype, msg_class)
+
+
+def parse_max_rates(specs: list[str], topics: set[str]) -> dict[str, int]:
+    """Parse 'topic:hz' items into {topic: minimum log-time gap in ns} (ValueError naming it)."""
+    gaps: dict[str, int] = {}
+    for spec in specs:
+        topic, sep, rate_text = str(spec).strip().rpartition(":")
+        try:
+            rate = float(rate_text)
+        except ValueError:
+            rate = math.nan
+        if not sep or not topic.startswith("/") or not rate > 0 or math.isinf(rate):
+            raise ValueError(f"max_rates item {spec!r} is not '/topic:hz' with hz > 0")
+        if topic not in topics:
+            raise ValueError(f"max_rates item {spec!r}: {topic} is not in 'topics'")
+        gaps[topic] = round(1e9 / rate)
+    return gaps
 
 
 def to_rosbags_qos(profile: QoSProfile) -> Any:
@@ -151,6 +174,7 @@ class OpenTrial:
     latest_frame_ns: int = 0  # newest mocap frame written
     first_frame_ns: int = 0  # first mocap frame written (0: none yet)
     first_frame_waiter: Future | None = None  # the OPEN answer waits for the first frame
+    last_written_ns: dict[str, int] = field(default_factory=dict)  # rate-capped topics
 
     @property
     def complete(self) -> bool:
@@ -194,6 +218,10 @@ class TrialRecorder(Node):
                 raise ValueError(f"topic {spec.topic} listed twice in 'topics'")
             seen.add(spec.topic)
         self.records_frames = bag_io.RIGID_BODIES_TOPIC in seen
+        max_rates = list(self.declare_parameter("max_rates", DEFAULT_MAX_RATES).value)
+        if max_rates == DEFAULT_MAX_RATES:  # the defaults only cap the topics recorded
+            max_rates = [r for r in max_rates if r.rpartition(":")[0] in seen]
+        self.min_gap_ns = parse_max_rates([r for r in max_rates if r], seen)
         self.store = bag_io.typestore()
         unknown = [s.msgtype for s in self.specs if s.msgtype not in self.store.fielddefs]
         if unknown:
@@ -235,9 +263,9 @@ class TrialRecorder(Node):
                 raw=True,
             )
             holder.append(subscription)
-        self.create_service(
+        answer_coroutines(self, self.create_service(
             RecordTrial, service_name, self._on_request, callback_group=self._service_group
-        )
+        ))  # fmt: skip
         self.create_timer(
             watchdog_period, self._watchdog, callback_group=self._data_group, clock=self.steady
         )
@@ -268,13 +296,19 @@ class TrialRecorder(Node):
         drain_limit = self.drain_limit
         stamped = bag_io.is_stamped(self.store, msgtype)
         clock = self._ros_clock
+        min_gap = self.min_gap_ns.get(topic, 0)
 
         def write(trial: OpenTrial, raw: bytes) -> bool:
             bag = trial.bag
             try:
+                log_time = (bag_io.header_stamp_ns(raw) if stamped else 0) or clock.now().nanoseconds
+                if min_gap:
+                    last = trial.last_written_ns.get(topic)
+                    if last is not None and 0 <= log_time - last < min_gap:
+                        return True  # rate-capped: this one is not recorded
+                    trial.last_written_ns[topic] = log_time
                 if not bag.has_topic(topic):
                     bag.add_topic(topic, msgtype, self._offered_qos(topic))
-                log_time = (bag_io.header_stamp_ns(raw) if stamped else 0) or clock.now().nanoseconds
                 bag.write(topic, log_time, raw)
             except Exception as exc:
                 self.get_logger().error(f"writing {topic} to {bag.path} failed: {exc}")

@@ -1,0 +1,27 @@
+"""What every Tensegrity QD node shares (ROS-light: only rclpy)."""
+
+from tensegrity_common.node_shell import (
+    EXECUTOR_ENV,
+    SPIN_STEP_S,
+    answer_coroutines,
+    executor_kind,
+    exit_now,
+    init_without_signal_handlers,
+    install_stop_handlers,
+    make_executor,
+    shutdown_executor,
+    spin_until_stopped,
+)
+
+__all__ = [
+    "EXECUTOR_ENV",
+    "SPIN_STEP_S",
+    "answer_coroutines",
+    "executor_kind",
+    "exit_now",
+    "init_without_signal_handlers",
+    "install_stop_handlers",
+    "make_executor",
+    "shutdown_executor",
+    "spin_until_stopped",
+]

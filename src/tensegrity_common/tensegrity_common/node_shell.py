@@ -1,0 +1,151 @@
+"""The process shell every Tensegrity QD node shares: stop flag, executor, short-step spin, exit.
+
+SIGINT and SIGTERM only set a Python flag (:func:`install_stop_handlers`, before ``rclpy.init``
+with ``SignalHandlerOptions.NO``): rclpy's own handlers wake the executor and shut the context
+down one after the other, and an executor woken between the two waits forever (1 in 60 bare
+rclpy spins hung here), and they shut the context down before a node has made its hardware safe.
+:func:`spin_until_stopped` spins in steps of :data:`SPIN_STEP_S`, so a stop lands between
+callbacks, at any moment, start-up included.
+
+:func:`make_executor` gives rclpy's ``EventsExecutor`` (C++, in the Jazzy wheel as
+``rclpy.experimental.events_executor``) for a single-threaded node: measured here it costs a
+third of the CPU of ``SingleThreadedExecutor`` per message (a 1 kHz subscriber: 121 vs 351 us per
+message), which is most of what a node of the accelerated graph spends. ``TQD_EXECUTOR=single``
+in the environment selects ``SingleThreadedExecutor`` instead (to compare, or to rule the
+experimental executor out when chasing a problem). A node whose callbacks block (the motor
+driver's drive runs for the whole trial inside its action callback) asks for threads and gets a
+``MultiThreadedExecutor``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import inspect
+import logging
+import os
+import signal
+import sys
+import threading
+from collections.abc import Callable
+from typing import Any, NoReturn
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import Executor, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.service import Service
+
+SPIN_STEP_S = 0.1  # the longest a stop request waits to be seen
+EXECUTOR_ENV = "TQD_EXECUTOR"  # "events" (default) or "single"
+EXECUTOR_KINDS = ("events", "single")
+
+
+def install_stop_handlers() -> threading.Event:
+    """SIGINT and SIGTERM set the returned event (call before ``rclpy.init``)."""
+    stop = threading.Event()
+
+    def on_signal(_signum: int, _frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    return stop
+
+
+def executor_kind(env: dict[str, str] | None = None) -> str:
+    """The single-threaded executor this process uses (``TQD_EXECUTOR``, default ``events``)."""
+    kind = (os.environ if env is None else env).get(EXECUTOR_ENV, "events").strip() or "events"
+    if kind not in EXECUTOR_KINDS:
+        raise ValueError(f"{EXECUTOR_ENV}={kind!r}: expected one of {', '.join(EXECUTOR_KINDS)}")
+    return kind
+
+
+def make_executor(
+    threads: int = 1, context: Context | None = None, events: bool = True
+) -> Executor:
+    """An executor for one node: ``MultiThreadedExecutor`` when ``threads > 1``, else events.
+
+    ``events=False``: a node with guard conditions (the Jazzy ``EventsExecutor`` refuses them)
+    gets ``SingleThreadedExecutor``.
+    """
+    if threads > 1:
+        return MultiThreadedExecutor(num_threads=threads, context=context)
+    if not events or executor_kind() == "single":
+        return SingleThreadedExecutor(context=context)
+    from rclpy.experimental.events_executor import EventsExecutor
+
+    return EventsExecutor(context=context)
+
+
+def answer_coroutines(node: Node, service: Service) -> Service:
+    """Let ``service``'s coroutine callback answer under every executor; returns ``service``.
+
+    rclpy's Python executors await a coroutine service callback and send what it returns; the
+    Jazzy ``EventsExecutor`` sends the callback's return value as it is (a coroutine: refused with
+    ``TypeError`` and the request never answered). This wraps the service's ``send_response``:
+    a coroutine is awaited in a task of the node's executor and its result sent then, so the
+    callback may wait (for the stream, for a record) while the executor goes on spinning.
+    """
+    send = Service.send_response
+
+    def send_response(result: Any, header: Any) -> None:
+        if not inspect.iscoroutine(result):
+            send(service, result, header)
+            return
+
+        async def finish() -> None:
+            send(service, await result, header)
+
+        executor = node.executor
+        if executor is None:  # not spinning: nothing could await it
+            result.close()
+            raise RuntimeError(f"{service.srv_name}: a coroutine answer needs the node spinning")
+        executor.create_task(finish)
+
+    service.send_response = send_response  # type: ignore[method-assign]
+    return service
+
+
+def spin_until_stopped(
+    executor: Executor,
+    stop: threading.Event,
+    running: Callable[[], bool] | None = None,
+    step: float = SPIN_STEP_S,
+) -> None:
+    """Spin in ``step`` slices until ``stop`` is set (or ``running()`` turns false)."""
+    while not stop.is_set() and (running is None or running()):
+        executor.spin_once(timeout_sec=step)
+
+
+def shutdown_executor(executor: Executor, timeout_sec: float = 2.0) -> None:
+    """Shut the executor down, waiting up to ``timeout_sec`` for callbacks still running.
+
+    Jazzy's ``Executor.shutdown`` never waits for running callbacks of a multi-threaded
+    executor (it tests the flag it has just set): its work tracker is waited on here, so no
+    service answer runs into a destroyed node.
+    """
+    executor.shutdown(timeout_sec=timeout_sec)
+    tracker = getattr(executor, "_work_tracker", None)
+    if tracker is not None:
+        tracker.wait(timeout_sec)
+
+
+def exit_now(code: int) -> NoReturn:
+    """End the process once the node is gone: flush stdio and logging, skip the teardown.
+
+    Only for the very end of a node's ``main``, when every file it wrote is closed: the
+    interpreter's teardown of a heavy heap (scipy, scikit-learn, matplotlib) took seconds of a
+    node's stop, with nothing left to release.
+    """
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
+
+
+def init_without_signal_handlers(args: list[str] | None = None) -> None:
+    """``rclpy.init`` with rclpy's signal handlers off (the stop flag replaces them)."""
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)

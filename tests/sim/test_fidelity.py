@@ -1,10 +1,14 @@
-"""Fast mode stands for full rate: the same trial measured at 300 Hz and at FrequencyDivisor:3.
+"""Fast mode stands for full rate and real time.
 
-One simulated lab (seeded), the motor driver, and two bridge + descriptor pairs as separate
-processes: one pair streams AllFrames (300 Hz, real-time mode's stream), the other
-FrequencyDivisor:3 (100 Hz, the accelerated graph's default). One drive of a parameter set; both
-descriptors compute the behavior of the same motors-on/off window. They must agree within 2 mm and
-0.5 deg, and the divided descriptor must see a 100 Hz stream with no drops.
+1. The same trial measured at 300 Hz and at FrequencyDivisor:3: one simulated lab (seeded), the
+   motor driver, and two bridge + descriptor pairs as separate processes: one pair streams
+   AllFrames (300 Hz, real-time mode's stream), the other FrequencyDivisor:3 (100 Hz, the
+   accelerated graph's default). One drive of a parameter set; both descriptors compute the
+   behavior of the same motors-on/off window. They must agree within 2 mm and 0.5 deg, and the
+   divided descriptor must see a 100 Hz stream with no drops.
+2. Real time (1x, 300 Hz) and flat out (100 Hz): in both, a drive is exactly as long in the
+   physics as stamped (the driver's lockstep) and the graph measures what the physics alone
+   gives for that drive.
 """
 
 from __future__ import annotations
@@ -110,8 +114,10 @@ def test_divided_stream_gives_the_full_rate_behavior(
         node.destroy_node()
 
 
-def measure_once(graph: Graph, rclpy_context: Any, fast: bool, speeds: list[int]) -> Any:
-    """One lab (seed 3) + driver + bridge + descriptor; one drive; its behavior."""
+def measure_once(
+    graph: Graph, rclpy_context: Any, fast: bool, speeds: list[int]
+) -> tuple[float, float, Any]:
+    """One lab (seed 3, no noise) + driver + bridge + descriptor; one drive: on, off, behavior."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -121,14 +127,15 @@ def measure_once(graph: Graph, rclpy_context: Any, fast: bool, speeds: list[int]
     folder = Path(tempfile.mkdtemp(prefix=f"tqd_fid_{label}_", dir="/tmp"))
     sock = folder / "bus.sock"
     port = free_port()
-    # Fast: as fast as the graph keeps up, a divided stream, the driver in lockstep (the demo's
-    # accelerated mode). Real time: 1x, every 300 Hz frame (a real-time run's stream).
+    # Fast: as fast as the graph keeps up, a divided stream (the demo's accelerated mode). Real
+    # time: 1x, every 300 Hz frame (a real-time run's stream). Both with the driver's lockstep,
+    # as the sim graph runs it (sim_lab.yaml).
     lab = graph.start("tensegrity_sim", "sim_lab", name=f"sim_lab_{label}", parameters={
-        "qtm_port": port, "dbus_socket": str(sock), "seed": 3,
+        "qtm_port": port, "dbus_socket": str(sock), "seed": 3, "noise": "none",
         "real_time_factor": 0.0 if fast else 1.0, "max_mocap_lag": 0.25})  # fmt: skip
     assert lab.wait_for_log("sim_lab ready", 30.0), lab.log()
     graph.start("tensegrity_driver", "motor_driver", name=f"driver_{label}",
-                parameters={"use_sim_time": True, "sim_lockstep": fast},
+                parameters={"use_sim_time": True, "sim_lockstep": True},
                 env={"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={sock}"})  # fmt: skip
     start_pair(graph, label, port, "FrequencyDivisor:3" if fast else "AllFrames")
     driver = DriverClient(rclpy_context, f"fidelity_client_{label}")
@@ -141,13 +148,13 @@ def measure_once(graph: Graph, rclpy_context: Any, fast: bool, speeds: list[int]
         assert client.wait_for_service(timeout_sec=30.0)
         result = driver.drive(speeds, 4.0, timeout=60.0)
         assert result.status == 0, result.message
-        held = stamp_s(result.motors_off) - stamp_s(result.motors_on)
+        on, off = stamp_s(result.motors_on), stamp_s(result.motors_off)
         future = client.call_async(
             ComputeBehavior.Request(start=result.motors_on, end=result.motors_off)
         )
         executor.spin_until_future_complete(future, timeout_sec=30.0)
         assert future.done() and future.result().success, f"{label}: {future.result()}"
-        return held, future.result().behavior
+        return on, off, future.result().behavior
     finally:
         driver.close()
         executor.shutdown(timeout_sec=2.0)
@@ -159,21 +166,54 @@ def stamp_s(stamp: Any) -> float:
     return float(stamp.sec) + float(stamp.nanosec) * 1e-9
 
 
-@pytest.mark.timeout(300)
-def test_fast_mode_gives_the_real_time_behavior(
-    graph: Graph, rclpy_context: Any
-) -> None:
-    """The same seed and parameter set, at 1x with 300 Hz and flat out with 100 Hz + lockstep.
+def physics_behavior(on: float, speeds: list[int], start: float, end: float, rate: float) -> Any:
+    """The behavior the physics alone gives for a drive from ``on`` (ROS-free reference).
 
-    Flat out, the physics runs ahead of the graph; the lockstep holds it within one /clock
-    period of what the driver has acted on, so the drive is as long in physics as in real time
-    and the behaviors agree within 2 mm and 0.5 deg.
+    The lab's robot (seed 3, no noise) at rest until ``on``, then ``speeds``; frames at ``rate``
+    from ``start`` to ``end`` (the frames the descriptor used) through the same descriptor core.
+    """
+    import numpy as np
+
+    from tensegrity_qd.core.descriptor import Frames, compute_behavior
+    from tensegrity_sim.physics import NoiseModel, PhysicsConfig, TensegrityPhysics
+
+    physics = TensegrityPhysics(PhysicsConfig(body_names=("strut_1", "strut_2", "strut_3")),
+                                NoiseModel.none(), 3)  # fmt: skip
+    physics.step(on)
+    physics.set_speeds(speeds)
+    now = on
+    stamps, positions, rotations = [], [], []
+    for k in range(round((end - start) * rate) + 1):
+        t = start + k / rate
+        physics.step(t - now)
+        now = t
+        bodies = physics.tracked_bodies()
+        stamps.append(t)
+        positions.append([b.position for b in bodies])
+        rotations.append([b.rotation for b in bodies])
+    frames = Frames(np.array(stamps), np.array(positions), np.array(rotations),
+                    np.ones((len(stamps), 3), dtype=bool))  # fmt: skip
+    return compute_behavior(frames)
+
+
+@pytest.mark.timeout(300)
+def test_fast_mode_measures_what_real_time_measures(graph: Graph, rclpy_context: Any) -> None:
+    """Real time (1x, 300 Hz) and fast mode (flat out, 100 Hz): each trial is the physics' own.
+
+    Flat out, the physics runs ahead of the graph; the driver's lockstep holds it at motors-on
+    and motors-off, so a drive is exactly as long in the physics as stamped (4.000 s) and the
+    behavior the graph measures is the one the physics alone gives for a drive started at that
+    motors-on time (ROS-free reference, same seed, no noise): within 0.5 mm and 0.1 deg in both
+    modes. (Comparing one real-time trial with one fast trial directly says nothing at the 2 mm
+    level: the robot is chaotic in its start time, a start 1/300 s later moves a 4 s trial by
+    14 mm and 8 deg here, so two runs agree only when they start on the same physics step.)
     """
     speeds = [200, 120, 60]
-    held_rt, rt = measure_once(graph, rclpy_context, fast=False, speeds=speeds)
-    held_fast, fast = measure_once(graph, rclpy_context, fast=True, speeds=speeds)
-    assert math.hypot(rt.dx, rt.dy) > 0.01, "the robot barely moved: no test"
-    assert held_fast == pytest.approx(4.0, abs=0.025), held_fast  # one /clock period
-    assert held_rt == pytest.approx(4.0, abs=0.025), held_rt
-    assert abs(rt.dx - fast.dx) <= 0.002 and abs(rt.dy - fast.dy) <= 0.002, (rt, fast)
-    assert abs(math.degrees(rt.dpsi - fast.dpsi)) <= 0.5, (rt, fast)
+    for fast, rate in ((False, 300.0), (True, 100.0)):
+        on, off, got = measure_once(graph, rclpy_context, fast=fast, speeds=speeds)
+        assert off - on == pytest.approx(4.0, abs=1e-6), (fast, on, off)
+        assert math.hypot(got.dx, got.dy) > 0.01, "the robot barely moved: no test"
+        assert got.stream_rate_hz == pytest.approx(rate, rel=0.01)
+        ref = physics_behavior(on, speeds, stamp_s(got.start), stamp_s(got.end), rate)
+        assert abs(got.dx - ref.dx) <= 5e-4 and abs(got.dy - ref.dy) <= 5e-4, (fast, got, ref)
+        assert abs(math.degrees(got.dpsi - ref.dpsi)) <= 0.1, (fast, got, ref)

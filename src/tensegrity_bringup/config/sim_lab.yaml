@@ -15,9 +15,9 @@ sim_lab:
 motor_driver:
   ros__parameters:
     use_sim_time: true
-    # Lockstep with the simulated lab: the driver confirms each /clock it has acted on (every
-    # command written and acknowledged) on /sim/lockstep/motor_driver, and sim_lab holds its
-    # physics within max_driver_lag of it: a 10 s drive is 10 s of physics at any speed-up.
+    # Lockstep with the simulated lab: the driver asks sim_lab to hold its physics at motors-on
+    # (before the start is written) and at motors-off (until the stop is written), so a 10 s
+    # drive is 10 s of physics at any speed-up (tensegrity_driver/sim_lockstep.py).
     sim_lockstep: true
 qtm_bridge:
   ros__parameters:

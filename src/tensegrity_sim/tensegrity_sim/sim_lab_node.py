@@ -53,8 +53,8 @@ from tensegrity_sim.physics import (
 )
 from tensegrity_sim.qtm_server import QtmServer
 
-LOCKSTEP_TOPIC = "/sim/lockstep/motor_driver"  # the driver's `sim_lockstep` heartbeat
-DRIVER_SILENT_S = 1.0  # wall seconds without a lockstep message: the driver no longer holds the lab
+HOLD_TOPIC = "/sim/lockstep/hold"  # the driver's `sim_lockstep`: do not step past (0: release)
+HELD_TOPIC = "/sim/lockstep/held"  # the lab: the sim time its physics holds at
 
 
 class StartupInterrupted(Exception):
@@ -180,26 +180,23 @@ class SimLabNode(Node):
         self.mocap_stamp = math.nan
         self.mocap_seen = 0.0  # monotonic time of the last /mocap/rigid_bodies message
         self.waited = 0.0  # wall seconds the lab waited for the graph
-        self.waited_driver = 0.0  # wall seconds the lab waited for the driver (lockstep)
+        self.held_wall = 0.0  # wall seconds the physics was held by the driver (lockstep)
         self.mocap_event = threading.Event()  # set by every /mocap/rigid_bodies message
         if self.max_mocap_lag > 0:
             self.create_subscription(
                 RigidBodyArray, "/mocap/rigid_bodies", self.on_mocap, qos_profile_sensor_data,
                 raw=True,
             )  # fmt: skip
-        # Lockstep with the motor driver (its `sim_lockstep`): the physics does not run more than
-        # `max_driver_lag` sim seconds past the ROS time up to which the driver has written and
-        # acknowledged every command, so a drive starts and ends at the sim time the driver
-        # stamps (within that lag) however fast the lab runs. A silent driver (none yet, dead,
-        # killed) does not hold the lab: its struts' watchdog stops the motors.
-        self.max_driver_lag = float(d("max_driver_lag", 0.02).value)
-        self.driver_time = -math.inf
-        self.driver_seen = -math.inf  # monotonic time of the last lockstep message
-        self.driver_event = threading.Event()
-        if self.max_driver_lag > 0:
-            self.create_subscription(
-                Clock, LOCKSTEP_TOPIC, self.on_driver_time, QoSProfile(depth=10), raw=True
-            )
+        # Lockstep with the motor driver (its `sim_lockstep`, tensegrity_driver/sim_lockstep.py):
+        # the physics holds where the driver asks (at motors-on before the start is written, at
+        # motors-off until the stop is), so a drive is as long in the physics as stamped however
+        # fast the lab runs. A hold nobody releases within `lockstep_timeout` wall seconds
+        # (the driver died) is dropped: a dead driver cannot freeze the lab.
+        self.lockstep_timeout = float(d("lockstep_timeout", 2.0).value)
+        self.hold_until: float | None = None  # sim seconds; None: no hold
+        self.hold_changed = threading.Event()
+        self.held_pub = self.create_publisher(Clock, HELD_TOPIC, QoSProfile(depth=10))
+        self.create_subscription(Clock, HOLD_TOPIC, self.on_hold, QoSProfile(depth=10), raw=True)
 
         struts = [
             StrutSpec(
@@ -255,29 +252,31 @@ class SimLabNode(Node):
         self.mocap_seen = time.monotonic()
         self.mocap_event.set()
 
-    def on_driver_time(self, raw: bytes) -> None:
-        """The driver's lockstep time (rosgraph_msgs/Clock CDR: 4-byte header, sec, nanosec)."""
+    def on_hold(self, raw: bytes) -> None:
+        """The driver's hold (rosgraph_msgs/Clock CDR: 4-byte header, sec, nanosec; 0: none)."""
         sec, nanosec = struct.unpack_from("<iI", raw, 4)
-        self.driver_time = sec + nanosec * 1e-9
-        self.driver_seen = time.monotonic()
-        self.driver_event.set()
+        self.hold_until = sec + nanosec * 1e-9 if (sec or nanosec) else None
+        self.hold_changed.set()
 
-    def wait_for_driver(self, sim_time: float) -> None:
-        """Hold the physics at `sim_time` (just on /clock) until the driver acted on the clock.
-
-        It must have confirmed the clock up to `max_driver_lag` before `sim_time` (one /clock
-        period: one tick pipelined).
-        """
+    def hold(self, sim_time: float) -> None:
+        """Hold the physics at `sim_time` (on /clock and confirmed) while the driver's hold lasts."""
+        self.publish_clock(sim_time)
+        self.held_pub.publish(Clock(clock=seconds_to_msg(sim_time)))
         start = time.monotonic()
         while not self.stop_event.is_set():
-            self.driver_event.clear()
-            if not (
-                sim_time - self.driver_time > self.max_driver_lag
-                and time.monotonic() - self.driver_seen < DRIVER_SILENT_S
-            ):
+            self.hold_changed.clear()
+            until = self.hold_until
+            if until is None or until > sim_time + 1e-9:
                 break
-            self.driver_event.wait(0.01)
-        self.waited_driver += time.monotonic() - start
+            if time.monotonic() - start > self.lockstep_timeout:
+                self.get_logger().warning(
+                    f"the motor driver did not release its hold at t={sim_time:.3f} s within "
+                    f"{self.lockstep_timeout:g} s: running on"
+                )
+                self.hold_until = None
+                break
+            self.hold_changed.wait(0.05)
+        self.held_wall += time.monotonic() - start
 
     def wait_for_graph(self, sim_time: float) -> None:
         """Hold the physics while the mocap stream in the graph lags more than `max_mocap_lag`.
@@ -395,8 +394,11 @@ class SimLabNode(Node):
         applied = (0, 0, 0)
         qtm = self.qtm
         self.publish_clock(0.0)
-        lockstep = self.max_driver_lag > 0
         while not self.stop_event.is_set():
+            until = self.hold_until
+            if until is not None and (frame + 1) * frame_period > until + 0.5 * frame_period:
+                qtm.flush()  # the graph sees every frame so far while the lab holds
+                self.hold(sim_time)  # the frame at `until` (or the current one) was the last
             with self.lock:
                 wanted = (self.commanded[0], self.commanded[1], self.commanded[2])
                 damage = self.damage
@@ -434,9 +436,6 @@ class SimLabNode(Node):
             if sim_time >= next_clock:
                 self.publish_clock(sim_time)
                 next_clock = sim_time + self.clock_period
-                if lockstep and sim_time - self.driver_time > self.max_driver_lag:
-                    qtm.flush()  # the graph sees every frame so far while the lab waits
-                    self.wait_for_driver(sim_time)
             if check_arena:
                 centroid, _ = physics.robot_pose()
                 if math.hypot(centroid[0], centroid[1]) > self.arena_radius:

@@ -81,6 +81,9 @@ def _duration_s(msg: DurationMsg) -> float:
     return float(msg.sec) + float(msg.nanosec) * 1e-9
 
 
+CLOCK_WAIT_S = 2.0  # how long a goal waits for the first /clock under use_sim_time
+
+
 class MotorDriverNode(Node):
     """Thin ROS shell around MotorBus (BLE) and strut_protocol (pure logic)."""
 
@@ -343,6 +346,11 @@ class MotorDriverNode(Node):
         speeds = [int(s) for s in goal.speeds]
         duration = _duration_s(goal.duration)
         result = DriveMotors.Result()
+        # Just started under use_sim_time, the first /clock may still be on its way (discovery):
+        # wait a moment for it rather than refuse a drive the lab could run.
+        deadline = time.monotonic() + CLOCK_WAIT_S
+        while self.get_clock().now().nanoseconds == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
         with self._lock:
             reason = check_drive_goal(
                 speeds,

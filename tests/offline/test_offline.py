@@ -261,7 +261,12 @@ def test_report_of_a_study_lands_in_repeatability_with_summary(
     study, clock = RepeatabilityStudy(cfg, "study"), 1_000_000_000
     while (spec := study.ask()) is not None:
         _, clock = run_trial(folder, study, spec, clock, 50.0, False)  # type: ignore[arg-type]
-    report_main([str(folder), "--summary"])
+    # a synthetic study has no checkpoint.json: strict by default (exit 3), accepted on request
+    with pytest.raises(SystemExit) as strict:
+        report_main([str(folder), "--summary"])
+    assert strict.value.code == 3
+    capsys.readouterr()
+    report_main([str(folder), "--summary", "--allow-incomplete"])
     out = capsys.readouterr().out
     assert out.count("trial_0000") == 4 and "status=ok" in out  # --summary kept for a study
     assert (folder / "repeatability" / "repeatability.md").is_file()

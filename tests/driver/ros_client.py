@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import rclpy
@@ -78,16 +79,18 @@ class DriverClient:
         goal = DriveMotors.Goal()
         goal.speeds = speeds
         goal.duration = duration_msg(seconds) if seconds >= 0 else Duration(sec=int(seconds))
-        future = self.action.send_goal_async(goal, feedback_callback=self.feedback.append)
-        handle = self._wait_future(future, timeout)
+        handle = self._call(
+            lambda: self.action.send_goal_async(goal, feedback_callback=self.feedback.append),
+            timeout,
+        )
         assert handle.accepted
         return handle
 
     def result(self, handle: Any, timeout: float = 20.0) -> Result:
-        return self._wait_future(handle.get_result_async(), timeout).result
+        return self._call(handle.get_result_async, timeout).result
 
     def cancel(self, handle: Any, timeout: float = 5.0) -> Any:
-        return self._wait_future(handle.cancel_goal_async(), timeout)
+        return self._call(handle.cancel_goal_async, timeout)
 
     def drive(self, speeds: list[int], seconds: float, timeout: float = 20.0) -> Result:
         return self.result(self.send(speeds, seconds), timeout)
@@ -101,6 +104,17 @@ class DriverClient:
         msg.names = names or []
         msg.speeds = speeds
         self.command_pub.publish(msg)
+
+    def _call(self, make_future: Callable[[], Any], timeout: float) -> Any:
+        """Run an action client's ``*_async`` call on the spin thread, wait for its answer.
+
+        rclpy's ActionClient sends a request and only then files its future (no lock,
+        ros2/rclpy#1123): called from this thread while the spin thread takes the answer,
+        a fast answer is dropped ("Ignoring unexpected cancel response") and the future
+        never completes. On the spin thread the answer is read after the future is filed.
+        """
+        task = self.executor.create_task(make_future)
+        return self._wait_future(self._wait_future(task, timeout), timeout)
 
     @staticmethod
     def _wait_future(future: Any, timeout: float) -> Any:

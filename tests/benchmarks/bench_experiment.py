@@ -176,7 +176,8 @@ def run(
             "cpu": {k: (cpu1[k] - cpu0[k]) / n for k in pids},
             "gap": sum(gaps) / len(gaps) if gaps else float("nan"),
             "drive_error": max((abs(r["motors_off"] - r["motors_on"] - duration) for r in robot
-                                if r.get("motors_on") and r.get("motors_off")), default=float("nan")),
+                                if r["status"] == 0 and r.get("motors_on") and r.get("motors_off")),
+                               default=float("nan")),  # OK trials: a fault ends a drive early
             **bag_figures(exp, last),
         }  # fmt: skip
 
@@ -226,8 +227,8 @@ def main() -> None:
     row("motors-on to motors-on, sim s (12 s nominal)", [f"{r['gap']:.3f}" for r in runs.values()])
     row("real-time: overhead per trial, % of 12 s", ["", "", "", f"{100 * overhead / 12.0:.2f}"],
         "<= 1 %")  # fmt: skip
-    row("drive length in physics, s (10 s asked), max |error|",
-        [f"{r['drive_error']:.3f}" for r in runs.values()], "one /clock period (0.02)")  # fmt: skip
+    row("OK drives: stamped length - 10 s, max |error|, s",
+        [f"{r['drive_error']:.3f}" for r in runs.values()], "0 (lockstep)")  # fmt: skip
     row("exit codes", [str(r["code"]) for r in runs.values()])
     if not args.skip_latency:
         print("\nmocap latency at 300 Hz (bench_mocap.py --quick):", flush=True)

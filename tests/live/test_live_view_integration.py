@@ -108,6 +108,9 @@ def write_params(tmp_path: Path, results: Path, live_port: int) -> Path:
             "seed": 5}},
         "qtm_bridge": {"ros__parameters": {"port": port}},
         "live_view": {"ros__parameters": {"port": live_port}},
+        # every marker array in the bags (the default caps them at 2 Hz): this test matches the
+        # client's arrays with the recorded ones one by one
+        "trial_recorder": {"ros__parameters": {"max_rates": ["/viz/markers:1000"]}},
         "map_elites": {"ros__parameters": {
             "protocol": "paper", "n_shared": 2, "n_arm": 1, "duration": 3.0, "cooldown": 0.5,
             "threshold": 100, "seed": 2, "results_dir": str(results), "experiment_id": "live"}},

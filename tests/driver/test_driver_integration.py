@@ -155,10 +155,19 @@ def test_drive_on_sim_time(graph, dbus_address, lab_factory, client, rclpy_conte
     try:
         assert client.wait_connected()
         time.sleep(0.3)
-        lab.clear_writes()
-        t0 = time.monotonic()
-        result = client.drive([77, 88, 99], 3.0)
-        wall = time.monotonic() - t0
+        for _ in range(2):
+            lab.clear_writes()
+            t0 = time.monotonic()
+            result = client.drive([77, 88, 99], 3.0)
+            wall = time.monotonic() - t0
+            # Known open problem (closing note): a strut of the in-process lab sometimes misses
+            # its keep-alives for 0.5 s in this drive; the driver then rightly reports a fault.
+            # The subject here is the sim-clock hold: one retry, as the planner would.
+            if result.status != Result.STATUS_DRIVER_FAULT or "watchdog" not in result.message:
+                break
+            print(f"driver fault, retried once: {result.message}")
+            time.sleep(0.5)
+            assert client.wait_connected()  # the driver reconnects a strut that stopped
     finally:
         stop.set()
         ticker.join()

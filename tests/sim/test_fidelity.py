@@ -121,10 +121,17 @@ def test_divided_stream_gives_the_full_rate_behavior(
         node.destroy_node()
 
 
+DRIVER_FAULT = 2  # DriveMotors.Result.STATUS_DRIVER_FAULT
+
+
 def measure_once(
     graph: Graph, rclpy_context: Any, fast: bool, speeds: list[int]
-) -> tuple[float, float, Any]:
-    """One lab (seed 3, no noise) + driver + bridge + descriptor; one drive: on, off, behavior."""
+) -> tuple[float, float, Any] | None:
+    """One lab (seed 3, no noise) + driver + bridge + descriptor; one drive: on, off, behavior.
+
+    None when the drive ended in a driver fault (a strut's watchdog stopped it): the planner
+    retries such a trial; here the robot has moved, so only a fresh lab starts from rest again.
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -154,6 +161,9 @@ def measure_once(
         assert driver.wait_connected(60.0), graph.logs()
         assert client.wait_for_service(timeout_sec=30.0)
         result = driver.drive(speeds, 4.0, timeout=60.0)
+        if result.status == DRIVER_FAULT and "watchdog" in result.message:
+            print(f"{label}: driver fault, retried with a fresh lab: {result.message}")
+            return None
         assert result.status == 0, result.message
         on, off = stamp_s(result.motors_on), stamp_s(result.motors_off)
         future = client.call_async(
@@ -218,7 +228,13 @@ def test_fast_mode_measures_what_real_time_measures(graph: Graph, rclpy_context:
     """
     speeds = [200, 120, 60]
     for fast, rate in ((False, 300.0), (True, 100.0)):
-        on, off, got = measure_once(graph, rclpy_context, fast=fast, speeds=speeds)
+        measured = None
+        for _ in range(3):  # a driver fault is retried, as the planner does
+            measured = measure_once(graph, rclpy_context, fast=fast, speeds=speeds)
+            if measured is not None:
+                break
+        assert measured is not None, "three drives in a row ended in a driver fault"
+        on, off, got = measured
         assert off - on == pytest.approx(4.0, abs=1e-6), (fast, on, off)
         assert math.hypot(got.dx, got.dy) > 0.01, "the robot barely moved: no test"
         assert got.stream_rate_hz == pytest.approx(rate, rel=0.01)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +64,21 @@ def start_pair(graph: Graph, label: str, port: int, stream_rate: str) -> None:
     assert bridge.wait_for_log("streaming", 60.0), bridge.log()
 
 
+def wait_matched(node: Any, topic: str, timeout: float = 30.0) -> None:
+    """Until the bridge's publisher and the descriptor's subscription on `topic` are discovered.
+
+    Frames published before DDS matched the two are lost to the descriptor (volatile): a drive
+    started then gives it a window it holds only the end of (seen: buffer 3 s late).
+    """
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if node.count_publishers(topic) >= 1 and node.count_subscribers(topic) >= 1:
+            time.sleep(1.0)  # the test sees them; the pair's own match follows within moments
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"no publisher and subscriber discovered on {topic} in {timeout:.0f} s")
+
+
 @pytest.mark.timeout(240)
 def test_divided_stream_gives_the_full_rate_behavior(
     graph: Graph, rclpy_context: Any, monkeypatch: pytest.MonkeyPatch
@@ -94,6 +110,8 @@ def test_divided_stream_gives_the_full_rate_behavior(
         assert driver.wait_connected(60.0), graph.logs()
         for client in clients.values():
             assert client.wait_for_service(timeout_sec=30.0)
+        for key in clients:
+            wait_matched(node, f"/{key}/mocap/rigid_bodies")
         for speeds in SETS:
             result = driver.drive(list(speeds), 10.0, timeout=60.0)
             assert result.status == 0, result.message
@@ -160,6 +178,7 @@ def measure_once(
     try:
         assert driver.wait_connected(60.0), graph.logs()
         assert client.wait_for_service(timeout_sec=30.0)
+        wait_matched(node, f"/{label}/mocap/rigid_bodies")
         result = driver.drive(speeds, 4.0, timeout=60.0)
         if result.status == DRIVER_FAULT and "watchdog" in result.message:
             print(f"{label}: driver fault, retried with a fresh lab: {result.message}")

@@ -113,17 +113,25 @@ def test_divided_stream_gives_the_full_rate_behavior(
         for key in clients:
             wait_matched(node, f"/{key}/mocap/rigid_bodies")
         for speeds in SETS:
-            result = driver.drive(list(speeds), 10.0, timeout=60.0)
-            assert result.status == 0, result.message
-            got = {}
-            for key, client in clients.items():
-                future = client.call_async(
-                    ComputeBehavior.Request(start=result.motors_on, end=result.motors_off)
-                )
-                executor.spin_until_future_complete(future, timeout_sec=30.0)
-                assert future.done(), f"{key} descriptor did not answer"
-                got[key] = future.result()
-                assert got[key].success, (key, got[key].message)
+            for attempt in range(3):
+                result = driver.drive(list(speeds), 10.0, timeout=60.0)
+                assert result.status == 0, result.message
+                got = {}
+                for key, client in clients.items():
+                    future = client.call_async(
+                        ComputeBehavior.Request(start=result.motors_on, end=result.motors_off)
+                    )
+                    executor.spin_until_future_complete(future, timeout_sec=30.0)
+                    assert future.done(), f"{key} descriptor did not answer"
+                    got[key] = future.result()
+                # A descriptor whose stream was not matched yet holds only the end of the window
+                # (its own clear error): both measure the same drive again.
+                late = [k for k, r in got.items() if "after the window start" in r.message]
+                if not late or attempt == 2:
+                    break
+                print(f"{late}: stream not matched at the drive's start; driving again")
+            for key, response in got.items():
+                assert response.success, (key, response.message)
             full, fast = got["full"].behavior, got["fast"].behavior
             assert math.hypot(full.dx, full.dy) > 0.01, "the robot barely moved: no test"
             assert abs(full.dx - fast.dx) <= 0.002 and abs(full.dy - fast.dy) <= 0.002, (

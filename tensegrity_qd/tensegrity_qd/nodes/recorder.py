@@ -493,21 +493,10 @@ class TrialRecorder(Node):
         bag. The motors start after this answer, so the window never loses motion by it.
         """
         if not trial.first_frame_ns and self.open_timeout > 0:
-            waiter = Future()
-            trial.first_frame_waiter = waiter
-
-            def expire() -> None:
-                if not waiter.done():
-                    waiter.set_result(False)
-
-            timer = self.create_timer(
-                self.open_timeout, expire, callback_group=self._data_group, clock=self.steady
-            )
+            trial.first_frame_waiter = Future()
             try:
-                await waiter
+                await self._wait(trial.first_frame_waiter, self.open_timeout)
             finally:
-                timer.cancel()
-                self.destroy_timer(timer)
                 trial.first_frame_waiter = None
         if self.trial is not trial:  # aborted while waiting (a new OPEN, a timeout, shutdown)
             response.success = False
@@ -521,23 +510,25 @@ class TrialRecorder(Node):
             )
 
     async def _wait_for_record(self, trial: OpenTrial) -> None:
-        waiter = Future()
-        trial.record_waiter = waiter
-        timer = None
+        trial.record_waiter = Future()
+        try:
+            await self._wait(trial.record_waiter, self.close_timeout)
+        finally:
+            trial.record_waiter = None
+
+    async def _wait(self, waiter: Future, timeout: float) -> None:
+        """Until ``waiter`` is done or ``timeout`` steady seconds passed (it is then set False)."""
 
         def expire() -> None:
             if not waiter.done():
                 waiter.set_result(False)
 
-        timer = self.create_timer(
-            self.close_timeout, expire, callback_group=self._data_group, clock=self.steady
-        )
+        timer = self.create_timer(timeout, expire, callback_group=self._data_group, clock=self.steady)
         try:
             await waiter
         finally:
             timer.cancel()
             self.destroy_timer(timer)
-            trial.record_waiter = None
 
     # ---------------------------------------------------------------- closing / aborting
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -48,14 +49,19 @@ class FakeLab:
     crash_at: int = -1  # index of the port call that crashes
     clock: float = 100.0
     calls: list[tuple[str, Any]] = field(default_factory=list)
+    at: list[float] = field(default_factory=list)  # the lab clock at each call
     trial: int = -1
     lose_slot: int = -1  # first attempt of this slot: tracking lost
     lost_now: bool = False
+    latency: float = 0.0  # lab s each OPEN, CLOSE, measure and faults call takes
 
     def _call(self, name: str, arg: Any = None) -> None:
         if len(self.calls) == self.crash_at:
             raise Crash(name)
         self.calls.append((name, arg))
+        self.at.append(self.clock)
+        if name in ("open", "close", "measure", "faults"):
+            self.clock += self.latency
 
     def now(self) -> float:
         return self.clock
@@ -153,7 +159,9 @@ def test_every_status_path_retries_skips_and_cooldown(tmp_path: Path) -> None:
     drives = [a for name, a in lab.calls if name == "drive"]
     assert drives == [r.trial_id for r in robot]  # skipped trials never drive
     sleeps = [a for name, a in lab.calls if name == "sleep"]
-    assert sleeps == [1.5] * len(robot)  # cooldown after every robot trial, none after a skip
+    # cooldown after every robot trial (in two parts around the next bag's OPEN; the last one
+    # before run() returns), none after a skip
+    assert sum(sleeps) == pytest.approx(1.5 * len(robot))
     opens = [a for name, a in lab.calls if name == "open"]
     assert [o[0] for o in opens] == [r.trial_id for r in exp.records]
     assert opens[0][1] == "trial_00000" and opens[0][2]["slot"] == "0"
@@ -401,3 +409,86 @@ def test_the_behavior_window_never_starts_before_the_bag(tmp_path: Path) -> None
     assert bag_io.first_frame_of(bag_io.first_frame_message(1_234_567_890)) == 1_234_567_890
     assert bag_io.first_frame_of("recording; no mocap frame within 2 s") is None
     assert bag_io.first_frame_of(bag_io.FIRST_FRAME_PREFIX + "x") is None
+
+
+def test_the_software_work_overlaps_the_cooldown(tmp_path: Path) -> None:
+    """Measure, checkpoint, CLOSE and the next OPEN run inside the cooldown, not after it."""
+    script = {2: "rejected", 4: "fault"}  # failed drives cool down from their end too
+    lab = FakeLab(script=script, latency=0.05)  # software takes lab time, as in a real lab
+    runner = run(tmp_path, lab, config(threshold=250), open_lead=0.4)
+    records = runner.experiment.records
+    robot = [r for r in records if r.status != STATUS_SKIPPED]
+    assert any(r.status == STATUS_SKIPPED for r in records[1:-1]), "want a skip in between"
+    assert {r.trial_id for r in robot} >= set(script) and len(robot) >= 5
+    events = [(name, arg, t) for (name, arg), t in zip(lab.calls, lab.at, strict=True)]
+    drives = [(arg, t) for name, arg, t in events if name == "drive"]
+    first = next(i for i, (name, _, _) in enumerate(events) if name == "drive")
+    assert "sleep" not in [name for name, _, _ in events[:first]]  # the first drives at once
+    ends = {}  # trial id -> the lab clock its drive ended at (its cooldown's start)
+    for i, (name, arg, _) in enumerate(events):
+        if name == "drive":
+            ends[arg] = events[i + 1][2] if i + 1 < len(events) else lab.clock
+    for (prev, _), (tid, t) in itertools.pairwise(drives):
+        ready = ends[prev] + 1.5
+        assert t == pytest.approx(ready), (prev, tid)  # motors-on = the cooldown's end
+        opens = [(a[0], at) for name, a, at in events if name == "open" and a[0] == tid]
+        assert opens and opens[0][1] == pytest.approx(ready - 0.4), (tid, opens)
+        # the previous trial's measurement and CLOSE (and a skipped trial's OPEN and CLOSE)
+        # ran inside the cooldown, before the OPEN
+        close = next(at for name, a, at in events if name == "close" and a[0] == prev)
+        assert ends[prev] <= close < ready - 0.4, (prev, close, ready)
+    for r in records:  # a skipped trial neither sleeps nor waits for the cooldown
+        if r.status == STATUS_SKIPPED:
+            i = next(k for k, (n, a, _) in enumerate(events) if n == "open" and a[0] == r.trial_id)
+            assert events[i - 1][0] != "sleep" and events[i + 1][0] == "close", events[
+                i - 1 : i + 2
+            ]
+    ok = [r for r in robot if r.status == STATUS_OK]
+    assert ok and all(r.motors_off - r.motors_on == pytest.approx(2.0) for r in ok)
+    assert lab.clock == pytest.approx(ends[drives[-1][0]] + 1.5)  # done: the robot is at rest
+
+
+def test_without_recording_the_cooldown_is_one_sleep(tmp_path: Path) -> None:
+    lab = FakeLab()
+    runner = run(tmp_path, lab, config(threshold=0), record=False)
+    robot = runner.experiment.records
+    assert not [c for c in lab.calls if c[0] in ("open", "close")]
+    sleeps = [a for name, a in lab.calls if name == "sleep"]
+    assert sleeps == [pytest.approx(1.5)] * len(robot)  # no open lead without a bag
+    ons = [r.motors_on for r in robot]
+    assert [b - a for a, b in itertools.pairwise(ons)] == [pytest.approx(3.5)] * (len(ons) - 1)
+
+
+@dataclass
+class StopInCooldownLab(FakeLab):
+    """The lab stops (SIGINT) during the ``stop_at``-th sleep."""
+
+    stop_at: int = 1
+
+    def sleep(self, seconds: float) -> None:
+        if sum(name == "sleep" for name, _ in self.calls) == self.stop_at:
+            raise LabStopped("planner interrupted (while waiting for the cooldown)")
+        super().sleep(seconds)
+
+
+@pytest.mark.parametrize("stop_at", [0, 1])
+def test_a_stop_in_the_cooldown_records_the_waiting_trial_aborted(
+    tmp_path: Path, stop_at: int
+) -> None:
+    lab = StopInCooldownLab(stop_at=stop_at)
+    runner = ExperimentRunner(lab, config(threshold=0), tmp_path, "exp", report=False)
+    assert runner.run() is False
+    exp = runner.experiment
+    last = exp.records[-1]
+    cause = "planner interrupted (while waiting for the cooldown)"
+    assert (last.trial_id, last.status, last.status_detail) == (1, STATUS_ABORTED, cause)
+    assert exp.records[0].status == STATUS_OK and exp.pending is None
+    opened = [a[0] for name, a in lab.calls if name == "open"]
+    closes = [a for name, a in lab.calls if name == "close"]
+    if stop_at == 0:  # before the OPEN: no bag, no CLOSE
+        assert opened == [0] and closes == [(0, STATUS_OK)]
+    else:  # after it: the bag is closed with the cause
+        assert opened == [0, 1] and closes == [(0, STATUS_OK), (1, STATUS_ABORTED, cause)]
+    assert [name for name, _ in lab.calls].count("drive") == 1
+    again = run(tmp_path, FakeLab(), config(threshold=0))
+    assert again.experiment.done and again.experiment.records[2].parameters == last.parameters

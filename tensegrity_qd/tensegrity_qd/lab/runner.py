@@ -2,10 +2,17 @@
 
 Per trial: ask the scheduler for ``p``, checkpoint (the pending spec is durable), open the
 trial's bag, drive the motors, measure the behavior between the actual on/off stamps, classify
-the outcome, tell the scheduler, checkpoint, append to ``trials.jsonl``, close the bag, cool
-down. Trials below the speed threshold are recorded as skipped without robot time. After a crash
-a new runner on the same folder resumes: the interrupted trial is recorded as aborted and
-retried under the next trial id; a ``trials.jsonl`` left behind is rewritten from the checkpoint.
+the outcome, tell the scheduler, checkpoint, append to ``trials.jsonl``, close the bag. The
+cooldown runs on the lab clock from motors-off (from the end of a failed drive) and the software
+work overlaps it: measure, checkpoint and CLOSE happen right after the drive, and the next trial
+opens its bag ``open_lead`` s before the cooldown ends and drives when it ends. So motors-on to
+motors-on is duration + cooldown + the drive's own start latency, and a bag holds only
+``open_lead`` s of the resting robot before motors-on. Trials below the speed threshold are
+recorded as skipped without robot time (inside the cooldown of the trial before). A run's first
+trial drives as soon as its bag is open; the run waits out its last cooldown before it returns
+done. After a crash a new runner on the same folder resumes: the interrupted trial is recorded
+as aborted and retried under the next trial id; a ``trials.jsonl`` left behind is rewritten
+from the checkpoint.
 """
 
 from __future__ import annotations
@@ -29,6 +36,10 @@ from tensegrity_qd.core import (
 from tensegrity_qd.io.bag_io import repair_interrupted_bag
 from tensegrity_qd.io.folder import ExperimentFolder
 from tensegrity_qd.lab.port import DriveResult, DriveStatus, Lab, LabStopped, Measurement
+
+OPEN_LEAD_S = 0.3  # s before the cooldown's end at which the next trial's bag is opened
+#: timing marks of waits (lab time, not software time): left out of the "software ms" log
+WAIT_MARKS = frozenset({"drive done", "cooled", "rested"})
 
 
 class Logger(Protocol):
@@ -92,6 +103,8 @@ class ExperimentRunner:
 
     ``on_record(record, scheduler)`` is called after every trial (the planner publishes there).
     ``fault_margin`` widens the window in which lab faults fail a trial (before, after; s).
+    ``open_lead``: the bag is opened this long (lab s) before the cooldown ends (the OPEN's own
+    latency, waiting for the bag's first mocap frame, hides in it).
     """
 
     def __init__(
@@ -106,6 +119,7 @@ class ExperimentRunner:
         on_record: Callable[[TrialRecordData, Scheduler], None] | None = None,
         fault_margin: tuple[float, float] = (0.5, 1.0),
         report: bool = True,
+        open_lead: float = OPEN_LEAD_S,
     ) -> None:
         """Open (create or resume) the experiment folder; ConfigurationError names a problem."""
         self.lab = lab
@@ -114,6 +128,8 @@ class ExperimentRunner:
         self.on_record = on_record
         self.fault_margin = fault_margin
         self.report = report
+        self.open_lead = open_lead
+        self.ready_at: float | None = None  # lab time the cooldown of the last drive ends
         self.folder = ExperimentFolder.open(Path(results_dir), config, experiment_id, extra)
         if self.folder.ignored:
             self.log.warning(
@@ -160,6 +176,7 @@ class ExperimentRunner:
             while not stopped():
                 spec = exp.ask()
                 if spec is None:
+                    self.rest()  # done: whatever follows finds the robot at rest
                     break
                 self.run_trial(spec)
         except LabStopped as exc:
@@ -215,11 +232,30 @@ class ExperimentRunner:
         """Software-time checkpoint of the current trial (for the overhead figures)."""
         self.timing.append((label, time.monotonic()))
 
+    def rest(self, lead: float = 0.0) -> None:
+        """Sleep on the lab clock until ``lead`` s before the last drive's cooldown ends."""
+        if self.ready_at is not None:
+            left = self.ready_at - lead - self.lab.now()
+            if left > 0.0:
+                self.lab.sleep(left)
+
     def run_trial(self, spec: TrialSpec) -> TrialRecordData:
-        """Run one trial end to end (LabStopped: recorded aborted, then re-raised)."""
+        """Run one trial end to end (LabStopped: recorded aborted, then re-raised).
+
+        A robot trial opens its bag ``open_lead`` s before the previous cooldown ends and
+        drives when it has ended; a skipped one runs at once (no robot time, no cooldown).
+        """
         self.timing = [("start", time.monotonic())]
         self.recording_from = None
         self.folder.save()  # the pending spec is durable before anything moves
+        if not spec.skip:
+            try:
+                self.rest(self.open_lead if self.record else 0.0)
+            except LabStopped as exc:  # stopped in the cooldown: nothing opened, nothing moved
+                outcome = TrialOutcome(spec.trial_id, Status.ABORTED, status_detail=exc.cause)
+                self.finish_trial(spec, outcome, close=False)
+                raise
+            self.mark("cooled")
         if self.record:
             metadata = {
                 "phase": spec.phase, "arm": spec.arm, "protocol": self.experiment.config.protocol,
@@ -231,20 +267,28 @@ class ExperimentRunner:
             )
             self.mark("bag open")
         try:
+            if not spec.skip:
+                self.rest()
+                self.mark("rested")
             outcome = self.experiment.skipped_outcome(spec) if spec.skip else self.measure(spec)
         except LabStopped as exc:  # the cause names the component that failed
             outcome = TrialOutcome(spec.trial_id, Status.ABORTED, status_detail=exc.cause)
             self.finish_trial(spec, outcome)
             raise
-        record = self.finish_trial(spec, outcome)
-        if not spec.skip:
-            self.lab.sleep(self.experiment.config.cooldown)
-        return record
+        return self.finish_trial(spec, outcome)  # inside the cooldown
 
     def measure(self, spec: TrialSpec) -> TrialOutcome:
-        """Drive the motors, then measure the behavior between the actual on/off stamps."""
+        """Drive the motors, then measure the behavior between the actual on/off stamps.
+
+        Sets :attr:`ready_at`: motors-off (the lab's now after a failed drive) + cooldown.
+        """
+        self.ready_at = None
         drive = self.lab.drive(spec)
         self.mark("drive done")
+        off = drive.motors_off
+        if drive.status != DriveStatus.SUCCEEDED or not math.isfinite(off):
+            off = self.lab.now()
+        self.ready_at = off + self.experiment.config.cooldown
         if drive.status != DriveStatus.SUCCEEDED:
             return classify(spec, drive, None, [])
         before, after = self.fault_margin
@@ -293,7 +337,7 @@ class ExperimentRunner:
         steps = [
             f"{label} {1000 * (t - prev):.0f}"
             for (_, prev), (label, t) in zip(self.timing, self.timing[1:], strict=False)
-            if label != "drive done"
+            if label not in WAIT_MARKS
         ]
         self.log.info(
             f"[{exp.slots_done}/{exp.config.total_slots}] trial {r.trial_id} {r.phase} "
@@ -325,4 +369,3 @@ class ExperimentRunner:
             self.log.info(f"report written: {paths.table_md.parent}")
         except Exception as exc:
             self.log.error(f"report failed: {type(exc).__name__}: {exc}")
-

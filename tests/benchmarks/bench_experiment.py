@@ -1,14 +1,18 @@
 """Benchmark: the `paper` protocol through the whole graph on the simulated lab.
 
 Prints, side by side in one run:
-- "before /3": the accelerated graph as it was before the EventsExecutor / driver lockstep /
-  visualisation rate caps (SingleThreadedExecutor everywhere, no lockstep, /viz/* recorded at
-  their live rate), for the before/after ratio;
-- accelerated (as fast as the graph keeps up) with the divided mocap stream (the demo's default,
-  FrequencyDivisor:3) and with all 300 Hz frames (the graph before the stream division): wall
-  time, real-time factor (robot sim time per wall second; goal >= 14x so the full 900-trial
-  protocol takes <= 15 min here), CPU seconds per trial of every process, bag size per 10 s
-  trial (goal <= 0.4 MB at full rate), log-time pacing of the recorded mocap stream;
+- "before": the accelerated graph as it was before the throughput work (SingleThreadedExecutor
+  everywhere, no driver lockstep, /viz/* recorded at their live rate, /clock every 0.02 sim-s at
+  any speed, every 3rd mocap frame), for the before/after ratio;
+- "s4 /3": the graph as the fourth session left it (EventsExecutor, lockstep, rate caps; still
+  /clock every 0.02 sim-s and every 3rd frame), to show what the /clock pacing and the 50 Hz
+  stream bought;
+- "fast": accelerated (as fast as the graph keeps up) as `demo` runs it now (/clock at most every
+  `clock_wall_period` of wall time, FrequencyDivisor:FAST_MOCAP_DIVISOR), and "fast 300Hz" the
+  same with all 300 Hz frames: wall time, real-time factor (robot sim time per wall second; goal
+  >= 14x so the full 900-trial protocol takes <= 15 min here), CPU seconds per trial of every
+  process, bag size per 10 s trial (goal <= 0.4 MB at full rate), log-time pacing of the
+  recorded mocap stream;
 - real-time mode (--rtf 1, all 300 Hz frames): per-trial software overhead (goal <= 1 % of
   duration + cooldown);
 - the mocap path's latency QTM frame -> subscriber at 300 Hz (tests/benchmarks/bench_mocap.py,
@@ -36,7 +40,7 @@ from typing import Any
 import psutil
 import yaml
 
-from tensegrity_bringup.demo import free_port, mocap_stream_rate
+from tensegrity_bringup.demo import FAST_MOCAP_DIVISOR, free_port, mocap_stream_rate
 from tensegrity_bringup.graph import GraphRunner, load_graph, reserve_domain_id, share_file
 
 HERE = Path(__file__).resolve().parent
@@ -95,7 +99,10 @@ def bag_figures(exp: Path, records: list[dict[str, Any]]) -> dict[str, float]:
 # SingleThreadedExecutor in every node, no driver lockstep, visualisation topics recorded at
 # their live rate.
 BEFORE_ENV = {"TQD_EXECUTOR": "single"}
+# Before this session's /clock pacing: /clock every clock_period (0.02 sim-s) at any speed.
+S4_PARAMS: dict[str, dict[str, Any]] = {"sim_lab": {"clock_wall_period": 0.0}}
 BEFORE_PARAMS: dict[str, dict[str, Any]] = {
+    "sim_lab": {"clock_wall_period": 0.0},
     "motor_driver": {"sim_lockstep": False},
     "trial_recorder": {"max_rates": ["/viz/markers:1000", "/viz/struts:1000",
                                      "/viz/archive_image:1000"]},
@@ -105,6 +112,7 @@ BEFORE_PARAMS: dict[str, dict[str, Any]] = {
 def run(
     budget: tuple[int, int], rtf: float, divisor: int, domain: int, duration: float = 10.0,
     cooldown: float = 2.0, bridge: dict[str, Any] | None = None, before: bool = False,
+    extra: dict[str, dict[str, Any]] | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """Run one experiment through every process; figures of the trials after the first.
 
@@ -123,9 +131,8 @@ def run(
                 "duration": duration, "cooldown": cooldown, "results_dir": str(results),
                 "experiment_id": "bench"}},
         }  # fmt: skip
-        if before:
-            for name, values in BEFORE_PARAMS.items():
-                overrides.setdefault(name, {"ros__parameters": {}})["ros__parameters"].update(values)
+        for name, values in {**(BEFORE_PARAMS if before else {}), **(extra or {})}.items():
+            overrides.setdefault(name, {"ros__parameters": {}})["ros__parameters"].update(values)
         params = results / "params.yaml"
         params.write_text(yaml.safe_dump(overrides))
         nodes, variables = load_graph(share_file("tensegrity_bringup", "config", "sim_graph.yaml"))
@@ -193,8 +200,9 @@ def main() -> None:
     budget = (100, 400) if args.full else (10, 20) if args.demo else (2, 2)
     with reserve_domain_id() as domain:
         runs = {
-            "before /3": run(budget, 0.0, 3, domain, before=True),
-            "fast /3": run(budget, 0.0, 3, domain),
+            "before": run(budget, 0.0, 3, domain, before=True),
+            "s4 /3": run(budget, 0.0, 3, domain, extra=S4_PARAMS),
+            f"fast /{FAST_MOCAP_DIVISOR}": run(budget, 0.0, FAST_MOCAP_DIVISOR, domain),
             "fast 300Hz": run(budget, 0.0, 1, domain),
             "real time": run((1, 1), 1.0, 1, domain),
         }
@@ -204,7 +212,7 @@ def main() -> None:
     def row(label: str, values: list[str], goal: str = "") -> None:
         print(f"{label:<46}" + "".join(f"{v:>14}" for v in values) + f"  {goal}")
 
-    row("budget (shared + per arm)", [f"{budget[0]}+{budget[1]}"] * 3 + ["1+1"])
+    row("budget (shared + per arm)", [f"{budget[0]}+{budget[1]}"] * (len(runs) - 1) + ["1+1"])
     row("trials run (robot trials, OK)",
         [f"{r['trials']} ({r['robot']}, {r['ok']})" for r in runs.values()])  # fmt: skip
     row("wall time of the run incl. start-up, s", [f"{r['wall']:.1f}" for r in runs.values()])
@@ -215,7 +223,7 @@ def main() -> None:
     row("real-time factor (robot sim time / wall)", [f"{x:.2f}" for x in rtfs], ">= 14x")
     row("full 900-trial protocol at this rate, min",
         [f"{900 * 12.0 / x / 60:.1f}" for x in rtfs], "<= 15 min")  # fmt: skip
-    for proc in runs["fast /3"]["cpu"]:
+    for proc in runs["s4 /3"]["cpu"]:
         row(f"CPU s per trial: {proc}", [f"{r['cpu'].get(proc, 0.0):.2f}" for r in runs.values()])
     row("CPU s per trial: total", [f"{sum(r['cpu'].values()):.2f}" for r in runs.values()])
     row("bag per 10 s trial, MB", [f"{r['bag_mb']:.3f}" for r in runs.values()], "<= 0.4 (300 Hz)")
@@ -225,7 +233,8 @@ def main() -> None:
     real = runs["real time"]
     overhead = real["gap"] - 12.0
     row("motors-on to motors-on, sim s (12 s nominal)", [f"{r['gap']:.3f}" for r in runs.values()])
-    row("real-time: overhead per trial, % of 12 s", ["", "", "", f"{100 * overhead / 12.0:.2f}"],
+    row("real-time: overhead per trial, % of 12 s",
+        [""] * (len(runs) - 1) + [f"{100 * overhead / 12.0:.2f}"],
         "<= 1 %")  # fmt: skip
     row("OK drives: stamped length - 10 s, max |error|, s",
         [f"{r['drive_error']:.3f}" for r in runs.values()], "0 (lockstep)")  # fmt: skip

@@ -170,6 +170,10 @@ def main() -> None:
                 print("\n".join(summarise(out, args.top)))
             else:
                 print((results / f"{name}.spy.log").read_text()[-800:])
+        for log in sorted((results / "logs").glob("sim_lab*")):
+            for line in log.read_text(errors="replace").splitlines():
+                if "physics thread:" in line:  # where the lab's physics waited (wall s)
+                    print(f"sim_lab {line[line.index('physics thread:') :]}")
         print(f"exit code {code[0] if code else 'n/a'}")
 
 

@@ -1,13 +1,13 @@
 """Fast mode stands for full rate and real time.
 
-1. The same trial measured at 300 Hz and at FrequencyDivisor:3: one simulated lab (seeded), the
-   motor driver, and two bridge + descriptor pairs as separate processes: one pair streams
-   AllFrames (300 Hz, real-time mode's stream), the other FrequencyDivisor:3 (100 Hz, the
-   accelerated graph's default). One drive of a parameter set; both descriptors compute the
-   behavior of the same motors-on/off window. They must agree within 2 mm and 0.5 deg, and the
-   divided descriptor must see a 100 Hz stream with no drops.
-2. Real time (1x, 300 Hz) and flat out (100 Hz): in both, a drive is exactly as long in the
-   physics as stamped (the driver's lockstep) and the graph measures what the physics alone
+1. The same trial measured at 300 Hz and with the accelerated graph's divided stream
+   (FrequencyDivisor:FAST_MOCAP_DIVISOR, 50 Hz): one simulated lab (seeded), the motor driver,
+   and two bridge + descriptor pairs as separate processes: one pair streams AllFrames (300 Hz,
+   real-time mode's stream), the other the divided stream. One drive of a parameter set; both
+   descriptors compute the behavior of the same motors-on/off window. They must agree within
+   2 mm and 0.5 deg, and the divided descriptor must see its stream's rate with no drops.
+2. Real time (1x, 300 Hz) and flat out (divided stream): in both, a drive is exactly as long in
+   the physics as stamped (the driver's lockstep) and the graph measures what the physics alone
    gives for that drive.
 """
 
@@ -27,7 +27,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "driver"))
 
 from ros_client import DriverClient
 
-from tensegrity_bringup.demo import free_port
+from tensegrity_bringup.demo import FAST_MOCAP_DIVISOR, free_port
+
+FAST_RATE = f"FrequencyDivisor:{FAST_MOCAP_DIVISOR}"  # the accelerated graph's stream
 
 pytestmark = pytest.mark.integration
 
@@ -51,7 +53,7 @@ def start_pair(graph: Graph, label: str, port: int, stream_rate: str) -> None:
         },
         args=["--ros-args", "-r", f"__node:=bridge_{label}", "-r", f"__ns:=/{label}"],
     )
-    graph.start("tensegrity_qd", "behavior_descriptor", name=f"descriptor_{label}",
+    descriptor = graph.start("tensegrity_qd", "behavior_descriptor", name=f"descriptor_{label}",
                 # as deep as the sim graph's (sim_lab.yaml): a reader starved by a busy machine
                 # keeps the whole backlog of a 300 Hz trial instead of losing its start
                 parameters={"use_sim_time": True, "rigid_bodies_topic": topic, "reliable": True,
@@ -62,6 +64,8 @@ def start_pair(graph: Graph, label: str, port: int, stream_rate: str) -> None:
     # A bridge still connecting when the drive starts would give its descriptor a window it
     # holds only the end of (seen under load): drive only once it streams.
     assert bridge.wait_for_log("streaming", 60.0), bridge.log()
+    # and its descriptor receives that stream (frames before DDS matched the two are lost)
+    assert descriptor.wait_for_log("first mocap frame received", 60.0), descriptor.log()
 
 
 def wait_matched(node: Any, topic: str, timeout: float = 30.0) -> None:
@@ -99,7 +103,7 @@ def test_divided_stream_gives_the_full_rate_behavior(
     graph.start("tensegrity_driver", "motor_driver", parameters={"use_sim_time": True},
                 env={"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={sock}"})  # fmt: skip
     start_pair(graph, "full", port, "AllFrames")
-    start_pair(graph, "fast", port, "FrequencyDivisor:3")
+    start_pair(graph, "fast", port, FAST_RATE)
     driver = DriverClient(rclpy_context, "fidelity_client")
     node = rclpy.create_node("fidelity_probe", context=rclpy_context)
     clients = {k: node.create_client(ComputeBehavior, f"/{k}/behavior/compute")
@@ -137,10 +141,10 @@ def test_divided_stream_gives_the_full_rate_behavior(
             assert abs(full.dx - fast.dx) <= 0.002 and abs(full.dy - fast.dy) <= 0.002, (
                 speeds, full, fast)  # fmt: skip
             assert abs(math.degrees(full.dpsi - fast.dpsi)) <= 0.5, (speeds, full, fast)
-            assert fast.stream_rate_hz == pytest.approx(100.0, rel=0.01)
+            assert fast.stream_rate_hz == pytest.approx(300.0 / FAST_MOCAP_DIVISOR, rel=0.01)
             assert full.stream_rate_hz == pytest.approx(300.0, rel=0.01)
             assert fast.dropped_frames == 0 and full.dropped_frames == 0
-            assert fast.frames == pytest.approx(full.frames / 3, abs=3)
+            assert fast.frames == pytest.approx(full.frames / FAST_MOCAP_DIVISOR, abs=3)
     finally:
         driver.close()
         executor.shutdown(timeout_sec=2.0)
@@ -177,7 +181,7 @@ def measure_once(
     graph.start("tensegrity_driver", "motor_driver", name=f"driver_{label}",
                 parameters={"use_sim_time": True, "sim_lockstep": True},
                 env={"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={sock}"})  # fmt: skip
-    start_pair(graph, label, port, "FrequencyDivisor:3" if fast else "AllFrames")
+    start_pair(graph, label, port, FAST_RATE if fast else "AllFrames")
     driver = DriverClient(rclpy_context, f"fidelity_client_{label}")
     node = rclpy.create_node(f"fidelity_probe_{label}", context=rclpy_context)
     client = node.create_client(ComputeBehavior, f"/{label}/behavior/compute")
@@ -242,7 +246,7 @@ def physics_behavior(on: float, speeds: list[int], start: float, end: float, rat
 
 @pytest.mark.timeout(300)
 def test_fast_mode_measures_what_real_time_measures(graph: Graph, rclpy_context: Any) -> None:
-    """Real time (1x, 300 Hz) and fast mode (flat out, 100 Hz): each trial is the physics' own.
+    """Real time (1x, 300 Hz) and fast mode (flat out, 50 Hz): each trial is the physics' own.
 
     Flat out, the physics runs ahead of the graph; the driver's lockstep holds it at motors-on
     and motors-off, so a drive is exactly as long in the physics as stamped (4.000 s) and the
@@ -254,7 +258,7 @@ def test_fast_mode_measures_what_real_time_measures(graph: Graph, rclpy_context:
     they start on the same physics step.)
     """
     speeds = [200, 120, 60]
-    for fast, rate in ((False, 300.0), (True, 100.0)):
+    for fast, rate in ((False, 300.0), (True, 300.0 / FAST_MOCAP_DIVISOR)):
         measured = None
         for _ in range(3):  # a driver fault is retried, as the planner does
             measured = measure_once(graph, rclpy_context, fast=fast, speeds=speeds)
@@ -263,6 +267,10 @@ def test_fast_mode_measures_what_real_time_measures(graph: Graph, rclpy_context:
         assert measured is not None, "three drives in a row ended in a driver fault"
         on, off, got = measured
         assert off - on == pytest.approx(4.0, abs=1e-6), (fast, on, off)
+        # the lab's holds land on frames the stream carries: the behavior's first and last frames
+        # are the motors-on and motors-off instants themselves, at any stream divisor
+        assert stamp_s(got.start) == pytest.approx(on, abs=1e-6), (fast, got, on)
+        assert stamp_s(got.end) == pytest.approx(off, abs=1e-6), (fast, got, off)
         assert math.hypot(got.dx, got.dy) > 0.01, "the robot barely moved: no test"
         assert got.stream_rate_hz == pytest.approx(rate, rel=0.01)
         ref = physics_behavior(on, speeds, stamp_s(got.start), stamp_s(got.end), rate)

@@ -9,6 +9,7 @@ sim_lab:
     qtm_port: 22223
     qtm_frequency: 300.0
     clock_period: 0.02
+    clock_wall_period: 0.025  # faster than real time: /clock at most every 25 ms of wall time
     ground_truth_divisor: 30
     arena_radius: 1.0
     max_mocap_lag: 0.25

@@ -316,6 +316,12 @@ class QtmServer:
         upcoming = self._frame_number + 1
         return any(upcoming % d == 0 for d in self._divisors)
 
+    def on_every_stream(self) -> bool:
+        """Whether every client's stream carries the current frame number (True: none streams)."""
+        if not self.faults.measuring:
+            return True
+        return all(self._frame_number % d == 0 for d in self._divisors)
+
     def skip_frame(self) -> int:
         """Advance the frame number without sending anything (a frame no client streams)."""
         with self._lock:

@@ -14,6 +14,7 @@ start and at runtime.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import struct
@@ -113,6 +114,10 @@ class SimLabNode(Node):
         qtm_port = int(d("qtm_port", 22223).value)
         self.frequency = float(d("qtm_frequency", 300.0).value)
         self.clock_period = float(d("clock_period", 0.01).value)
+        # Faster than real time, /clock goes out at most every `clock_wall_period` wall seconds
+        # (and at every lockstep hold): each /clock message wakes every node on sim time, and
+        # at 0.02 sim-s it was a third of the graph's CPU flat out. Real time is unchanged.
+        self.clock_wall_period = float(d("clock_wall_period", 0.025).value)
         # Wall seconds between batched QTM sends when running flat out (real time sends each
         # frame on its own: the loop flushes before every sleep).
         self.batch_wall_period = float(d("qtm_batch_period", 0.002).value)
@@ -144,6 +149,13 @@ class SimLabNode(Node):
             raise ValueError(
                 f"real_time_factor must be >= 0 (0 = as fast as possible), got {self.rtf}"
             )
+        if self.clock_period <= 0 or self.clock_wall_period < 0:
+            raise ValueError(
+                f"clock_period must be > 0 and clock_wall_period >= 0, got {self.clock_period} "
+                f"and {self.clock_wall_period}"
+            )
+        if 0 < self.rtf <= 1.0:
+            self.clock_wall_period = 0.0  # real time (or slower): every clock_period
         if len(self.body_names) != 3:
             raise ValueError(
                 f"bodies needs exactly 3 names (the motor struts), got {self.body_names}"
@@ -388,15 +400,24 @@ class SimLabNode(Node):
         owed = 0  # physics steps not taken yet
         sim_time = 0.0  # lab clock (s); physics time restarts at each reset
         next_clock = 0.0
+        next_clock_wall = 0.0
         quiet_since: float | None = 0.0
         wall_start = time.monotonic()
         last_flush = wall_start
         applied = (0, 0, 0)
         qtm = self.qtm
         self.publish_clock(0.0)
+        # A hold at a time already passed (the driver's hold *now*, before a drive) lands on
+        # the next frame every mocap stream carries, so a drive starts, and (its length a whole
+        # number of streamed frames) ends, on a frame the graph sees, at any stream divisor.
+        on_stream = True  # every QTM stream carried the current frame (or none streams)
         while not self.stop_event.is_set():
             until = self.hold_until
-            if until is not None and (frame + 1) * frame_period > until + 0.5 * frame_period:
+            if (
+                until is not None
+                and (frame + 1) * frame_period > until + 0.5 * frame_period
+                and (on_stream or until > sim_time - 0.5 * frame_period)
+            ):
                 qtm.flush()  # the graph sees every frame so far while the lab holds
                 self.hold(sim_time)  # the frame at `until` (or the current one) was the last
             with self.lock:
@@ -431,11 +452,15 @@ class SimLabNode(Node):
                 )
             else:
                 qtm.skip_frame()
+            on_stream = qtm.on_every_stream()
             if truth:
                 self.publish_truth(sim_time, frame, physics.tracked_bodies())
-            if sim_time >= next_clock:
+            if sim_time >= next_clock and (
+                not self.clock_wall_period or time.monotonic() >= next_clock_wall
+            ):
                 self.publish_clock(sim_time)
                 next_clock = sim_time + self.clock_period
+                next_clock_wall = time.monotonic() + self.clock_wall_period
             if check_arena:
                 centroid, _ = physics.robot_pose()
                 if math.hypot(centroid[0], centroid[1]) > self.arena_radius:
@@ -525,6 +550,11 @@ class SimLabNode(Node):
                 stop()
             except Exception as exc:  # keep stopping the rest
                 self.get_logger().error(f"stopping {stop}: {exc}")
+        with contextlib.suppress(Exception):  # diagnostics only, after everything stopped
+            self.get_logger().info(
+                f"physics thread: held {self.held_wall:.1f} wall s by the driver's lockstep, "
+                f"waited {self.waited:.1f} wall s for the graph's mocap stream (max_mocap_lag)"
+            )
 
 
 def main(args: list[str] | None = None) -> None:

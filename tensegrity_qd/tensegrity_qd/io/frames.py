@@ -8,7 +8,7 @@ import numpy as np
 
 from tensegrity_qd.core.descriptor import DEFAULT_BODIES, Frames
 from tensegrity_qd.io.bag_io import RIGID_BODIES_TOPIC, BagError, TrialBag
-from tensegrity_qd.io.rigid_bodies import FrameStore
+from tensegrity_qd.io.rigid_bodies import STAMP_TOLERANCE, FrameStore
 
 # --------------------------------------------------------------------------------------------
 # Behavior from a bag
@@ -35,9 +35,9 @@ def frames_from_bag(
 
 
 def window_frames(frames: Frames, start: float, end: float) -> Frames:
-    """Frames with ``start <= stamp <= end`` (the descriptor buffer's window)."""
-    lo = int(np.searchsorted(frames.stamps, start, side="left"))
-    hi = int(np.searchsorted(frames.stamps, end, side="right"))
+    """Frames with ``start <= stamp <= end`` (the descriptor buffer's window, same tolerance)."""
+    lo = int(np.searchsorted(frames.stamps, start - STAMP_TOLERANCE, side="left"))
+    hi = int(np.searchsorted(frames.stamps, end + STAMP_TOLERANCE, side="right"))
     return Frames(
         frames.stamps[lo:hi], frames.positions[lo:hi], frames.rotations[lo:hi],
         frames.tracked[lo:hi],

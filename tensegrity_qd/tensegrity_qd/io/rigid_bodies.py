@@ -41,6 +41,11 @@ _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
 _POSE = struct.Struct("<7d")
 
+# QTM timestamps count microseconds, so a frame's ROS stamp can sit a fraction of a microsecond
+# off the instant it was taken at: a frame within this of a window bound (e.g. the frame at
+# motors-on) belongs to the window.
+STAMP_TOLERANCE = 1e-6  # s
+
 
 class FrameRow(NamedTuple):
     """One decoded mocap frame: stamp (s), QTM frame number and time (µs), bodies."""
@@ -250,18 +255,19 @@ class FrameStore:
         return unknown
 
     def _rows(self, start: float, end: float) -> tuple[list[_Stored], list[_Stored]]:
+        lo, hi = start - STAMP_TOLERANCE, end + STAMP_TOLERANCE
         with self.lock:
-            rows = [r for r in self.rows if start <= r[0] <= end]
+            rows = [r for r in self.rows if lo <= r[0] <= hi]
             recent = list(islice(reversed(self.rows), 2000))[::-1]
         return rows, recent
 
     def window(self, start: float = -math.inf, end: float = math.inf) -> Frames:
-        """Frames with ``start <= stamp <= end``."""
+        """Frames with ``start <= stamp <= end`` (within ``STAMP_TOLERANCE``)."""
         rows, _ = self._rows(start, end)
         return frames_of([(r[0], r[3], r[4]) for r in rows], len(self.body_names))
 
     def accounted_window(self, start: float, end: float) -> tuple[Frames, StreamAccount]:
-        """Frames with ``start <= stamp <= end`` and their accounting.
+        """Frames with ``start <= stamp <= end`` (within ``STAMP_TOLERANCE``), their accounting.
 
         The stream's step and rate are learnt from its newest 2000 frames.
         """

@@ -62,6 +62,7 @@ class BehaviorDescriptorNode(Node):
         # the one RigidBodyArray decoder
         self.store = FrameStore(self.body_names, max(1000, int(buffer_seconds * rate_hz * 1.2)))
         self.warned: set[str] = set()
+        self.receiving = False  # a mocap frame has arrived
         self.waiters: list[tuple[float, Future]] = []  # (end stamp, future) of pending computes
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         # One thread runs everything, but a compute waiting for the stream must not block the
@@ -109,6 +110,9 @@ class BehaviorDescriptorNode(Node):
         except Exception:  # subscription destroyed at shutdown
             return
         latest = self.store.latest
+        if not self.receiving and latest is not None:
+            self.receiving = True  # once: a user (or a test) sees the stream arrive
+            self.get_logger().info(f"first mocap frame received (stamp {latest:.3f} s)")
         if self.waiters and latest is not None:
             for end, future in self.waiters:
                 if latest >= end and not future.done():

@@ -41,4 +41,10 @@ trial_recorder:
     watchdog_period: 0.5       # s (steady clock): period of the timeout / planner checks
     service: /recorder/trial
     compression: zstd          # MCAP chunk compression: zstd | none
-    chunk_period: 1.0          # s (wall): chunks closed and flushed to disk at least this often
+    compression_level: 16      # zstd level 1..22 (16: 0.38 MB per 10 s trial at 300 Hz; 3: 0.42)
+    # s (wall): a chunk is closed and flushed to disk once this old, so a killed recorder loses at
+    # most the last chunk_period s of its trial (resume repairs the bag and redoes the trial)
+    chunk_period: 2.0
+    # a chunk's messages written topic by topic, each in arrival order (MCAP leaves the order in a
+    # chunk free; rosbags, mcap and ros2 bag read log-time order from the indexes): 2 % smaller
+    group_by_topic: true

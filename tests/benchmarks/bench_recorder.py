@@ -1,23 +1,36 @@
-"""Benchmark of trial_recorder: raw bag-write throughput and end-to-end recording rate.
+"""Benchmark of trial_recorder: write throughput, recording rate, and bag size per trial.
 
 Run ``python tests/benchmarks/bench_recorder.py`` (needs the workspace built and
-``install/setup.bash`` sourced for the end-to-end part) or ``--quick`` (< 60 s). Prints:
+``install/setup.bash`` sourced for the end-to-end parts) or ``--quick`` (< 60 s, without figure 3). Prints:
 
 1. ROS-free: TrialBagWriter.write of a 3-body RigidBodyArray (raw CDR) in messages/s.
 2. End to end: trial_recorder as its own process; this process publishes RigidBodyArray at a
    target rate for a few seconds with sensor-data QoS; the bag's count versus published and the
    recorder's CPU use (utime+stime from /proc) during the trial.
+3. Bag size per 10 s trial at 300 Hz (``--bag-size``; ``--source-bag DIR`` names a trial bag
+   recorded at full rate, else one is recorded first with ``tensegrity_bringup.demo --rtf 1
+   --mocap-divisor 1``, about a minute): (a) ROS-free, the source's messages rewritten under each
+   chunk setting, a chunk closed every chunk period of log time as the recorder does in real
+   time: MB per trial and writer CPU s; the per-topic breakdown (messages, raw kB, kB the topic
+   adds to the bag); (b) end to end, side by side in one run: the source trial replayed in real
+   time (raw CDR, its own pacing) into a fresh trial_recorder per setting, before (zstd level 3,
+   a chunk every 0.5 s: what the recorder wrote until its watchdog honoured chunk_period) and
+   after (the defaults): bag MB, messages published / recorded, recorder CPU s per trial.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
+import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
+from typing import Any
 
 from tensegrity_bringup.graph import dds_environment
 
@@ -127,11 +140,242 @@ def bench_end_to_end(
     return results
 
 
+# ------------------------------------------------------------------ 3. bag size per trial
+
+BEFORE = (
+    "before: zstd 3, 0.5 s chunks",
+    {"compression_level": 3, "chunk_period": 0.5, "group_by_topic": False},
+)
+AFTER = (
+    f"after: zstd {bag_io.DEFAULT_COMPRESSION_LEVEL}, {bag_io.DEFAULT_CHUNK_PERIOD:g} s, grouped",
+    {},
+)
+OFFLINE_SETTINGS = [
+    BEFORE,
+    ("zstd 3, 2 s chunks", {"compression_level": 3, "chunk_period": 2.0}),
+    ("zstd 16, 1 s chunks", {"compression_level": 16, "chunk_period": 1.0}),
+    ("zstd 19, 2 s chunks", {"compression_level": 19, "chunk_period": 2.0}),
+    ("zstd 16, 5 s chunks", {"compression_level": 16, "chunk_period": 5.0}),
+    ("zstd 16, 2 s chunks, not grouped", {"compression_level": 16, "group_by_topic": False}),
+    ("no compression, 2 s chunks", {"compression": "none", "chunk_period": 2.0}),
+    AFTER,
+]
+Message = tuple[str, str, int, bytes]  # topic, msgtype, log time ns, raw CDR
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def record_source_trial(folder: Path) -> Path:
+    """A 10 s trial recorded at full rate (300 Hz, real time) by the demo graph; its bag."""
+    cmd = [
+        sys.executable, "-m", "tensegrity_bringup.demo", "--protocol", "random",
+        "--n-shared", "1", "--n-arm", "1", "--rtf", "1", "--mocap-divisor", "1",
+        "--results", str(folder), "--live-view-port", str(_free_port()),
+    ]  # fmt: skip
+    print(f"recording a source trial: {' '.join(cmd[1:])}", flush=True)
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, timeout=600)
+    bags = sorted(folder.glob("*/bags/trial_*"))
+    ok = [b for b in bags if not bag_io.read_trial_bag(b).aborted]
+    if not ok:
+        raise RuntimeError(f"the demo recorded no complete trial bag under {folder}")
+    return ok[-1]
+
+
+def source_messages(bag: Path) -> tuple[bag_io.TrialBag, list[Message]]:
+    """The trial bag and its messages (log-time order)."""
+    trial = bag_io.read_trial_bag(bag)
+    return trial, list(trial.raw_messages())
+
+
+def rewrite(
+    messages: list[Message], folder: Path, options: dict[str, Any], skip: str = ""
+) -> tuple[int, float]:
+    """(bag bytes, writer CPU s): `messages` written with `options`, one chunk per period."""
+    options = dict(options)
+    period_ns = round(float(options.pop("chunk_period", bag_io.DEFAULT_CHUNK_PERIOD)) * 1e9)
+    store = bag_io.typestore()
+    path = Path(tempfile.mkdtemp(dir=folder)) / "bag"
+    t0 = time.process_time()
+    # the period is applied on log time below (a real-time recorder's wall clock)
+    writer = bag_io.TrialBagWriter(path, {"trial_id": "0"}, store, chunk_period=1e9, **options)
+    chunk_start = None
+    for topic, msgtype, log_time, raw in messages:
+        if topic == skip:
+            continue
+        if not writer.has_topic(topic):
+            writer.add_topic(topic, msgtype)
+        if chunk_start is None:
+            chunk_start = log_time
+        elif log_time - chunk_start >= period_ns:
+            writer.flush()
+            chunk_start = log_time
+        writer.write(topic, log_time, raw)
+    writer.close(0)
+    cpu = time.process_time() - t0
+    return bag_io.mcap_file(path).stat().st_size, cpu
+
+
+def bench_bag_size_offline(messages: list[Message], folder: Path) -> None:
+    """Print MB per trial per setting and the per-topic breakdown at the defaults."""
+    print(f"{'setting (ROS-free rewrite; grouped by topic':34} {'MB/trial':>9} {'writer CPU s':>12}")
+    print("  unless it says not)")
+    for label, options in OFFLINE_SETTINGS:
+        size, cpu = rewrite(messages, folder, options)
+        print(f"{label:34} {size / 1e6:>9.3f} {cpu:>12.2f}")
+    full, _ = rewrite(messages, folder, AFTER[1])
+    before_full, _ = rewrite(messages, folder, BEFORE[1])
+    print(
+        f"{'topic':28} {'msgs':>6} {'raw kB':>8} {'adds kB before':>14} {'adds kB after':>13}"
+    )
+    topics = sorted({m[0] for m in messages})
+    rows = []
+    for topic in topics:
+        mine = [m for m in messages if m[0] == topic]
+        before = before_full - rewrite(messages, folder, BEFORE[1], skip=topic)[0]
+        after = full - rewrite(messages, folder, AFTER[1], skip=topic)[0]
+        rows.append((after, topic, len(mine), sum(len(m[3]) for m in mine), before))
+    for after, topic, n, raw, before in sorted(rows, reverse=True):
+        print(f"{topic:28} {n:>6d} {raw / 1e3:>8.1f} {before / 1e3:>14.1f} {after / 1e3:>13.1f}")
+    print(f"{'(whole bag)':28} {len(messages):>6d} {'':>8} {before_full / 1e3:>14.1f} "
+          f"{full / 1e3:>13.1f}")  # fmt: skip
+
+
+def replay_into_recorder(
+    trial: bag_io.TrialBag, messages: list[Message], options: dict[str, Any], folder: Path, k: int
+) -> tuple[int, int, int, float, dict[str, int]]:
+    """(bag bytes, published, recorded, recorder CPU s, {topic: not recorded}): a live replay."""
+    import rclpy
+    from ament_index_python.packages import get_package_prefix
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from tensegrity_msgs.srv import RecordTrial
+
+    exe = Path(get_package_prefix("tensegrity_qd")) / "lib" / "tensegrity_qd" / "trial_recorder"
+    params = [f"{k}:={str(v).lower() if isinstance(v, bool) else v}" for k, v in options.items()]
+    argv = [str(exe), "--ros-args", "-p", "planner_node:=''"]
+    for param in params:
+        argv += ["-p", param]
+    proc = subprocess.Popen(argv, env=os.environ.copy(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node(f"bench_recorder_replay_{k}", context=context)
+    executor = MultiThreadedExecutor(context=context)
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        pubs: dict[str, Any] = {}
+        for topic, msgtype, _, _ in messages:
+            if topic not in pubs:
+                pkg, _, name = msgtype.split("/")
+                cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
+                pubs[topic] = node.create_publisher(cls, topic, qos)
+        cli = node.create_client(RecordTrial, "/recorder/trial")
+        if not cli.wait_for_service(timeout_sec=30.0):
+            raise RuntimeError("trial_recorder did not come up")
+        deadline = time.monotonic() + 20.0
+        while any(p.get_subscription_count() == 0 for p in pubs.values()):
+            if time.monotonic() > deadline:
+                raise RuntimeError("the recorder did not subscribe to every replayed topic")
+            time.sleep(0.05)
+        path = folder / f"replay_{k}"
+        ids = {"experiment_id": trial.experiment_id, "trial_id": trial.trial_id}
+        cpu0 = _cpu_seconds(proc.pid)
+        opened = cli.call_async(RecordTrial.Request(command=0, bag_path=str(path), **ids))
+        while not (path / "metadata.yaml").is_file():  # the bag is open: replay from now
+            if time.monotonic() > deadline + 10.0:
+                raise RuntimeError("OPEN did not create the bag")
+            time.sleep(0.01)
+        time.sleep(0.2)  # OPEN has set the trial up (the bag exists a moment before)
+        t0, first = time.monotonic(), messages[0][2]
+        for topic, _, log_time, raw in messages:
+            delay = t0 + (log_time - first) * 1e-9 - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            pubs[topic].publish(raw)
+        while not opened.done():
+            time.sleep(0.01)
+        answer = opened.result()
+        if answer is None or not answer.success:
+            raise RuntimeError(f"OPEN failed: {answer}")
+        time.sleep(0.2)  # the last messages reach the recorder before the CLOSE does
+        closed = cli.call_async(RecordTrial.Request(command=1, **ids))
+        while not closed.done():
+            time.sleep(0.01)
+        cpu = _cpu_seconds(proc.pid) - cpu0
+        response = closed.result()
+        assert response is not None and response.success, response
+        size = bag_io.mcap_file(path).stat().st_size
+        counts = bag_io.read_with_mcap(path)  # the independent reader reads it whole
+        assert counts == bag_io.read_trial_bag(path).topics
+        sent: dict[str, int] = {}
+        for topic, _, _, _ in messages:
+            sent[topic] = sent.get(topic, 0) + 1
+        short = {t: n - counts.get(t, 0) for t, n in sent.items() if counts.get(t, 0) != n}
+        return size, len(messages), int(response.messages), cpu, short
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def bench_bag_size_end_to_end(
+    trial: bag_io.TrialBag, messages: list[Message], folder: Path
+) -> None:
+    """Print bag MB, counts and recorder CPU per trial, before and after, replayed live."""
+    env = dds_environment(os.environ)  # 127.0.0.1 only
+    env.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 80))
+    os.environ.update(env)
+    span = (messages[-1][2] - messages[0][2]) * 1e-9
+    print(f"end to end: the trial replayed in real time ({len(messages)} messages, {span:.1f} s) "
+          "into trial_recorder:")  # fmt: skip
+    print(f"{'setting':34} {'MB/trial':>9} {'published':>9} {'recorded':>9} {'rec CPU s':>9}")
+    for k, (label, options) in enumerate([BEFORE, AFTER]):
+        size, n_pub, n_rec, cpu, short = replay_into_recorder(trial, messages, options, folder, k)
+        print(f"{label:34} {size / 1e6:>9.3f} {n_pub:>9d} {n_rec:>9d} {cpu:>9.2f}  "
+              f"not recorded: {short or 'none'}", flush=True)  # fmt: skip
+
+
+def bench_bag_size(source: Path | None) -> None:
+    """Figure 3: bag size per 10 s trial at 300 Hz, before / after."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        bag = source if source is not None else record_source_trial(folder / "source")
+        trial, messages = source_messages(bag)
+        frames = trial.topics.get(bag_io.RIGID_BODIES_TOPIC, 0)
+        rate = frames / max(trial.duration_s, 1e-9)
+        size = bag_io.mcap_file(bag).stat().st_size
+        print(f"source trial bag {bag}: {frames} mocap frames ({rate:.0f} Hz over "
+              f"{trial.duration_s:.1f} s), {size / 1e6:.3f} MB as recorded")  # fmt: skip
+        bench_bag_size_offline(messages, folder)
+        bench_bag_size_end_to_end(trial, messages, folder)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small run (< 60 s)")
     parser.add_argument("--no-ros", action="store_true", help="only the ROS-free writer figure")
+    parser.add_argument("--bag-size", action="store_true",
+                        help="only figure 3: bag MB per 10 s trial at 300 Hz, before / after")  # fmt: skip
+    parser.add_argument("--source-bag", type=Path, default=None,
+                        help="a trial bag recorded at 300 Hz for figure 3 (else one is recorded)")  # fmt: skip
     args = parser.parse_args()
+    if args.bag_size or args.source_bag is not None:
+        bench_bag_size(args.source_bag)
+        return
     n = 20_000 if args.quick else 100_000
     print(f"TrialBagWriter.write (3-body RigidBodyArray, raw CDR): {bench_writer(n):,.0f} msg/s")
     if args.no_ros:
@@ -146,6 +390,8 @@ def main() -> None:
     for rate, achieved, n_pub, n_rec, cpu in bench_end_to_end(rates, seconds):
         lost = 100.0 * (n_pub - n_rec) / n_pub
         print(f"{rate:>10.0f} {achieved:>9.0f} {n_pub:>10d} {n_rec:>9d} {lost:>7.2f} {cpu:>9.1f}")
+    if not args.quick:
+        bench_bag_size(None)
 
 
 if __name__ == "__main__":

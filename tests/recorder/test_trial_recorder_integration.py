@@ -313,6 +313,13 @@ def test_bad_topic_spec_fails_clearly(graph: Graph, tmp_path: Path) -> None:
     assert "nonexistent_pkg/msg/Foo" in proc.log() and "configuration error" in proc.log()
 
 
+def test_bad_compression_level_fails_clearly(graph: Graph) -> None:
+    proc = graph.start("tensegrity_qd", "trial_recorder", parameters={"compression_level": 30})
+    assert wait_until(lambda: not proc.alive(), 20.0)
+    assert proc.process.returncode == 2
+    assert "compression_level must be a zstd level 1..22, got 30" in proc.log()
+
+
 def test_shipped_config_matches_defaults(graph: Graph) -> None:
     import yaml
     from ament_index_python.packages import get_package_share_directory
@@ -323,6 +330,9 @@ def test_shipped_config_matches_defaults(graph: Graph) -> None:
     params = yaml.safe_load(config.read_text())["trial_recorder"]["ros__parameters"]
     assert params["topics"] == trn.DEFAULT_TOPICS
     assert params["best_effort_topics"] == trn.DEFAULT_BEST_EFFORT
+    assert params["compression_level"] == bag_io.DEFAULT_COMPRESSION_LEVEL
+    assert params["chunk_period"] == bag_io.DEFAULT_CHUNK_PERIOD
+    assert params["group_by_topic"] is True
     proc = graph.start("tensegrity_qd", "trial_recorder", params_file=config)
     assert proc.wait_for_log(READY, 30.0), proc.log()
     assert f"{len(trn.DEFAULT_TOPICS)} topics" in proc.log()

@@ -10,8 +10,12 @@ field a std_msgs/Header with a non-zero stamp) the header stamp, i.e. when the d
 published on the graph's clock; for any other message the receive time on the node's ROS clock
 (sim time under use_sim_time). A recorder whose own clock lags at speed therefore still records
 the stream's real pacing, and `replay` (which paces by log time) replays it as it was published.
-Chunks are zstd-compressed and flushed to disk at least every `chunk_period` wall seconds
-(a killed recorder loses at most that; `repair_bag` / resume recovers the rest). CLOSE waits up
+Chunks are zstd-compressed at `compression_level` (default 16) and closed and flushed to disk
+once they are `chunk_period` wall seconds old (default 2 s): a killed recorder loses at most the
+last `chunk_period` s of its trial (plus up to `watchdog_period` when the streams went quiet);
+with `group_by_topic` (default) a chunk holds its messages topic by topic (smaller; every reader
+yields log-time order from the MCAP indexes);
+`repair_bag` / resume recovers the rest and marks the trial aborted. CLOSE waits up
 to `close_timeout` (steady clock) for the trial's TrialRecord on /qd/trial and for the mocap
 stream written to reach the record's last frame used (a queue lagging at speed drains into the
 bag), then closes the bag with the request's status in its metadata.
@@ -194,11 +198,19 @@ class TrialRecorder(Node):
         self.close_timeout = float(self.declare_parameter("close_timeout", 2.0).value)
         self.open_timeout = float(self.declare_parameter("open_timeout", 2.0).value)
         self.compression = str(self.declare_parameter("compression", "zstd").value)
-        self.chunk_period = float(self.declare_parameter("chunk_period", 1.0).value)
-        if self.compression not in ("zstd", "none"):
-            raise ValueError(f"compression must be 'zstd' or 'none', got {self.compression!r}")
+        self.compression_level = int(
+            self.declare_parameter("compression_level", bag_io.DEFAULT_COMPRESSION_LEVEL).value
+        )
+        self.chunk_period = float(
+            self.declare_parameter("chunk_period", bag_io.DEFAULT_CHUNK_PERIOD).value
+        )
+        self.group_by_topic = bool(self.declare_parameter("group_by_topic", True).value)
         if not self.chunk_period > 0:
             raise ValueError(f"chunk_period must be > 0 s, got {self.chunk_period}")
+        try:
+            bag_io.check_writer_options(self.compression, self.chunk_period, self.compression_level)
+        except bag_io.BagError as exc:
+            raise ValueError(exc.problem) from None
         self.max_trial_seconds = float(self.declare_parameter("max_trial_seconds", 120.0).value)
         self.planner_node = str(self.declare_parameter("planner_node", "/map_elites").value)
         self.planner_misses_to_abort = 2
@@ -272,6 +284,9 @@ class TrialRecorder(Node):
         self.get_logger().info(
             f"trial_recorder ready: {service_name}, {len(self.specs)} topics, "
             f"close_timeout={self.close_timeout}s, max_trial_seconds={self.max_trial_seconds}s, "
+            f"chunks {self.compression}"
+            f"{f' level {self.compression_level}' if self.compression == 'zstd' else ''} "
+            f"every {self.chunk_period:g}s, "
             f"planner_node={self.planner_node or '(none)'}"
         )
 
@@ -427,8 +442,9 @@ class TrialRecorder(Node):
         }
         try:
             bag = bag_io.TrialBagWriter(
-                path, metadata, self.store, self.compression, self.chunk_period
-            )
+                path, metadata, self.store, self.compression, self.chunk_period,
+                self.compression_level, self.group_by_topic,
+            )  # fmt: skip
         except bag_io.BagError as exc:
             response.success, response.message = False, f"cannot open bag: {exc}"
             return
@@ -578,8 +594,8 @@ class TrialRecorder(Node):
     def _watchdog(self) -> None:
         trial = self.trial
         if trial is not None:
-            try:  # a quiet stream still gets its last messages to disk
-                trial.bag.flush()
+            try:  # a quiet stream still gets its last messages to disk, a chunk_period late
+                trial.bag.flush_due()
             except Exception as exc:
                 self.get_logger().error(f"flushing {trial.bag.path} failed: {exc}")
         if trial is None or trial.closing:

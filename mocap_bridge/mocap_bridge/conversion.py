@@ -17,6 +17,7 @@ import math
 import re
 import struct
 import xml.etree.ElementTree as ET
+from array import array
 from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -564,23 +565,53 @@ class FrameGapTracker:
 
 
 class LatencyWindow:
-    """Last N latency samples (seconds) with percentiles."""
+    """Last N latency samples (seconds) with percentiles.
+
+    A ring of C doubles (``array``): ``add`` is one store per frame, and reading percentiles
+    is one numpy sort of the window, read in place (≈ 20 µs for 3000 samples), instead of a
+    deque copy and an ``np.percentile`` per figure (≈ 0.2 ms each): the diagnostics timer holds
+    the GIL, which the frame thread needs, that much less. Percentiles interpolate linearly, as
+    ``np.percentile``'s default.
+    """
 
     def __init__(self, size: int = 3000) -> None:
-        self._samples: deque[float] = deque(maxlen=size)
+        if size < 1:
+            raise ValueError(f"a latency window needs size >= 1, got {size}")
+        self._samples = array("d", bytes(8 * size))
+        self._size = size
+        self._next = 0
+        self._count = 0
 
     def add(self, seconds: float) -> None:
-        """Record one sample."""
-        self._samples.append(seconds)
+        """Record one sample (the oldest drops out of a full window)."""
+        index = self._next
+        self._samples[index] = seconds
+        index += 1
+        self._next = 0 if index == self._size else index
+        if self._count < self._size:
+            self._count += 1
+
+    def percentiles(self, *qs: float) -> tuple[float, ...]:
+        """q-th percentiles (0..100) of the window from one sort, NaN when empty."""
+        n = self._count
+        if n == 0:
+            return tuple(math.nan for _ in qs)
+        ordered = np.sort(np.frombuffer(self._samples, dtype=np.float64, count=n))
+        out = []
+        for q in qs:
+            position = (n - 1) * min(max(q, 0.0), 100.0) / 100.0
+            low = int(position)
+            high = min(low + 1, n - 1)
+            lo, hi = float(ordered[low]), float(ordered[high])
+            out.append(lo + (hi - lo) * (position - low))
+        return tuple(out)
 
     def percentile(self, q: float) -> float:
         """q-th percentile (0..100) of the window, NaN when empty."""
-        if not self._samples:
-            return math.nan
-        return float(np.percentile(np.fromiter(self._samples, dtype=np.float64), q))
+        return self.percentiles(q)[0]
 
     def __len__(self) -> int:
-        return len(self._samples)
+        return self._count
 
 
 @dataclass

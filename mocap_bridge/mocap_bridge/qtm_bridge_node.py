@@ -78,6 +78,8 @@ class QtmBridgeNode(Node):
         self._time_source: str = p["time_source"].strip().lower()
         if self._time_source not in ("qtm", "receive"):
             raise BridgeConfigError(f"time_source {p['time_source']!r} is not 'qtm' or 'receive'")
+        self._qtm_time = self._time_source == "qtm"
+        self._clock = self.get_clock()
         qos_name = p["qos"].strip().lower()
         if qos_name == "sensor_data":
             qos = qos_profile_sensor_data
@@ -237,17 +239,16 @@ class QtmBridgeNode(Node):
                     )
 
     def _on_frame(self, frame: Frame) -> None:
-        now_ns = self.get_clock().now().nanoseconds
+        """Publish one frame: only what its messages need runs before the array is out."""
+        now_ns = self._clock.now().nanoseconds
         if now_ns == 0:
             self._waiting_for_clock += 1  # use_sim_time and no /clock yet: no valid stamp
             return
-        with self._lock:
-            self._gaps.update(frame.frame_number)
-            if self._time_source == "qtm":
+        if self._qtm_time:
+            with self._lock:
                 stamp_ns = self._mapper.map(frame.timestamp_us, now_ns)
-            else:
-                stamp_ns = now_ns
-            self._tracking.update([b.tracked for b in frame.bodies])
+        else:
+            stamp_ns = now_ns
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         bodies = frame.bodies
         if self._float32:
@@ -268,7 +269,9 @@ class QtmBridgeNode(Node):
                         self._pose_encoder.encode(sec, nanosec, position, orientation)
                     )
         done = time.monotonic_ns()
-        with self._lock:
+        with self._lock:  # the bookkeeping, once the frame is out
+            self._gaps.update(frame.frame_number)
+            self._tracking.update([b.tracked for b in bodies])
             self._published += 1
             self._latency.add((done - frame.received_ns) * 1e-9)
             self._stamp_lag.add((now_ns - stamp_ns) * 1e-9)
@@ -285,7 +288,7 @@ class QtmBridgeNode(Node):
             self._last_diag_frames, self._last_diag_dropped = received, dropped
             self._last_diag_time = now
             fractions = self._tracking.fractions()
-            lat50, lat99 = self._latency.percentile(50), self._latency.percentile(99)
+            lat50, lat99 = self._latency.percentiles(50, 99)
             lag50 = self._stamp_lag.percentile(50)
             drift = self._mapper.drift_ns
             offset = self._mapper.offset_ns

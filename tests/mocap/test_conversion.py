@@ -232,6 +232,26 @@ def test_stats_windows() -> None:
         latency.add(v * 1e-3)
     assert latency.percentile(50) == pytest.approx(0.0505)
     assert latency.percentile(99) > 0.098
+    assert len(latency) == 100
+
+
+def test_latency_window_is_the_last_samples_with_numpy_percentiles() -> None:
+    rng = np.random.default_rng(3)
+    samples = rng.exponential(1e-3, 1234)
+    window = LatencyWindow(size=500)
+    assert all(math.isnan(v) for v in window.percentiles(50, 99))
+    for k, v in enumerate(samples, start=1):
+        window.add(float(v))
+        if k in (1, 2, 499, 500, 501, 1234):  # filling, full, wrapped around
+            last = samples[max(0, k - 500) : k]
+            assert len(window) == len(last)
+            qs = (0, 1, 50, 90, 99, 99.9, 100)
+            assert window.percentiles(*qs) == pytest.approx(
+                [float(np.percentile(last, q)) for q in qs], rel=1e-12, abs=1e-15
+            ), k
+    assert window.percentile(99) == window.percentiles(99)[0]
+    with pytest.raises(ValueError, match="size >= 1"):
+        LatencyWindow(size=0)
 
 
 def test_fast_decoder_equals_sdk_getters() -> None:

@@ -40,6 +40,15 @@ trial_recorder:
     drain_limit: 500           # messages taken per callback from a backlog (burst amortisation)
     watchdog_period: 0.5       # s (steady clock): period of the timeout / planner checks
     service: /recorder/trial
+    # "topic:hz": recorded at most this often (log time). Derived /viz/* restate the mocap stream
+    # (a replay through viz_publisher redraws them); the simulator's ground truth is sampled at
+    # 2 Hz (no bag reader uses it; a real lab has none). The analysis topics are never capped.
+    max_rates:
+      - /viz/markers:2
+      - /viz/struts:2
+      - /viz/archive_image:0.2
+      - /sim/rigid_bodies:2
+      - /sim/robot_pose:2
     compression: zstd          # MCAP chunk compression: zstd | none
     compression_level: 16      # zstd level 1..22 (16: 0.38 MB per 10 s trial at 300 Hz; 3: 0.42)
     # s (wall): a chunk is closed and flushed to disk once this old, so a killed recorder loses at

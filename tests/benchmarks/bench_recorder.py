@@ -1,21 +1,23 @@
 """Benchmark of trial_recorder: write throughput, recording rate, and bag size per trial.
 
 Run ``python tests/benchmarks/bench_recorder.py`` (needs the workspace built and
-``install/setup.bash`` sourced for the end-to-end parts) or ``--quick`` (< 60 s, without figure 3). Prints:
+``install/setup.bash`` sourced for the end-to-end parts) or ``--quick`` (< 60 s, without
+figure 3). Prints:
 
 1. ROS-free: TrialBagWriter.write of a 3-body RigidBodyArray (raw CDR) in messages/s.
 2. End to end: trial_recorder as its own process; this process publishes RigidBodyArray at a
    target rate for a few seconds with sensor-data QoS; the bag's count versus published and the
    recorder's CPU use (utime+stime from /proc) during the trial.
 3. Bag size per 10 s trial at 300 Hz (``--bag-size``; ``--source-bag DIR`` names a trial bag
-   recorded at full rate, else one is recorded first with ``tensegrity_bringup.demo --rtf 1
-   --mocap-divisor 1``, about a minute): (a) ROS-free, the source's messages rewritten under each
+   recorded at full rate, else one is recorded first through the whole graph in real time with
+   the before rate caps, about a minute): (a) ROS-free, the source's messages rewritten under each
    chunk setting, a chunk closed every chunk period of log time as the recorder does in real
    time: MB per trial and writer CPU s; the per-topic breakdown (messages, raw kB, kB the topic
    adds to the bag); (b) end to end, side by side in one run: the source trial replayed in real
    time (raw CDR, its own pacing) into a fresh trial_recorder per setting, before (zstd level 3,
-   a chunk every 0.5 s: what the recorder wrote until its watchdog honoured chunk_period) and
-   after (the defaults): bag MB, messages published / recorded, recorder CPU s per trial.
+   a chunk every 0.5 s: what the recorder wrote until its watchdog honoured chunk_period, ground
+   truth at 10 Hz) and after (the defaults): bag MB, messages published / recorded, recorder CPU
+   s per trial.
 """
 
 from __future__ import annotations
@@ -23,7 +25,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -142,10 +143,13 @@ def bench_end_to_end(
 
 # ------------------------------------------------------------------ 3. bag size per trial
 
+# The recorder's rate caps before: derived /viz/* only (ground truth at its published 10 Hz).
+OLD_MAX_RATES = ["/viz/markers:2", "/viz/struts:2", "/viz/archive_image:0.2"]
 BEFORE = (
     "before: zstd 3, 0.5 s chunks",
-    {"compression_level": 3, "chunk_period": 0.5, "group_by_topic": False},
-)
+    {"compression_level": 3, "chunk_period": 0.5, "group_by_topic": False,
+     "max_rates": OLD_MAX_RATES},
+)  # fmt: skip
 AFTER = (
     f"after: zstd {bag_io.DEFAULT_COMPRESSION_LEVEL}, {bag_io.DEFAULT_CHUNK_PERIOD:g} s, grouped",
     {},
@@ -157,31 +161,47 @@ OFFLINE_SETTINGS = [
     ("zstd 19, 2 s chunks", {"compression_level": 19, "chunk_period": 2.0}),
     ("zstd 16, 5 s chunks", {"compression_level": 16, "chunk_period": 5.0}),
     ("zstd 16, 2 s chunks, not grouped", {"compression_level": 16, "group_by_topic": False}),
+    ("after, ground truth at 10 Hz", {"max_rates": OLD_MAX_RATES}),
     ("no compression, 2 s chunks", {"compression": "none", "chunk_period": 2.0}),
     AFTER,
 ]
 Message = tuple[str, str, int, bytes]  # topic, msgtype, log time ns, raw CDR
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+def ros_list(items: list[str]) -> str:
+    """A string array as a `-p name:=value` value (quoted: the items hold ':')."""
+    return "[" + ",".join(f"'{item}'" for item in items) + "]"
 
 
 def record_source_trial(folder: Path) -> Path:
-    """A 10 s trial recorded at full rate (300 Hz, real time) by the demo graph; its bag."""
-    cmd = [
-        sys.executable, "-m", "tensegrity_bringup.demo", "--protocol", "random",
-        "--n-shared", "1", "--n-arm", "1", "--rtf", "1", "--mocap-divisor", "1",
-        "--results", str(folder), "--live-view-port", str(_free_port()),
-    ]  # fmt: skip
-    print(f"recording a source trial: {' '.join(cmd[1:])}", flush=True)
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, timeout=600)
-    bags = sorted(folder.glob("*/bags/trial_*"))
+    """A 10 s trial at full rate (300 Hz, real time) through the whole graph; its bag.
+
+    Recorded with the `before` rate caps (ground truth at its 10 Hz), so the before rows replay
+    everything the old recorder kept; the after rows cap it as the recorder now does.
+    """
+    from tensegrity_bringup.demo import free_port, mocap_stream_rate
+    from tensegrity_bringup.graph import reserve_domain_id
+
+    qtm, view = free_port(), free_port()
+    overrides = {
+        "sim_lab.real_time_factor": "1.0", "sim_lab.qtm_port": str(qtm),
+        "qtm_bridge.port": str(qtm), "qtm_bridge.stream_rate": mocap_stream_rate(1.0, 1),
+        "live_view.port": str(view), "map_elites.protocol": "random",
+        "map_elites.n_shared": "1", "map_elites.n_arm": "1", "map_elites.duration": "10.0",
+        "map_elites.results_dir": str(folder), "map_elites.experiment_id": "source",
+        "trial_recorder.max_rates": ros_list(OLD_MAX_RATES),
+    }  # fmt: skip
+    cmd = [sys.executable, "-m", "tensegrity_bringup.graph", "--log-dir", str(folder / "logs")]
+    for key, value in overrides.items():
+        cmd += ["-p", f"{key}:={value}"]
+    print("recording a source trial (2 trials of 10 s in real time through the graph)", flush=True)
+    with reserve_domain_id() as domain:
+        env = dict(dds_environment(os.environ), ROS_DOMAIN_ID=str(domain))
+        subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL, timeout=600)
+    bags = sorted((folder / "source" / "bags").glob("trial_*"))
     ok = [b for b in bags if not bag_io.read_trial_bag(b).aborted]
     if not ok:
-        raise RuntimeError(f"the demo recorded no complete trial bag under {folder}")
+        raise RuntimeError(f"the graph recorded no complete trial bag under {folder}")
     return ok[-1]
 
 
@@ -195,8 +215,14 @@ def rewrite(
     messages: list[Message], folder: Path, options: dict[str, Any], skip: str = ""
 ) -> tuple[int, float]:
     """(bag bytes, writer CPU s): `messages` written with `options`, one chunk per period."""
+    from tensegrity_qd.nodes.recorder import DEFAULT_MAX_RATES, parse_max_rates
+
     options = dict(options)
     period_ns = round(float(options.pop("chunk_period", bag_io.DEFAULT_CHUNK_PERIOD)) * 1e9)
+    topics = {m[0] for m in messages}
+    caps = [c for c in options.pop("max_rates", DEFAULT_MAX_RATES) if c.rpartition(":")[0] in topics]
+    gaps = parse_max_rates(caps, topics)
+    last_written: dict[str, int] = {}
     store = bag_io.typestore()
     path = Path(tempfile.mkdtemp(dir=folder)) / "bag"
     t0 = time.process_time()
@@ -206,6 +232,10 @@ def rewrite(
     for topic, msgtype, log_time, raw in messages:
         if topic == skip:
             continue
+        gap, last = gaps.get(topic, 0), last_written.get(topic)
+        if gap and last is not None and 0 <= log_time - last < gap:
+            continue  # rate-capped, as the recorder does
+        last_written[topic] = log_time
         if not writer.has_topic(topic):
             writer.add_topic(topic, msgtype)
         if chunk_start is None:
@@ -221,8 +251,8 @@ def rewrite(
 
 def bench_bag_size_offline(messages: list[Message], folder: Path) -> None:
     """Print MB per trial per setting and the per-topic breakdown at the defaults."""
-    print(f"{'setting (ROS-free rewrite; grouped by topic':34} {'MB/trial':>9} {'writer CPU s':>12}")
-    print("  unless it says not)")
+    print(f"{'setting (ROS-free rewrite)':34} {'MB/trial':>9} {'writer CPU s':>12}")
+    print("  (after 'before': grouped by topic and ground truth at 2 Hz unless it says not)")
     for label, options in OFFLINE_SETTINGS:
         size, cpu = rewrite(messages, folder, options)
         print(f"{label:34} {size / 1e6:>9.3f} {cpu:>12.2f}")
@@ -256,7 +286,12 @@ def replay_into_recorder(
     from tensegrity_msgs.srv import RecordTrial
 
     exe = Path(get_package_prefix("tensegrity_qd")) / "lib" / "tensegrity_qd" / "trial_recorder"
-    params = [f"{k}:={str(v).lower() if isinstance(v, bool) else v}" for k, v in options.items()]
+    def ros_value(value: Any) -> str:
+        if isinstance(value, bool):
+            return str(value).lower()
+        return ros_list(value) if isinstance(value, list) else str(value)
+
+    params = [f"{k}:={ros_value(v)}" for k, v in options.items()]
     argv = [str(exe), "--ros-args", "-p", "planner_node:=''"]
     for param in params:
         argv += ["-p", param]
@@ -336,9 +371,14 @@ def bench_bag_size_end_to_end(
     trial: bag_io.TrialBag, messages: list[Message], folder: Path
 ) -> None:
     """Print bag MB, counts and recorder CPU per trial, before and after, replayed live."""
-    env = dds_environment(os.environ)  # 127.0.0.1 only
-    env.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 80))
-    os.environ.update(env)
+    from tensegrity_bringup.graph import reserve_domain_id
+
+    with reserve_domain_id() as domain:
+        os.environ.update(dds_environment(os.environ), ROS_DOMAIN_ID=str(domain))  # 127.0.0.1
+        _replay_rows(trial, messages, folder)
+
+
+def _replay_rows(trial: bag_io.TrialBag, messages: list[Message], folder: Path) -> None:
     span = (messages[-1][2] - messages[0][2]) * 1e-9
     print(f"end to end: the trial replayed in real time ({len(messages)} messages, {span:.1f} s) "
           "into trial_recorder:")  # fmt: skip

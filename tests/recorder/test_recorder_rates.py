@@ -13,10 +13,12 @@ def test_rates_become_minimum_gaps() -> None:
     assert gaps == {"/viz/markers": 500_000_000, "/viz/archive_image": 5_000_000_000}
 
 
-def test_defaults_cap_only_visualisation_topics() -> None:
+def test_defaults_cap_only_visualisation_and_ground_truth_topics() -> None:
     topics = {spec.rpartition(":")[0] for spec in DEFAULT_MAX_RATES}
-    assert all(t.startswith("/viz/") for t in topics)
-    assert "/mocap/rigid_bodies" not in parse_max_rates(DEFAULT_MAX_RATES, topics)
+    assert all(t.startswith(("/viz/", "/sim/")) for t in topics)
+    gaps = parse_max_rates(DEFAULT_MAX_RATES, topics | {"/mocap/rigid_bodies", "/qd/trial"})
+    assert not {"/mocap/rigid_bodies", "/qd/trial"} & set(gaps)  # what the analysis reads: all
+    assert gaps["/sim/rigid_bodies"] == gaps["/sim/robot_pose"] == 500_000_000
 
 
 @pytest.mark.parametrize(

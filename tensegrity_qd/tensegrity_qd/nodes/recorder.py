@@ -79,10 +79,18 @@ DEFAULT_TOPICS = [
     "/viz/struts:geometry_msgs/msg/PoseArray",
     "/viz/archive_image:sensor_msgs/msg/CompressedImage",
 ]
-# Derived visualisation topics are recorded at most this often (log time): they restate the
-# mocap stream the bag holds at full rate (a replay through viz_publisher redraws them at any
-# rate), and at their live rate they were a third of a 300 Hz trial's bag.
-DEFAULT_MAX_RATES = ["/viz/markers:2", "/viz/struts:2", "/viz/archive_image:0.2"]
+# Recorded at most this often (log time). Derived visualisation topics restate the mocap stream
+# the bag holds at full rate (a replay through viz_publisher redraws them at any rate); at their
+# live rate they were a third of a 300 Hz trial's bag. The simulator's ground truth (full-precision
+# poses, no reader of the bags uses it; a real lab has none) is sampled at 2 Hz: 21 true poses per
+# 10 s trial against the full-rate mocap stream, 17 kB less per trial than its 10 Hz.
+DEFAULT_MAX_RATES = [
+    "/viz/markers:2",
+    "/viz/struts:2",
+    "/viz/archive_image:0.2",
+    "/sim/rigid_bodies:2",
+    "/sim/robot_pose:2",
+]
 DEFAULT_BEST_EFFORT = [
     "/mocap/rigid_bodies",
     "/mocap/strut_1/pose",

@@ -24,12 +24,10 @@ import threading
 import time
 
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-HOLD_TOPIC = "/sim/lockstep/hold"  # driver -> lab: do not step past this sim time (0: release)
-HELD_TOPIC = "/sim/lockstep/held"  # lab -> driver: the sim time the physics now holds at
+from tensegrity_common import HELD_TOPIC, HOLD_TOPIC, LOCKSTEP_QOS
 
 
 def to_ns(msg: ClockMsg) -> int:
@@ -43,11 +41,10 @@ class SimLockstep:
     def __init__(self, node: Node, timeout: float = 1.0) -> None:
         self.node = node
         self.timeout = timeout
-        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self._pub = node.create_publisher(ClockMsg, HOLD_TOPIC, qos)
+        self._pub = node.create_publisher(ClockMsg, HOLD_TOPIC, LOCKSTEP_QOS)
         self._held_ns = -1
         self._held = threading.Condition()
-        node.create_subscription(ClockMsg, HELD_TOPIC, self._on_held, qos)
+        node.create_subscription(ClockMsg, HELD_TOPIC, self._on_held, LOCKSTEP_QOS)
         self.warned = False
 
     def _on_held(self, msg: ClockMsg) -> None:

@@ -89,6 +89,10 @@ class DriverClient:
     def result(self, handle: Any, timeout: float = 20.0) -> Result:
         return self._call(handle.get_result_async, timeout).result
 
+    def result_async(self, handle: Any, timeout: float = 5.0) -> Any:
+        """The future of the goal's result, asked now (on the spin thread, see `_call`)."""
+        return self._wait_future(self.executor.create_task(handle.get_result_async), timeout)
+
     def cancel(self, handle: Any, timeout: float = 5.0) -> Any:
         return self._call(handle.cancel_goal_async, timeout)
 

@@ -54,7 +54,7 @@ def test_a_signalled_driver_stops_the_motors_first_and_exits_cleanly(
     try:
         assert client.wait_connected(30.0), driver.log()
         handle = client.send([220, 200, 180], 60.0)
-        result_future = handle.get_result_async()  # asked before the stop, as a planner does
+        result_future = client.result_async(handle)  # asked before the stop, as a planner does
         t_on = time.monotonic()
         assert wait_until(lambda: time.monotonic() - t_on > 2.0, 5.0)
         running = watch.between(t_on + 0.5, t_on + 2.0)

@@ -233,8 +233,8 @@ def physics_behavior(on: float, speeds: list[int], start: float, end: float, rat
     stamps, positions, rotations = [], [], []
     for k in range(round((end - start) * rate) + 1):
         t = start + k / rate
-        physics.step(t - now)
-        now = t
+        physics.step(max(0.0, t - now))  # the first frame's stamp may sit < 1 us before `on`
+        now = max(now, t)
         bodies = physics.tracked_bodies()
         stamps.append(t)
         positions.append([b.position for b in bodies])

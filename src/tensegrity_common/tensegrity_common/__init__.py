@@ -1,5 +1,6 @@
 """What every Tensegrity QD node shares (ROS-light: only rclpy)."""
 
+from tensegrity_common.lockstep import HELD_TOPIC, HOLD_TOPIC, LOCKSTEP_QOS
 from tensegrity_common.node_shell import (
     EXECUTOR_ENV,
     SPIN_STEP_S,
@@ -15,6 +16,9 @@ from tensegrity_common.node_shell import (
 
 __all__ = [
     "EXECUTOR_ENV",
+    "HELD_TOPIC",
+    "HOLD_TOPIC",
+    "LOCKSTEP_QOS",
     "SPIN_STEP_S",
     "answer_coroutines",
     "executor_kind",

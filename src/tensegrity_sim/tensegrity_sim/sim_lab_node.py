@@ -37,6 +37,9 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
 from tensegrity_common import (
+    HELD_TOPIC,
+    HOLD_TOPIC,
+    LOCKSTEP_QOS,
     init_without_signal_handlers,
     install_stop_handlers,
     make_executor,
@@ -53,9 +56,6 @@ from tensegrity_sim.physics import (
     TensegrityPhysics,
 )
 from tensegrity_sim.qtm_server import QtmServer
-
-HOLD_TOPIC = "/sim/lockstep/hold"  # the driver's `sim_lockstep`: do not step past (0: release)
-HELD_TOPIC = "/sim/lockstep/held"  # the lab: the sim time its physics holds at
 
 
 class StartupInterrupted(Exception):
@@ -207,8 +207,8 @@ class SimLabNode(Node):
         self.lockstep_timeout = float(d("lockstep_timeout", 2.0).value)
         self.hold_until: float | None = None  # sim seconds; None: no hold
         self.hold_changed = threading.Event()
-        self.held_pub = self.create_publisher(Clock, HELD_TOPIC, QoSProfile(depth=10))
-        self.create_subscription(Clock, HOLD_TOPIC, self.on_hold, QoSProfile(depth=10), raw=True)
+        self.held_pub = self.create_publisher(Clock, HELD_TOPIC, LOCKSTEP_QOS)
+        self.create_subscription(Clock, HOLD_TOPIC, self.on_hold, LOCKSTEP_QOS, raw=True)
 
         struts = [
             StrutSpec(

@@ -50,7 +50,9 @@ trial_recorder:
       - /sim/rigid_bodies:2
       - /sim/robot_pose:2
     compression: zstd          # MCAP chunk compression: zstd | none
-    compression_level: 16      # zstd level 1..22 (16: 0.38 MB per 10 s trial at 300 Hz; 3: 0.42)
+    # zstd level 1..22. 16: 0.37 MB per 10 s trial at 300 Hz for ~0.3 CPU s per MB of chunk;
+    # 3: ten times cheaper (a recorder fed thousands of messages/s keeps up better), 13 % larger
+    compression_level: 16
     # s (wall): a chunk is closed and flushed to disk once this old, so a killed recorder loses at
     # most the last chunk_period s of its trial (resume repairs the bag and redoes the trial)
     chunk_period: 2.0

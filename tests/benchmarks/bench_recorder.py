@@ -43,14 +43,15 @@ from tensegrity_qd.io import bag_io
 RBA = "tensegrity_msgs/msg/RigidBodyArray"
 
 
-def bench_writer(n: int) -> float:
-    """Messages/s of TrialBagWriter.write (raw CDR in memory, to a tmp dir)."""
+def bench_writer(n: int, **options: Any) -> float:
+    """Messages/s of TrialBagWriter.write and close (raw CDR in memory, to a tmp dir)."""
     from recorder.bagmaker import rigid_body_array  # type: ignore[import-not-found]
 
     store = bag_io.typestore()
     raw = store.serialize_cdr(rigid_body_array(store, 1.0, 0), RBA)
     with tempfile.TemporaryDirectory() as tmp:
-        w = bag_io.TrialBagWriter(Path(tmp) / "b", {"experiment_id": "b", "trial_id": "0"}, store)
+        meta = {"experiment_id": "b", "trial_id": "0"}
+        w = bag_io.TrialBagWriter(Path(tmp) / "b", meta, store, **options)
         w.add_topic("/mocap/rigid_bodies", RBA)
         t0 = time.perf_counter()
         for i in range(n):
@@ -66,7 +67,7 @@ def _cpu_seconds(pid: int) -> float:
 
 
 def bench_end_to_end(
-    rates: list[float], seconds: float
+    rates: list[float], seconds: float, params: dict[str, Any] | None = None
 ) -> list[tuple[float, float, int, int, float]]:
     """(target Hz, achieved publish Hz, published, recorded, recorder CPU %) per rate."""
     import rclpy
@@ -78,10 +79,12 @@ def bench_end_to_end(
 
     exe = Path(get_package_prefix("tensegrity_qd")) / "lib" / "tensegrity_qd" / "trial_recorder"
     env = dds_environment(os.environ)  # 127.0.0.1 only
-    env.setdefault("ROS_DOMAIN_ID", "97")
     os.environ.update(env)
+    argv = [str(exe), "--ros-args", "-p", "planner_node:=''"]
+    for key, value in (params or {}).items():
+        argv += ["-p", f"{key}:={ros_value(value)}"]
     proc = subprocess.Popen(
-        [str(exe), "--ros-args", "-p", "planner_node:=''"],
+        argv,
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -171,6 +174,13 @@ Message = tuple[str, str, int, bytes]  # topic, msgtype, log time ns, raw CDR
 def ros_list(items: list[str]) -> str:
     """A string array as a `-p name:=value` value (quoted: the items hold ':')."""
     return "[" + ",".join(f"'{item}'" for item in items) + "]"
+
+
+def ros_value(value: Any) -> str:
+    """A parameter value as `-p name:=value` text."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    return ros_list(value) if isinstance(value, list) else str(value)
 
 
 def record_source_trial(folder: Path) -> Path:
@@ -286,11 +296,6 @@ def replay_into_recorder(
     from tensegrity_msgs.srv import RecordTrial
 
     exe = Path(get_package_prefix("tensegrity_qd")) / "lib" / "tensegrity_qd" / "trial_recorder"
-    def ros_value(value: Any) -> str:
-        if isinstance(value, bool):
-            return str(value).lower()
-        return ros_list(value) if isinstance(value, list) else str(value)
-
     params = [f"{k}:={ros_value(v)}" for k, v in options.items()]
     argv = [str(exe), "--ros-args", "-p", "planner_node:=''"]
     for param in params:
@@ -417,19 +422,29 @@ def main() -> None:
         bench_bag_size(args.source_bag)
         return
     n = 20_000 if args.quick else 100_000
-    print(f"TrialBagWriter.write (3-body RigidBodyArray, raw CDR): {bench_writer(n):,.0f} msg/s")
+    print("TrialBagWriter.write + close (3-body RigidBodyArray, raw CDR):")
+    for label, options in (BEFORE, AFTER):
+        writer_options = {k: v for k, v in options.items() if k != "max_rates"}
+        print(f"  {label:34} {bench_writer(n, **writer_options):>9,.0f} msg/s")
     if args.no_ros:
         return
     rates = [300.0, 1000.0, 3000.0] if args.quick else [300.0, 1000.0, 3000.0, 5000.0]
     seconds = 3.0 if args.quick else 6.0
     print("end to end (recorder process, sensor-data QoS publisher in this process):")
     print(
-        f"{'target Hz':>10} {'pub Hz':>9} {'published':>10} {'recorded':>9} {'lost %':>7} "
-        f"{'rec CPU %':>9}"
+        f"{'setting':34} {'target Hz':>10} {'pub Hz':>9} {'published':>10} {'recorded':>9} "
+        f"{'lost %':>7} {'rec CPU %':>9}"
     )
-    for rate, achieved, n_pub, n_rec, cpu in bench_end_to_end(rates, seconds):
+    from tensegrity_bringup.graph import reserve_domain_id
+
+    with reserve_domain_id() as domain:  # a domain no other graph or test on this machine holds
+        os.environ["ROS_DOMAIN_ID"] = str(domain)
+        rows = [(label, row) for label, options in (BEFORE, AFTER)
+                for row in bench_end_to_end(rates, seconds, options)]  # fmt: skip
+    for label, (rate, achieved, n_pub, n_rec, cpu) in sorted(rows, key=lambda r: r[1][0]):
         lost = 100.0 * (n_pub - n_rec) / n_pub
-        print(f"{rate:>10.0f} {achieved:>9.0f} {n_pub:>10d} {n_rec:>9d} {lost:>7.2f} {cpu:>9.1f}")
+        print(f"{label:34} {rate:>10.0f} {achieved:>9.0f} {n_pub:>10d} {n_rec:>9d} {lost:>7.2f} "
+              f"{cpu:>9.1f}")  # fmt: skip
     if not args.quick:
         bench_bag_size(None)
 

@@ -56,6 +56,9 @@ trial_recorder:
     # s (wall): a chunk is closed and flushed to disk once this old, so a killed recorder loses at
     # most the last chunk_period s of its trial (resume repairs the bag and redoes the trial)
     chunk_period: 2.0
+    # bytes of messages: a chunk is also closed once it holds this much (1024..1048576), so one
+    # compression holds the recorder's thread briefly at any message rate (0.07 s at level 16)
+    chunk_size: 262144
     # a chunk's messages written topic by topic, each in arrival order (MCAP leaves the order in a
     # chunk free; rosbags, mcap and ros2 bag read log-time order from the indexes): 2 % smaller
     group_by_topic: true

@@ -186,6 +186,8 @@ def test_flush_due_closes_a_chunk_only_once_it_is_chunk_period_old(
         ({"compression": "lz5"}, "compression must be 'zstd' or 'none', got 'lz5'"),
         ({"chunk_period": -1.0}, "chunk_period must be finite seconds >= 0, got -1.0"),
         ({"chunk_period": math.inf}, "chunk_period must be finite seconds >= 0, got inf"),
+        ({"chunk_size": 100}, "chunk_size must be 1024..1048576 bytes, got 100"),
+        ({"chunk_size": 2 << 20}, "chunk_size must be 1024..1048576 bytes, got 2097152"),
     ],
 )
 def test_bad_writer_option_is_named_before_anything_is_created(
@@ -251,3 +253,27 @@ def test_interleaved_topics_read_in_log_time_order_grouped_or_not(
             (c.topic, m.log_time, bytes(m.data)) for _, c, m in make_reader(stream).iter_messages()
         ]
     assert rosbags == mcap == written
+
+
+def test_chunk_closed_once_it_holds_chunk_size_bytes(
+    tmp_path: Path, store: Any, frames: list[tuple[int, bytes]]
+) -> None:
+    """At any rate a chunk stays near chunk_size (one compression stays short); none is lost."""
+    from mcap.reader import make_reader
+
+    size = 64 * 1024
+    writer = bag_io.TrialBagWriter(
+        tmp_path / "b", {"experiment_id": "c", "trial_id": "1"}, store, chunk_period=60.0,
+        chunk_size=size,
+    )  # fmt: skip
+    writer.add_topic(MOCAP, RBA)
+    for log_time, raw in frames:
+        writer.write(MOCAP, log_time, raw)
+    writer.close(0)
+    with bag_io.mcap_file(tmp_path / "b").open("rb") as stream:
+        chunks = make_reader(stream).get_summary().chunk_indexes  # type: ignore[union-attr]
+    frame_bytes = sum(len(raw) for _, raw in frames)
+    assert len(chunks) >= frame_bytes // size
+    # records add 31 bytes per message; the first chunk also holds the schema and channel
+    assert all(c.uncompressed_size <= size * 1.15 + 4096 for c in chunks), chunks
+    assert bag_io.read_with_mcap(tmp_path / "b") == {MOCAP: N_FRAMES}

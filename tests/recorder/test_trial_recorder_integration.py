@@ -333,6 +333,7 @@ def test_shipped_config_matches_defaults(graph: Graph) -> None:
     assert params["compression_level"] == bag_io.DEFAULT_COMPRESSION_LEVEL
     assert params["chunk_period"] == bag_io.DEFAULT_CHUNK_PERIOD
     assert params["group_by_topic"] is True
+    assert params["chunk_size"] == bag_io.DEFAULT_CHUNK_SIZE
     assert params["max_rates"] == trn.DEFAULT_MAX_RATES
     proc = graph.start("tensegrity_qd", "trial_recorder", params_file=config)
     assert proc.wait_for_log(READY, 30.0), proc.log()

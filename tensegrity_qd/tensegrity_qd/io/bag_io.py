@@ -520,10 +520,17 @@ def header_stamp_ns(raw: bytes | memoryview) -> int:
 COMPRESSIONS = ("zstd", "none")
 DEFAULT_COMPRESSION_LEVEL = 16  # zstd level of the chunks (1..22)
 DEFAULT_CHUNK_PERIOD = 2.0  # s (wall): a chunk is closed and on disk once this old
+# bytes of messages: a chunk is also closed once it holds this much (one compression stays short)
+DEFAULT_CHUNK_SIZE = 256 * 1024
+MAX_CHUNK_SIZE = 1 << 20  # rosbags closes a chunk at 1 MiB itself
 
 
 def check_writer_options(
-    compression: str, chunk_period: float, compression_level: int, path: Path | str = "."
+    compression: str,
+    chunk_period: float,
+    compression_level: int,
+    path: Path | str = ".",
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
 ) -> None:
     """BagError naming the problem when a TrialBagWriter option is out of range."""
     if compression not in COMPRESSIONS:
@@ -533,6 +540,9 @@ def check_writer_options(
     level = compression_level
     if isinstance(level, bool) or not isinstance(level, int) or not 1 <= level <= 22:
         raise BagError(path, f"compression_level must be a zstd level 1..22, got {level!r}")
+    size = chunk_size
+    if isinstance(size, bool) or not isinstance(size, int) or not 1024 <= size <= MAX_CHUNK_SIZE:
+        raise BagError(path, f"chunk_size must be 1024..{MAX_CHUNK_SIZE} bytes, got {size!r}")
 
 
 def zstd_compressor(level: int) -> Callable[[bytes], bytes]:
@@ -564,8 +574,10 @@ class TrialBagWriter:
 
     Crash safety: a provisional `metadata.yaml` (state "recording") is written at open, and the
     pending MCAP chunk is closed and flushed to the file once it is `chunk_period` wall seconds
-    old (`write`, `flush_due`), so a killed recorder loses at most the last `chunk_period`
-    seconds (plus the caller's `flush_due` period when the stream goes quiet); `repair_bag`
+    old (`write`, `flush_due`) or holds `chunk_size` bytes of messages (so one compression
+    holds the caller's thread briefly at any message rate), so a killed recorder loses at most
+    the last `chunk_period` seconds (plus the caller's `flush_due` period when the stream goes
+    quiet); `repair_bag`
     turns such an unclosed bag into a readable one. Chunks are compressed with zstd at
     `compression_level` (standard MCAP chunk compression, which rosbags, the `mcap` reader and
     `ros2 bag` all read; `compression="none"` writes plain chunks). With `group_by_topic` a
@@ -587,10 +599,11 @@ class TrialBagWriter:
         chunk_period: float = DEFAULT_CHUNK_PERIOD,
         compression_level: int = DEFAULT_COMPRESSION_LEVEL,
         group_by_topic: bool = True,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
     ) -> None:
         from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
-        check_writer_options(compression, chunk_period, compression_level, path)
+        check_writer_options(compression, chunk_period, compression_level, path, chunk_size)
         self.path = check_bag_path(path)
         self.metadata: dict[str, str] = {str(k): str(v) for k, v in metadata.items()}
         self._store = store if store is not None else typestore()
@@ -598,6 +611,8 @@ class TrialBagWriter:
         if compression == "zstd":
             self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self.chunk_period = float(chunk_period)
+        self.chunk_size = int(chunk_size)
+        self._chunk_bytes = 0  # message bytes written since the last chunk was closed
         self.compression_level = int(compression_level)
         # messages of the pending chunk per topic (group_by_topic), written when it is closed
         self._pending: dict[str, list[tuple[int, bytes]]] | None = {} if group_by_topic else None
@@ -647,7 +662,11 @@ class TrialBagWriter:
         else:
             self._pending[topic].append((timestamp_ns, bytes(raw)))
         self.counts[topic] += 1
-        if time.monotonic() - self._last_flush >= self.chunk_period:
+        self._chunk_bytes += len(raw)
+        if (
+            self._chunk_bytes >= self.chunk_size
+            or time.monotonic() - self._last_flush >= self.chunk_period
+        ):
             self.flush()
 
     def _write_pending(self) -> None:
@@ -666,6 +685,7 @@ class TrialBagWriter:
     def flush(self) -> None:
         """Close the pending chunk (if it holds messages) and push the file to the OS."""
         self._last_flush = time.monotonic()
+        self._chunk_bytes = 0
         storage = getattr(self._writer, "storage", None)
         if self.closed or storage is None:
             return

@@ -11,7 +11,8 @@ published on the graph's clock; for any other message the receive time on the no
 (sim time under use_sim_time). A recorder whose own clock lags at speed therefore still records
 the stream's real pacing, and `replay` (which paces by log time) replays it as it was published.
 Chunks are zstd-compressed at `compression_level` (default 16) and closed and flushed to disk
-once they are `chunk_period` wall seconds old (default 2 s): a killed recorder loses at most the
+once they are `chunk_period` wall seconds old (default 2 s) or hold `chunk_size` bytes (256 KiB:
+one compression holds the recorder's thread ~0.1 s at most at any rate): a killed recorder loses at most the
 last `chunk_period` s of its trial (plus up to `watchdog_period` when the streams went quiet);
 with `group_by_topic` (default) a chunk holds its messages topic by topic (smaller; every reader
 yields log-time order from the MCAP indexes);
@@ -213,10 +214,15 @@ class TrialRecorder(Node):
             self.declare_parameter("chunk_period", bag_io.DEFAULT_CHUNK_PERIOD).value
         )
         self.group_by_topic = bool(self.declare_parameter("group_by_topic", True).value)
+        self.chunk_size = int(
+            self.declare_parameter("chunk_size", bag_io.DEFAULT_CHUNK_SIZE).value
+        )
         if not self.chunk_period > 0:
             raise ValueError(f"chunk_period must be > 0 s, got {self.chunk_period}")
         try:
-            bag_io.check_writer_options(self.compression, self.chunk_period, self.compression_level)
+            bag_io.check_writer_options(
+                self.compression, self.chunk_period, self.compression_level, ".", self.chunk_size
+            )
         except bag_io.BagError as exc:
             raise ValueError(exc.problem) from None
         self.max_trial_seconds = float(self.declare_parameter("max_trial_seconds", 120.0).value)
@@ -451,7 +457,7 @@ class TrialRecorder(Node):
         try:
             bag = bag_io.TrialBagWriter(
                 path, metadata, self.store, self.compression, self.chunk_period,
-                self.compression_level, self.group_by_topic,
+                self.compression_level, self.group_by_topic, self.chunk_size,
             )  # fmt: skip
         except bag_io.BagError as exc:
             response.success, response.message = False, f"cannot open bag: {exc}"

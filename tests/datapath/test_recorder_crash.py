@@ -73,7 +73,7 @@ def test_sigkill_recorder_then_resume_repair(
             bag_path=str(path), parameters=[100, 150, 200]))  # fmt: skip
         assert wait_until(future.done, 15.0) and future.result().success
         assert (path / "metadata.yaml").is_file(), "no provisional metadata.yaml at OPEN"
-        time.sleep(4.0)
+        time.sleep(6.0)  # three chunk periods: the first chunks are on disk by the kill
         killed_at = time.time()
         recorder.signal(signal.SIGKILL)
         assert wait_until(lambda: not recorder.alive(), 10.0)
@@ -95,8 +95,11 @@ def test_sigkill_recorder_then_resume_repair(
     stamps = [decode_rigid_body_array(raw).stamp for _, raw in logged]
     # log time = header stamp: the bag is paced as the stream was published
     assert all(log == bag_io.header_stamp_ns(raw) for log, raw in logged)
-    assert stamps and max(stamps) >= killed_at - 1.0, (max(stamps), killed_at)
-    # every frame sent between OPEN and 1 s before the kill is in the bag
+    # a killed recorder loses at most its pending chunk: chunk_period, plus one watchdog period
+    # when the stream went quiet, plus slack for a recorder behind on a busy machine
+    lost_at_most = bag_io.DEFAULT_CHUNK_PERIOD + 0.5 + 0.5
+    assert stamps and max(stamps) >= killed_at - lost_at_most, (max(stamps), killed_at)
+    # every frame sent between OPEN and that bound before the kill is in the bag
     first = min(stamps)
-    expected = [t for t in sent if first <= t <= killed_at - 1.0]
+    expected = [t for t in sent if first <= t <= killed_at - lost_at_most]
     assert len(stamps) >= len(expected) > 2 * 300, (len(stamps), len(expected))

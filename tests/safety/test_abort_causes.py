@@ -75,9 +75,14 @@ def test_an_aborted_trial_names_the_part_that_failed(tmp_path: Path, victim: str
     assert last["status"] == 4, records  # aborted
     assert last["status_detail"].startswith(CASES[victim]), last["status_detail"]
     assert "while waiting for the" in last["status_detail"]
+    bag = exp / "bags" / f"trial_{last['trial_id']:05d}"
+    if "(while waiting for the cooldown)" in last["status_detail"] and not bag.exists():
+        # The kill landed in the cooldown before the next trial's OPEN: that trial never
+        # started (no bag, no drive); its record names the cause all the same.
+        assert not last.get("motors_on"), last
+        return
     if victim != "trial_recorder":  # a dead recorder cannot write the cause into its bag
-        meta = yaml.safe_load((exp / "bags" / f"trial_{last['trial_id']:05d}" /
-                               "metadata.yaml").read_text())  # fmt: skip
+        meta = yaml.safe_load((bag / "metadata.yaml").read_text())
         custom = meta["rosbag2_bagfile_information"]["custom_data"]
         assert custom["status_name"] == "aborted", custom
         assert custom["abort_reason"] == last["status_detail"], custom

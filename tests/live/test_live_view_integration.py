@@ -103,8 +103,12 @@ def number(value: Any) -> float:
 def write_params(tmp_path: Path, results: Path, live_port: int) -> Path:
     port = free_port()
     overrides = {
+        # Real time: the live view subscribes to /qd/trial only once a client asks for it after
+        # the planner appeared; at 4x the sped-up graph (50 Hz stream, /clock paced in wall time,
+        # bookkeeping inside the cooldown) published all four records within ~4 s of the planner
+        # starting, and 1 run in 5 the subscription matched after the last one (no record seen).
         "sim_lab": {"ros__parameters": {
-            "real_time_factor": 4.0, "qtm_port": port, "dbus_socket": str(tmp_path / "bus"),
+            "real_time_factor": 1.0, "qtm_port": port, "dbus_socket": str(tmp_path / "bus"),
             "seed": 5}},
         "qtm_bridge": {"ros__parameters": {"port": port}},
         "live_view": {"ros__parameters": {"port": live_port}},

@@ -61,6 +61,16 @@ def bench_writer(n: int, **options: Any) -> float:
     return n / elapsed
 
 
+def stop_recorder(proc: subprocess.Popen[Any]) -> None:
+    """SIGTERM the recorder process, SIGKILL it if it has not exited within 10 s."""
+    proc.terminate()
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
 def _cpu_seconds(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -135,12 +145,7 @@ def bench_end_to_end(
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_recorder(proc)
     return results
 
 
@@ -364,12 +369,7 @@ def replay_into_recorder(
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_recorder(proc)
 
 
 def bench_bag_size_end_to_end(

@@ -155,17 +155,18 @@ def test_drive_on_sim_time(graph, dbus_address, lab_factory, client, rclpy_conte
     try:
         assert client.wait_connected()
         time.sleep(0.3)
-        for _ in range(2):
+        for _ in range(3):
             lab.clear_writes()
             t0 = time.monotonic()
             result = client.drive([77, 88, 99], 3.0)
             wall = time.monotonic() - t0
             # Known open problem (closing note): a strut of the in-process lab sometimes misses
             # its keep-alives for 0.5 s in this drive; the driver then rightly reports a fault.
-            # The subject here is the sim-clock hold: one retry, as the planner would.
+            # The subject here is the sim-clock hold: retried, as the planner would (CI once
+            # saw two such drives in a row, all three struts each time).
             if result.status != Result.STATUS_DRIVER_FAULT or "watchdog" not in result.message:
                 break
-            print(f"driver fault, retried once: {result.message}")
+            print(f"driver fault, retried: {result.message}")
             time.sleep(0.5)
             assert client.wait_connected()  # the driver reconnects a strut that stopped
     finally:

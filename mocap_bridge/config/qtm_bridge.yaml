@@ -10,7 +10,7 @@ qtm_bridge:
     qos: "sensor_data"           # sensor_data (best effort) | reliable
     bodies: [""]                 # QTM body names to publish; [""] or [] = all
     rename: [""]                 # "qtm_name:ros_name" entries
-    time_source: "qtm"           # qtm (camera time mapped onto the ROS clock) | receive
+    time_source: "qtm"           # qtm (camera time mapped onto the ROS clock) | qtm_clock | receive
     max_clock_drift: 1.0         # s; re-anchor the QTM->ROS offset beyond this drift
     publish_poses: true          # also publish mocap/<body>/pose for tracked bodies
     reconnect_initial_delay: 0.5 # s

@@ -67,6 +67,8 @@ _LEVEL = {
 
 RELIABLE_DEPTH = 10000  # frames a reliable /mocap/rigid_bodies writer keeps for slow readers
 
+TIME_SOURCES = ("qtm", "qtm_clock", "receive")  # see the time_source parameter (README)
+
 
 class QtmBridgeNode(Node):
     """Thin ROS shell around `QtmStreamClient` and the pure helpers of `conversion`."""
@@ -76,9 +78,15 @@ class QtmBridgeNode(Node):
         p = self._declare_parameters()
         self._frame_id: str = p["frame_id"]
         self._time_source: str = p["time_source"].strip().lower()
-        if self._time_source not in ("qtm", "receive"):
-            raise BridgeConfigError(f"time_source {p['time_source']!r} is not 'qtm' or 'receive'")
+        if self._time_source not in TIME_SOURCES:
+            raise BridgeConfigError(
+                f"time_source {p['time_source']!r} is not one of {', '.join(TIME_SOURCES)}"
+            )
         self._qtm_time = self._time_source == "qtm"
+        # qtm_clock: the camera clock is the ROS clock (the simulated lab publishes its camera
+        # time on /clock), so a frame's stamp is its QTM timestamp exactly: no offset anchored on
+        # the first frame's receipt, which on sim time is off by however far /clock lagged it.
+        self._clock_time = self._time_source == "qtm_clock"
         self._clock = self.get_clock()
         qos_name = p["qos"].strip().lower()
         if qos_name == "sensor_data":
@@ -247,6 +255,8 @@ class QtmBridgeNode(Node):
         if self._qtm_time:
             with self._lock:
                 stamp_ns = self._mapper.map(frame.timestamp_us, now_ns)
+        elif self._clock_time:
+            stamp_ns = max(0, frame.timestamp_us) * 1000
         else:
             stamp_ns = now_ns
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)

@@ -59,7 +59,8 @@ def summarise(raw: Path, top: int) -> list[str]:
     total = 0
     for line in raw.read_text().splitlines():
         stack, _, count_text = line.rpartition(" ")
-        if not stack:
+        if not stack or not count_text.isdigit():
+            print(f"    (unparsed line: {line[:120]!r})")
             continue
         count = int(count_text)
         total += count
@@ -80,7 +81,9 @@ def main() -> None:
     parser.add_argument("--rtf", type=float, default=0.0)
     parser.add_argument("--py-spy", type=float, default=0.0, help="py-spy window, s (0 = off)")
     parser.add_argument("--rate", type=int, default=50, help="py-spy samples per second")
+    parser.add_argument("--idle", action="store_true", help="py-spy --idle (waits sampled too)")
     parser.add_argument("--top", type=int, default=12)
+    parser.add_argument("--keep", type=Path, default=None, help="copy py-spy raw files here")
     parser.add_argument("--param", action="append", default=[],
                         help="extra NODE.PARAM=YAML override, e.g. qtm_bridge.stream_rate=...")  # fmt: skip
     args = parser.parse_args()
@@ -132,7 +135,7 @@ def main() -> None:
                     out = results / f"{name}.txt"
                     spies.append((name, out, subprocess.Popen(
                         [str(Path(sys.executable).parent / "py-spy"), "record", "--pid", str(pid), "--duration", str(round(args.py_spy)),
-                         "--rate", str(args.rate), "--format", "raw", "--threads",
+                         "--rate", str(args.rate), "--format", "raw", "--threads", *(["--idle"] if args.idle else []),
                          "--nonblocking", "--output", str(out)],
                         stdout=subprocess.DEVNULL, stderr=(results / f"{name}.spy.log").open("w"))))  # fmt: skip
             cpu1 = cpu0
@@ -168,6 +171,8 @@ def main() -> None:
             print(f"== py-spy {name}")
             if out.exists():
                 print("\n".join(summarise(out, args.top)))
+                if args.keep:
+                    (args.keep / f"{name}.txt").write_text(out.read_text())
             else:
                 print((results / f"{name}.spy.log").read_text()[-800:])
         for log in sorted((results / "logs").glob("sim_lab*")):

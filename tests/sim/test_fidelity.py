@@ -1,7 +1,7 @@
 """Fast mode stands for full rate and real time.
 
 1. The same trial measured at 300 Hz and with the accelerated graph's divided stream
-   (FrequencyDivisor:FAST_MOCAP_DIVISOR, 50 Hz): one simulated lab (seeded), the motor driver,
+   (FrequencyDivisor:FAST_MOCAP_DIVISOR, 10 Hz): one simulated lab (seeded), the motor driver,
    and two bridge + descriptor pairs as separate processes: one pair streams AllFrames (300 Hz,
    real-time mode's stream), the other the divided stream. One drive of a parameter set; both
    descriptors compute the behavior of the same motors-on/off window. They must agree within
@@ -48,7 +48,7 @@ def start_pair(graph: Graph, label: str, port: int, stream_rate: str) -> None:
             "stream_rate": stream_rate,
             "use_sim_time": True,
             "publish_poses": False,
-            "max_clock_drift": 30.0,
+            "time_source": "qtm_clock",  # as the sim graph runs it (sim_lab.yaml)
             "qos": "reliable",
         },
         args=["--ros-args", "-r", f"__node:=bridge_{label}", "-r", f"__ns:=/{label}"],
@@ -100,7 +100,10 @@ def test_divided_stream_gives_the_full_rate_behavior(
         "max_mocap_lag": 0.0})  # fmt: skip
     assert lab.wait_for_log("sim_lab ready", 30.0), lab.log()
     monkeypatch.setenv("DBUS_SYSTEM_BUS_ADDRESS", f"unix:path={sock}")
-    graph.start("tensegrity_driver", "motor_driver", parameters={"use_sim_time": True},
+    # with the lockstep, as the accelerated graph runs it (sim_lab.yaml): motors-on and
+    # motors-off land on frames the divided stream carries, so both windows hold the same ends
+    graph.start("tensegrity_driver", "motor_driver",
+                parameters={"use_sim_time": True, "sim_lockstep": True},
                 env={"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={sock}"})  # fmt: skip
     start_pair(graph, "full", port, "AllFrames")
     start_pair(graph, "fast", port, FAST_RATE)
@@ -137,6 +140,10 @@ def test_divided_stream_gives_the_full_rate_behavior(
             for key, response in got.items():
                 assert response.success, (key, response.message)
             full, fast = got["full"].behavior, got["fast"].behavior
+            on, off = stamp_s(result.motors_on), stamp_s(result.motors_off)
+            for b in (full, fast):  # the first and last frames are the motors-on/off instants
+                assert stamp_s(b.start) == pytest.approx(on, abs=1e-6), (on, b)
+                assert stamp_s(b.end) == pytest.approx(off, abs=1e-6), (off, b)
             assert math.hypot(full.dx, full.dy) > 0.01, "the robot barely moved: no test"
             assert abs(full.dx - fast.dx) <= 0.002 and abs(full.dy - fast.dy) <= 0.002, (
                 speeds, full, fast)  # fmt: skip
@@ -246,7 +253,7 @@ def physics_behavior(on: float, speeds: list[int], start: float, end: float, rat
 
 @pytest.mark.timeout(300)
 def test_fast_mode_measures_what_real_time_measures(graph: Graph, rclpy_context: Any) -> None:
-    """Real time (1x, 300 Hz) and fast mode (flat out, 50 Hz): each trial is the physics' own.
+    """Real time (1x, 300 Hz) and fast mode (flat out, divided stream): each trial is the physics' own.
 
     Flat out, the physics runs ahead of the graph; the driver's lockstep holds it at motors-on
     and motors-off, so a drive is exactly as long in the physics as stamped (4.000 s) and the

@@ -28,7 +28,9 @@ qtm_bridge:
     # accelerated sim graph keeps only /mocap/rigid_bodies (it holds every pose). Set true to
     # inspect /mocap/<body>/pose live.
     publish_poses: false
-    # The simulated camera clock is the lab clock: there is no drift to re-anchor.
+    # The simulated camera clock is the lab clock (/clock): a frame's stamp is its QTM time
+    # exactly (an offset anchored at the first frame would be off by the /clock lag then).
+    time_source: qtm_clock
     max_clock_drift: 30.0
     # Reliable on the loopback graph: the descriptor and the recorder (both reliable on
     # /mocap/rigid_bodies here) get every frame, so a trial's behavior is computed from exactly

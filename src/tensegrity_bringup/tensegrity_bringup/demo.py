@@ -46,12 +46,13 @@ DEFAULT_SETS, DEFAULT_REPEATS, PAPER_SETS, PAPER_REPEATS = 4, 4, 15, 10
 PAPER_DURATIONS = (5.0, 10.0, 15.0)
 MAX_TRIAL_DURATION = 120.0  # motor_driver's max_drive_duration: longer drives are rejected
 EXPERIMENT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
-# Accelerated runs ask QTM for every 6th frame (50 Hz of the 300 Hz camera): a sixth of the
-# messages for the bridge, descriptor and recorder. The lab's lockstep holds land on streamed
-# frames, so a drive's first and last frames are its motors-on and motors-off instants; behaviors
-# agree with full rate within 2 mm and 0.5 deg (tests/sim/test_fidelity.py). Real time (--rtf 1)
-# keeps AllFrames.
-FAST_MOCAP_DIVISOR = 6
+# Accelerated runs ask QTM for every 30th frame (10 Hz of the 300 Hz camera): a thirtieth of the
+# messages for the bridge, descriptor, recorder and viz. The lab's lockstep holds land on streamed
+# frames and the bridge stamps them with the camera time exactly (time_source qtm_clock), so a
+# drive's first and last frames are its motors-on and motors-off instants (a drive a whole number
+# of 0.1 s long) and behaviors agree with full rate within 2 mm and 0.5 deg
+# (tests/sim/test_fidelity.py). Real time (--rtf 1) keeps AllFrames.
+FAST_MOCAP_DIVISOR = 30
 
 
 def mocap_stream_rate(rtf: float, divisor: int | None = None) -> str:

@@ -157,7 +157,8 @@ class PhysicsConfig:
         80.0  # rotor frequency at command 255 (above ~100 Hz the robot hops chaotically)
     )
     settle_time: float = 2.0  # s of motors-off settling before the rest state is saved
-    sample_period: float = 0.01  # s between yaw samples (unwrapping) and fault checks
+    # s between yaw samples (unwrapping) and fault checks, at most: every step() call ends with one
+    sample_period: float = 0.01
     max_speed: float = 30.0  # m/s; any strut faster than this is an explosion
     max_height: float = 2.0  # m; any strut higher than this (or below -0.1 m) is an explosion
     body_names: tuple[str, str, str] = ("strut_1", "strut_2", "strut_3")
@@ -229,6 +230,8 @@ def check_warnings(data: mujoco.MjData) -> None:
     MuJoCo reacts to a bad acceleration by silently resetting ``MjData``; the warning counters are
     the only trace left, so any of them marks the trial as garbage.
     """
+    if not data.warning.number.any():
+        return
     bad = [
         f"{name} x{data.warning[i].number} (info {data.warning[i].lastinfo})"
         for i, name in enumerate(_WARNING_NAMES)
@@ -289,6 +292,7 @@ class TensegrityPhysics:
         self._base_friction = m.geom_friction[self._strut_geoms, 0].copy()
         self._free_qpos = [int(m.jnt_qposadr[m.joint(f"strut_{k}_free").id]) for k in range(1, 7)]
         self._free_dof = [int(m.jnt_dofadr[m.joint(f"strut_{k}_free").id]) for k in range(1, 7)]
+        self._lin_dof = np.array([v + i for v in self._free_dof for i in range(3)])
         self._motor_qpos = [int(m.jnt_qposadr[m.joint(f"strut_{k}_motor").id]) for k in (1, 2, 3)]
         self._steps_per_sample = max(1, round(config.sample_period / m.opt.timestep))
         self._speeds: tuple[int, int, int] = (0, 0, 0)
@@ -476,15 +480,15 @@ class TensegrityPhysics:
 
     def _check_explosion(self) -> None:
         d, cfg = self.data, self._config
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             msg = f"non-finite state at t={d.time:.4f} s"
             raise PhysicsFault(msg)
         z = d.xpos[self._strut_ids, 2]
         if z.max() > cfg.max_height or z.min() < -0.1:
             msg = f"strut height {z.min():.3f}..{z.max():.3f} m out of bounds at t={d.time:.4f} s"
             raise PhysicsFault(msg)
-        lin = np.array([d.qvel[v : v + 3] for v in self._free_dof])
-        speed = float(np.sqrt((lin**2).sum(axis=1)).max())
+        lin = d.qvel[self._lin_dof].reshape(-1, 3)
+        speed = math.sqrt(float((lin * lin).sum(axis=1).max()))
         if speed > cfg.max_speed:
             msg = f"strut speed {speed:.1f} m/s exceeds {cfg.max_speed} m/s at t={d.time:.4f} s"
             raise PhysicsFault(msg)

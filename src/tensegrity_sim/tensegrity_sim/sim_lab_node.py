@@ -57,6 +57,8 @@ from tensegrity_sim.physics import (
 )
 from tensegrity_sim.qtm_server import QtmServer
 
+LAB_SAMPLE_PERIOD = 1.0  # s: longest single MuJoCo call of an advance (physics.step chunks)
+
 
 class StartupInterrupted(Exception):
     """SIGINT/SIGTERM arrived while the lab was starting (its servers are stopped again)."""
@@ -173,7 +175,11 @@ class SimLabNode(Node):
         self.damage = damage_of(
             self.get_parameter("motor_gains").value, self.get_parameter("floor_friction").value
         )
-        self.physics = TensegrityPhysics(PhysicsConfig(body_names=names), noise, seed, self.damage)
+        # The lab steps only up to a frame someone looks at and checks for faults after every such
+        # advance; it needs no yaw samples in between (the graph unwraps yaw from the mocap
+        # stream), so each advance is one MuJoCo call: fewer GIL round trips on the serial path.
+        config = PhysicsConfig(body_names=names, sample_period=LAB_SAMPLE_PERIOD)
+        self.physics = TensegrityPhysics(config, noise, seed, self.damage)
         self.reset_seed = seed
         self.lock = threading.Lock()
         self.commanded = [0, 0, 0]
@@ -411,15 +417,20 @@ class SimLabNode(Node):
         # the next frame every mocap stream carries, so a drive starts, and (its length a whole
         # number of streamed frames) ends, on a frame the graph sees, at any stream divisor.
         on_stream = True  # every QTM stream carried the current frame (or none streams)
+        classified: float | None = None  # the hold time last seen, and whether it asked "now"
+        hold_now = False
         while not self.stop_event.is_set():
             until = self.hold_until
-            if (
-                until is not None
-                and (frame + 1) * frame_period > until + 0.5 * frame_period
-                and (on_stream or until > sim_time - 0.5 * frame_period)
-            ):
-                qtm.flush()  # the graph sees every frame so far while the lab holds
-                self.hold(sim_time)  # the frame at `until` (or the current one) was the last
+            if until is not None:
+                if until != classified:  # a new hold: at a time already reached, it means now
+                    classified, hold_now = until, until <= sim_time + 1e-9
+                if (
+                    on_stream
+                    if hold_now
+                    else (frame + 1) * frame_period > until + 0.5 * frame_period
+                ):
+                    qtm.flush()  # the graph sees every frame so far while the lab holds
+                    self.hold(sim_time)  # the frame at `until` (or the current one) was the last
             with self.lock:
                 wanted = (self.commanded[0], self.commanded[1], self.commanded[2])
                 damage = self.damage

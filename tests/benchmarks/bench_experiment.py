@@ -7,6 +7,9 @@ Prints, side by side in one run:
 - "s4 /3": the graph as the fourth session left it (EventsExecutor, lockstep, rate caps; still
   /clock every 0.02 sim-s and every 3rd frame), to show what the /clock pacing and the 50 Hz
   stream bought;
+- "s5 /6": as the fifth session left it (every 6th frame, the bridge's first-frame anchored
+  offset), to show what the 10 Hz stream with exact camera-time stamps and the lab's one-call
+  advances bought (the advances cannot be switched off: that column has them too);
 - "fast": accelerated (as fast as the graph keeps up) as `demo` runs it now (/clock at most every
   `clock_wall_period` of wall time, FrequencyDivisor:FAST_MOCAP_DIVISOR), and "fast 300Hz" the
   same with all 300 Hz frames: wall time, real-time factor (robot sim time per wall second; goal
@@ -101,9 +104,11 @@ def bag_figures(exp: Path, records: list[dict[str, Any]]) -> dict[str, float]:
 BEFORE_ENV = {"TQD_EXECUTOR": "single"}
 # Before this session's /clock pacing: /clock every clock_period (0.02 sim-s) at any speed.
 S4_PARAMS: dict[str, dict[str, Any]] = {"sim_lab": {"clock_wall_period": 0.0}}
+S5_PARAMS: dict[str, dict[str, Any]] = {"qtm_bridge": {"time_source": "qtm"}}
 BEFORE_PARAMS: dict[str, dict[str, Any]] = {
     "sim_lab": {"clock_wall_period": 0.0},
     "motor_driver": {"sim_lockstep": False},
+    "qtm_bridge": {"time_source": "qtm"},
     "trial_recorder": {"max_rates": ["/viz/markers:1000", "/viz/struts:1000",
                                      "/viz/archive_image:1000"]},
 }  # fmt: skip
@@ -201,7 +206,8 @@ def main() -> None:
     with reserve_domain_id() as domain:
         runs = {
             "before": run(budget, 0.0, 3, domain, before=True),
-            "s4 /3": run(budget, 0.0, 3, domain, extra=S4_PARAMS),
+            "s4 /3": run(budget, 0.0, 3, domain, extra={**S4_PARAMS, **S5_PARAMS}),
+            "s5 /6": run(budget, 0.0, 6, domain, extra=S5_PARAMS),
             f"fast /{FAST_MOCAP_DIVISOR}": run(budget, 0.0, FAST_MOCAP_DIVISOR, domain),
             "fast 300Hz": run(budget, 0.0, 1, domain),
             "real time": run((1, 1), 1.0, 1, domain),

@@ -35,6 +35,12 @@ motor_driver:
     firmware_watchdog: true          # the firmware stops a motor without commands (false: UNSAFE)
     watchdog_timeout: 0.5            # s: the firmware's watchdog timeout
     keepalive_period: 0.1            # s between keep-alives while a motor runs (<= timeout/2)
+    link_process: true               # BLE links + keep-alives in a process of their own (no GIL
+                                     # shared with this node's executor; false: a thread here)
+    link_lease_timeout: 1.0          # s: that process stops every strut when this node has not
+                                     # answered it for this long (hung, frozen, starved)
+    link_priority: 10                # SCHED_RR priority of the BLE loop (0 = normal scheduling;
+                                     # needs CAP_SYS_NICE or an rtprio limit, else a warning)
 
     # --- interfaces ---
     max_drive_duration: 120.0        # s; longer drive goals are rejected

@@ -147,9 +147,11 @@ class MotorBus:
         on_state: Callable[[], None] | None = None,
         on_telemetry: Callable[[int, bytes], None] | None = None,
         on_link_lost: Callable[[int, str], None] | None = None,
+        realtime_priority: int = 0,
     ) -> None:
         self.configs = list(struts)
         self.timing = timing
+        self.realtime_priority = realtime_priority
         self._on_state = on_state or (lambda: None)
         self._on_telemetry = on_telemetry or (lambda i, b: None)
         self._on_link_lost = on_link_lost or (lambda i, r: None)
@@ -175,6 +177,8 @@ class MotorBus:
             raise RuntimeError("motor bus loop did not start")
 
     def _run(self) -> None:
+        if self.realtime_priority > 0:
+            self._raise_priority()
         loop = asyncio.new_event_loop()
         asyncio.set_event_loop(loop)
         self._loop = loop
@@ -194,6 +198,26 @@ class MotorBus:
                 loop.run_until_complete(asyncio.gather(*pending, return_exceptions=True))
                 loop.run_until_complete(loop.shutdown_asyncgens())
             loop.close()
+
+    def _raise_priority(self) -> None:
+        """Run this loop's thread SCHED_RR at `realtime_priority` (where the OS permits it).
+
+        The keep-alives must leave every keep-alive period however busy the host is: under the
+        fair scheduler a runnable thread waited 0.5-1.0 s for a CPU on a loaded machine (2 cores,
+        CPU pressure ~70 %), long enough for every strut's firmware watchdog to trip. The loop
+        uses ~1 % of a core, so a real-time priority costs the rest nothing.
+        """
+        try:
+            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(self.realtime_priority))
+        except (OSError, AttributeError) as exc:
+            LOG.warning(
+                "BLE loop stays at normal priority (SCHED_RR %d refused: %s; grant CAP_SYS_NICE "
+                "or an rtprio limit): on a loaded host its keep-alives may come late",
+                self.realtime_priority,
+                exc,
+            )
+        else:
+            LOG.info("BLE loop runs SCHED_RR priority %d", self.realtime_priority)
 
     def close(self, timeout: float = 3.0) -> None:
         """Command every connected strut to 0, disconnect all, stop the loop."""

@@ -7,7 +7,9 @@ end of a drive, on cancel, on /motors/stop, when a link drops (from inside the B
 exception and at shutdown (SIGINT/SIGTERM). A drive starts only when every strut is connected.
 While a motor runs the driver sends keep-alives that feed the strut firmware's watchdog, so a
 driver killed with SIGKILL leaves the motors running for at most `watchdog_timeout` (the strut
-safety contract, README). /motors/stop succeeds only when every strut acknowledged its 0, and
+safety contract, README). The BLE links and keep-alives run in a child process
+(`link_process`, bus_process.py) whose loop runs at real-time priority `link_priority`: it stops
+every strut when this node dies or does not answer it for `link_lease_timeout`. /motors/stop succeeds only when every strut acknowledged its 0, and
 /motors/state separates commanded from confirmed speeds.
 
 The same code runs against real BlueZ and the simulated lab; the sim is reached through
@@ -45,6 +47,7 @@ from tensegrity_common import (
     spin_until_stopped,
 )
 from tensegrity_driver.ble_link import LinkState, LinkTiming, MotorBus, StrutWriteError
+from tensegrity_driver.bus_process import PING_PERIOD_S, MotorBusProcess
 from tensegrity_driver.sim_lockstep import SimLockstep
 from tensegrity_driver.strut_protocol import (
     COMMAND_UUID,
@@ -133,12 +136,28 @@ class MotorDriverNode(Node):
         )
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
 
-        self.bus = MotorBus(
-            self.struts,
-            timing,
-            on_state=self._publish_state,
-            on_telemetry=self._on_telemetry,
-            on_link_lost=self._on_link_lost,
+        # The BLE links and their keep-alives run in a process of their own by default, its loop
+        # at a real-time priority (bus_process.py: in this process they shared the GIL with the
+        # executor, and on a loaded host every strut's watchdog tripped at once).
+        lease = float(p("link_lease_timeout", 1.0).value)
+        if not (PING_PERIOD_S < lease <= 10.0):
+            raise ConfigError(
+                f"link_lease_timeout must be in ({PING_PERIOD_S:g}, 10] s, got {lease:g}"
+            )
+        priority = int(p("link_priority", 10).value)
+        if not (0 <= priority <= 99):
+            raise ConfigError(f"link_priority must be in [0, 99] (0 = normal), got {priority}")
+        callbacks: dict[str, Any] = {
+            "on_state": self._publish_state,
+            "on_telemetry": self._on_telemetry,
+            "on_link_lost": self._on_link_lost,
+        }
+        self.bus: MotorBus | MotorBusProcess = (
+            MotorBusProcess(
+                self.struts, timing, lease_timeout=lease, realtime_priority=priority, **callbacks
+            )
+            if bool(p("link_process", True).value)
+            else MotorBus(self.struts, timing, realtime_priority=priority, **callbacks)
         )
 
         group = ReentrantCallbackGroup()
@@ -161,6 +180,8 @@ class MotorDriverNode(Node):
         self.create_timer(diag_period, self._publish_diagnostics, timers, clock=wall)
         self.context.on_shutdown(self._stop_nowait)
         self.bus.start()
+        if isinstance(self.bus, MotorBusProcess):
+            self.get_logger().info(f"BLE links served by process {self.bus.pid}")
         self.get_logger().info(
             "motor_driver: struts "
             + ", ".join(

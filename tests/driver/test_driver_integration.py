@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+import re
 import signal
 import threading
 import time
@@ -155,20 +157,10 @@ def test_drive_on_sim_time(graph, dbus_address, lab_factory, client, rclpy_conte
     try:
         assert client.wait_connected()
         time.sleep(0.3)
-        for _ in range(3):
-            lab.clear_writes()
-            t0 = time.monotonic()
-            result = client.drive([77, 88, 99], 3.0)
-            wall = time.monotonic() - t0
-            # Known open problem (closing note): a strut of the in-process lab sometimes misses
-            # its keep-alives for 0.5 s in this drive; the driver then rightly reports a fault.
-            # The subject here is the sim-clock hold: retried, as the planner would (CI once
-            # saw two such drives in a row, all three struts each time).
-            if result.status != Result.STATUS_DRIVER_FAULT or "watchdog" not in result.message:
-                break
-            print(f"driver fault, retried: {result.message}")
-            time.sleep(0.5)
-            assert client.wait_connected()  # the driver reconnects a strut that stopped
+        lab.clear_writes()
+        t0 = time.monotonic()
+        result = client.drive([77, 88, 99], 3.0)
+        wall = time.monotonic() - t0
     finally:
         stop.set()
         ticker.join()
@@ -183,6 +175,49 @@ def test_drive_on_sim_time(graph, dbus_address, lab_factory, client, rclpy_conte
     assert wall < 2.9  # 3 s of sim time at 10x (0.3 s + a busy machine), not >= 3 s of wall time
     on, off = first_nonzero_and_last_stop(lab.writes("TQD-Strut-1"), b"0")
     assert 0.15 < off - on < 1.5
+    assert [lab.speed(n) for n in BLE_NAMES] == [0, 0, 0]
+
+
+def max_gap(writes, t0, t1):
+    """Longest wall time between two writes a strut received within [t0, t1]."""
+    times = [t0] + [t for t, _ in writes if t0 <= t <= t1] + [t1]
+    return max(b - a for a, b in itertools.pairwise(times))
+
+
+def link_pid(driver):
+    """The pid of the driver's BLE link process (bus_process.py), from the driver's log."""
+    assert wait_until(lambda: "BLE links served by process" in driver.log(), 10.0), driver.log()
+    return int(re.search(r"BLE links served by process (\d+)", driver.log()).group(1))
+
+
+def test_keepalives_go_on_while_the_node_process_does_not_run(
+    graph, dbus_address, lab_factory, client
+):
+    """The measured fault: the node's process got no CPU for 0.4-0.7 s on a loaded host, and with
+    it the keep-alives stopped (same process, one GIL), so every strut's watchdog tripped. Here the
+    node is frozen for 0.7 s (longer than the 0.5 s watchdog) mid-drive: its link process keeps
+    feeding the watchdogs, nothing trips, the drive succeeds."""
+    lab = lab_factory().lab
+    driver = start_driver(graph, dbus_address, link_lease_timeout=2.5)
+    assert client.wait_connected(), driver.log()
+    assert link_pid(driver) != driver.pid
+    lab.clear_writes()
+    handle = client.send([150, 160, 170], 2.5)
+    assert client.wait_for(lambda: all(lab.speed(n) > 0 for n in BLE_NAMES), 3.0)
+    time.sleep(0.4)
+    t_stop = time.monotonic()
+    driver.signal(signal.SIGSTOP)
+    try:
+        time.sleep(0.7)
+    finally:
+        driver.signal(signal.SIGCONT)
+    t_cont = time.monotonic()
+    result = client.result(handle)
+    gaps = {n: max_gap(lab.writes(n), t_stop, t_cont) for n in BLE_NAMES}
+    print(f"node frozen {t_cont - t_stop:.2f} s: longest gap between keep-alives {gaps}")
+    assert result.status == Result.STATUS_SUCCEEDED, result.message
+    assert [lab.watchdog_trips(n) for n in BLE_NAMES] == [0, 0, 0]
+    assert all(gap < 0.45 for gap in gaps.values()), gaps  # cadence 0.1 s, watchdog 0.5 s
     assert [lab.speed(n) for n in BLE_NAMES] == [0, 0, 0]
 
 

@@ -1,11 +1,18 @@
-"""A driver killed with SIGKILL mid-drive: the struts' watchdog stops the robot, a new driver
-reclaims the struts (sim_lab + motor_driver as processes, bleak's real BlueZ backend)."""
+"""A driver killed or frozen mid-drive: the robot stops, a new driver reclaims the struts
+(sim_lab + motor_driver as processes, bleak's real BlueZ backend).
+
+The driver is two processes: the node and its BLE link process (bus_process.py, which sends the
+keep-alives). Both dead or frozen: the struts' firmware watchdog stops the robot. The node alone
+dead or frozen: the link process stops every strut itself (at once, or after link_lease_timeout).
+"""
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import os
+import re
 import shutil
 import signal
 import tempfile
@@ -114,6 +121,34 @@ def lab_graph(graph: Graph) -> Iterator[tuple[Graph, str, NodeProcess]]:
         shutil.rmtree(folder, ignore_errors=True)
 
 
+def link_pid(driver: NodeProcess) -> int:
+    """The pid of the driver's BLE link process, from the driver's log."""
+    assert wait_until(lambda: "BLE links served by process" in driver.log(), 10.0), driver.log()
+    found = re.search(r"BLE links served by process (\d+)", driver.log())
+    assert found is not None
+    return int(found.group(1))
+
+
+def alive(pid: int) -> bool:
+    """True while `pid` runs (a zombie counts as gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def signal_driver(driver: NodeProcess, link: int, sig: signal.Signals) -> None:
+    """Signal the whole driver: the node and its link process.
+
+    The link process first (else it sees its node die or stall and stops the struts itself, the
+    subject of other tests); SIGCONT wakes the node first, so that the link process hears it.
+    """
+    for pid in (driver.pid, link) if sig == signal.SIGCONT else (link, driver.pid):
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, sig)
+
+
 def start_driver(graph: Graph, bus: str) -> NodeProcess:
     return graph.start(
         "tensegrity_driver",
@@ -133,6 +168,7 @@ def test_sigkill_of_the_driver_mid_drive_stops_the_robot_and_a_new_driver_reclai
         driver = start_driver(graph, bus)
         assert client.wait_connected(30.0), driver.log()
         assert "firmware watchdog declared" in driver.log()
+        link = link_pid(driver)
         client.send([220, 200, 180], 30.0)
         t_on = time.monotonic()
         assert wait_until(lambda: time.monotonic() - t_on > 2.5, 5.0)
@@ -141,8 +177,8 @@ def test_sigkill_of_the_driver_mid_drive_stops_the_robot_and_a_new_driver_reclai
         assert moved(running[0], running[-1]) > 0.005, "the drive did not move the robot"
 
         t_kill = time.monotonic()
-        os.kill(driver.pid, signal.SIGKILL)
-        assert wait_until(lambda: not driver.alive(), 5.0)
+        signal_driver(driver, link, signal.SIGKILL)  # the whole driver, e.g. its host lost power
+        assert wait_until(lambda: not driver.alive() and not alive(link), 5.0)
         time.sleep(3.0)
         after = watch.between(t_kill - 0.2, t_kill + 3.0)
         assert len(after) > 50, len(after)
@@ -185,11 +221,12 @@ def test_a_hung_driver_is_stopped_by_the_watchdog_and_cannot_restart_the_motors(
     try:
         driver = start_driver(graph, bus)
         assert client.wait_connected(30.0), driver.log()
+        link = link_pid(driver)
         handle = client.send([220, 200, 180], 30.0)
         t_on = time.monotonic()
         assert wait_until(lambda: time.monotonic() - t_on > 2.0, 5.0)
         t_stop = time.monotonic()
-        os.kill(driver.pid, signal.SIGSTOP)
+        signal_driver(driver, link, signal.SIGSTOP)
         try:
             time.sleep(2.5)
             after = watch.between(t_stop - 0.2, t_stop + 2.5)
@@ -200,7 +237,7 @@ def test_a_hung_driver_is_stopped_by_the_watchdog_and_cannot_restart_the_motors(
             assert stop_time < WATCHDOG_TIMEOUT + 0.6, stop_time
             assert "watchdog: no command" in lab.log(), lab.log()[-3000:]
         finally:
-            os.kill(driver.pid, signal.SIGCONT)
+            signal_driver(driver, link, signal.SIGCONT)
         # The driver wakes up: its late keep-alives must not restart anything, and it notices.
         result = client.result(handle, timeout=20.0)
         assert result.status == Result.STATUS_DRIVER_FAULT, result.message
@@ -227,15 +264,16 @@ def test_a_driver_hung_across_the_end_of_a_drive_reports_the_stopped_struts(
     try:
         driver = start_driver(graph, bus)
         assert client.wait_connected(30.0), driver.log()
+        link = link_pid(driver)
         handle = client.send([220, 200, 180], 2.0)
         assert client.wait_for(lambda: client.last_state().driving, 5.0)
         time.sleep(0.8)
-        os.kill(driver.pid, signal.SIGSTOP)
+        signal_driver(driver, link, signal.SIGSTOP)
         try:
             time.sleep(2.5)  # the watchdog trips 0.5 s in; the drive's end passes at ~1.2 s
             assert "watchdog: no command" in lab.log(), lab.log()[-3000:]
         finally:
-            os.kill(driver.pid, signal.SIGCONT)
+            signal_driver(driver, link, signal.SIGCONT)
         result = client.result(handle, timeout=20.0)
         print(f"drive result {result.status}: {result.message}")
         assert result.status == Result.STATUS_DRIVER_FAULT, result.message
@@ -246,3 +284,70 @@ def test_a_driver_hung_across_the_end_of_a_drive_reports_the_stopped_struts(
         assert client.drive([200, 200, 200], 1.0).status == Result.STATUS_SUCCEEDED
     finally:
         client.close()
+
+
+def test_a_killed_node_has_its_link_process_stop_every_strut_at_once(lab_graph, rclpy_context):
+    """SIGKILL of the node alone: its link process sees the pipe close, commands every strut to 0
+    (acknowledged, no watchdog needed) and exits; a new driver drives."""
+    graph, bus, lab = lab_graph
+    watch = PoseWatch(rclpy_context)
+    client = DriverClient(rclpy_context)
+    try:
+        driver = start_driver(graph, bus)
+        assert client.wait_connected(30.0), driver.log()
+        link = link_pid(driver)
+        client.send([220, 200, 180], 30.0)
+        t_on = time.monotonic()
+        assert wait_until(lambda: time.monotonic() - t_on > 2.0, 5.0)
+        t_kill = time.monotonic()
+        os.kill(driver.pid, signal.SIGKILL)
+        assert wait_until(lambda: not alive(link), 5.0), "the link process outlived its node"
+        time.sleep(1.5)
+        after = watch.between(t_kill - 0.2, t_kill + 1.5)
+        stop_time = last_motion(after, eps=2e-5) - t_kill
+        print(f"node killed: robot stopped {stop_time:.3f} s after the SIGKILL")
+        assert stop_time < WATCHDOG_TIMEOUT, stop_time  # the robot settles ~0.3 s after its stop
+        assert "the node's process is gone: stopping every strut" in driver.log(), driver.log()
+        assert "watchdog: no command" not in lab.log(), lab.log()[-3000:]
+        client.states.clear()
+        again = start_driver(graph, bus)
+        assert client.wait_connected(30.0), again.log()
+        assert client.drive([200, 200, 200], 1.0).status == Result.STATUS_SUCCEEDED
+    finally:
+        client.close()
+        watch.close()
+
+
+def test_a_frozen_node_has_its_link_process_stop_every_strut_after_the_lease(
+    lab_graph, rclpy_context
+):
+    """SIGSTOP of the node alone: the link process stops every strut after link_lease_timeout
+    (1 s) and says why; the node, woken, fails the drive with that cause."""
+    graph, bus, lab = lab_graph
+    watch = PoseWatch(rclpy_context)
+    client = DriverClient(rclpy_context)
+    try:
+        driver = start_driver(graph, bus)
+        assert client.wait_connected(30.0), driver.log()
+        handle = client.send([220, 200, 180], 30.0)
+        t_on = time.monotonic()
+        assert wait_until(lambda: time.monotonic() - t_on > 1.5, 5.0)
+        t_stop = time.monotonic()
+        driver.signal(signal.SIGSTOP)
+        try:
+            time.sleep(2.5)
+            after = watch.between(t_stop - 0.2, t_stop + 2.5)
+            stop_time = last_motion(after, eps=2e-5) - t_stop
+            print(f"frozen node: robot stopped {stop_time:.3f} s after SIGSTOP")
+            assert 0.8 < stop_time < 1.0 + 0.6, stop_time  # lease 1 s, robot settles ~0.3 s
+            assert "watchdog: no command" not in lab.log(), lab.log()[-3000:]
+        finally:
+            driver.signal(signal.SIGCONT)
+        result = client.result(handle, timeout=20.0)
+        assert result.status == Result.STATUS_DRIVER_FAULT, result.message
+        assert "did not answer its BLE link process" in result.message, result.message
+        assert client.wait_connected(10.0)
+        assert client.drive([200, 200, 200], 1.0).status == Result.STATUS_SUCCEEDED
+    finally:
+        client.close()
+        watch.close()

@@ -10,7 +10,9 @@ sim_lab:
     qtm_frequency: 300.0
     clock_period: 0.02
     clock_wall_period: 0.025  # faster than real time: /clock at most every 25 ms of wall time
-    ground_truth_divisor: 30
+    # /sim/rigid_bodies + /sim/robot_pose at 2 Hz (every 150th frame): the rate the bags keep
+    # (trial_recorder max_rates); each is two messages built and sent on the physics thread
+    ground_truth_divisor: 150
     arena_radius: 1.0
     max_mocap_lag: 0.25
 motor_driver:

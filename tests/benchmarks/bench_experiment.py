@@ -37,6 +37,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -201,24 +202,35 @@ def main() -> None:
     parser.add_argument("--full", action="store_true", help="the paper's 100 + 400 + 400 trials")
     parser.add_argument("--demo", action="store_true", help="make demo's 10 + 20 + 20 trials")
     parser.add_argument("--skip-latency", action="store_true", help="no mocap latency run")
+    parser.add_argument("--columns", default="before,s4,s5,fast,fast300,rt",
+                        help="comma-separated runs (before,s4,s5,fast,fast300,rt), e.g. "
+                             "'--full --columns fast' for the full protocol as demo runs it")  # fmt: skip
     args = parser.parse_args()
     budget = (100, 400) if args.full else (10, 20) if args.demo else (2, 2)
+    columns: dict[str, Callable[[int], dict[str, Any]]] = {
+        "before": lambda domain: run(budget, 0.0, 3, domain, before=True),
+        "s4 /3": lambda domain: run(budget, 0.0, 3, domain, extra={**S4_PARAMS, **S5_PARAMS}),
+        "s5 /6": lambda domain: run(budget, 0.0, 6, domain, extra=S5_PARAMS),
+        f"fast /{FAST_MOCAP_DIVISOR}": lambda domain: run(budget, 0.0, FAST_MOCAP_DIVISOR, domain),
+        "fast 300Hz": lambda domain: run(budget, 0.0, 1, domain),
+        "real time": lambda domain: run((1, 1), 1.0, 1, domain),
+    }
+    keys = {"before": "before", "s4": "s4 /3", "s5": "s5 /6", "fast": f"fast /{FAST_MOCAP_DIVISOR}",
+            "fast300": "fast 300Hz", "rt": "real time"}  # fmt: skip
+    chosen = [k.strip() for k in args.columns.split(",") if k.strip()]
+    unknown = [k for k in chosen if k not in keys]
+    if unknown or not chosen:
+        parser.error(f"--columns: unknown {unknown}; choose from {', '.join(keys)}")
     with reserve_domain_id() as domain:
-        runs = {
-            "before": run(budget, 0.0, 3, domain, before=True),
-            "s4 /3": run(budget, 0.0, 3, domain, extra={**S4_PARAMS, **S5_PARAMS}),
-            "s5 /6": run(budget, 0.0, 6, domain, extra=S5_PARAMS),
-            f"fast /{FAST_MOCAP_DIVISOR}": run(budget, 0.0, FAST_MOCAP_DIVISOR, domain),
-            "fast 300Hz": run(budget, 0.0, 1, domain),
-            "real time": run((1, 1), 1.0, 1, domain),
-        }
+        runs = {keys[k]: columns[keys[k]](domain) for k in chosen}
     names = list(runs)
     print(f"\n{'measure':<46}" + "".join(f"{k:>14}" for k in names) + "  goal")
 
     def row(label: str, values: list[str], goal: str = "") -> None:
         print(f"{label:<46}" + "".join(f"{v:>14}" for v in values) + f"  {goal}")
 
-    row("budget (shared + per arm)", [f"{budget[0]}+{budget[1]}"] * (len(runs) - 1) + ["1+1"])
+    row("budget (shared + per arm)",
+        ["1+1" if k == "real time" else f"{budget[0]}+{budget[1]}" for k in runs])  # fmt: skip
     row("trials run (robot trials, OK)",
         [f"{r['trials']} ({r['robot']}, {r['ok']})" for r in runs.values()])  # fmt: skip
     row("wall time of the run incl. start-up, s", [f"{r['wall']:.1f}" for r in runs.values()])
@@ -229,19 +241,17 @@ def main() -> None:
     row("real-time factor (robot sim time / wall)", [f"{x:.2f}" for x in rtfs], ">= 14x")
     row("full 900-trial protocol at this rate, min",
         [f"{900 * 12.0 / x / 60:.1f}" for x in rtfs], "<= 15 min")  # fmt: skip
-    for proc in runs["s4 /3"]["cpu"]:
+    for proc in next(iter(runs.values()))["cpu"]:
         row(f"CPU s per trial: {proc}", [f"{r['cpu'].get(proc, 0.0):.2f}" for r in runs.values()])
     row("CPU s per trial: total", [f"{sum(r['cpu'].values()):.2f}" for r in runs.values()])
     row("bag per 10 s trial, MB", [f"{r['bag_mb']:.3f}" for r in runs.values()], "<= 0.4 (300 Hz)")
     row("mocap frames per distinct log time (max)",
         [f"{r['frames_per_log_time']:.2f}" for r in runs.values()], "1 (was 13)")  # fmt: skip
     row("|log time - header stamp| max, s", [f"{r['log_lag_s']:.4f}" for r in runs.values()])
-    real = runs["real time"]
-    overhead = real["gap"] - 12.0
     row("motors-on to motors-on, sim s (12 s nominal)", [f"{r['gap']:.3f}" for r in runs.values()])
     row("real-time: overhead per trial, % of 12 s",
-        [""] * (len(runs) - 1) + [f"{100 * overhead / 12.0:.2f}"],
-        "<= 1 %")  # fmt: skip
+        [f"{100 * (r['gap'] - 12.0) / 12.0:.2f}" if k == "real time" else ""
+         for k, r in runs.items()], "<= 1 %")  # fmt: skip
     row("OK drives: stamped length - 10 s, max |error|, s",
         [f"{r['drive_error']:.3f}" for r in runs.values()], "0 (lockstep)")  # fmt: skip
     row("exit codes", [str(r["code"]) for r in runs.values()])

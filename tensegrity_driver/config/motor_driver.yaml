@@ -37,8 +37,9 @@ motor_driver:
     keepalive_period: 0.1            # s between keep-alives while a motor runs (<= timeout/2)
     link_process: true               # BLE links + keep-alives in a process of their own (no GIL
                                      # shared with this node's executor; false: a thread here)
-    link_lease_timeout: 1.0          # s: that process stops every strut when this node has not
-                                     # answered it for this long (hung, frozen, starved)
+    link_lease_timeout: 3.0          # s: that process stops every strut when this node has not
+                                     # answered it for this long (hung or frozen; a node starved
+                                     # of CPU was seen silent 1.0 s under load)
     link_priority: 10                # SCHED_RR priority of the BLE loop (0 = normal scheduling;
                                      # needs CAP_SYS_NICE or an rtprio limit, else a warning)
 

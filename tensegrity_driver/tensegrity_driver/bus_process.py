@@ -13,7 +13,9 @@ still waited up to 1.0 s for a CPU; in a child at SCHED_RR no stall exceeded 0.1
 Safety: the child commands every strut to 0 and exits when the node's process dies (its end of
 the pipe closes), and stops every running strut when the node stops talking to it for
 `lease_timeout` wall seconds (a hung or frozen node; the node pings every `PING_PERIOD_S`), which
-it reports as a link loss. When the child itself dies or hangs, its keep-alives stop and the
+it reports as a link loss. The lease is 3 s by default: a node alive but starved of CPU went
+silent for 1.01 s under load (the drive itself goes on unharmed meanwhile: its end is on the
+clock, the keep-alives are here); a hung node leaves the motors running at most that long. When the child itself dies or hangs, its keep-alives stop and the
 struts' firmware watchdog stops the motors (the strut safety contract); the node sees a dead
 child at once (its pipe closes) and fails the drive; a hung one fails its calls (time-outs), so
 the drive's final stop is not confirmed and the drive fails too.
@@ -78,7 +80,7 @@ class MotorBusProcess:
         on_state: Callable[[], None] | None = None,
         on_telemetry: Callable[[int, bytes], None] | None = None,
         on_link_lost: Callable[[int, str], None] | None = None,
-        lease_timeout: float = 1.0,
+        lease_timeout: float = 3.0,
         realtime_priority: int = 10,
     ) -> None:
         if lease_timeout <= PING_PERIOD_S:

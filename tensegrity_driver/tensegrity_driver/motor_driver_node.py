@@ -9,8 +9,9 @@ While a motor runs the driver sends keep-alives that feed the strut firmware's w
 driver killed with SIGKILL leaves the motors running for at most `watchdog_timeout` (the strut
 safety contract, README). The BLE links and keep-alives run in a child process
 (`link_process`, bus_process.py) whose loop runs at real-time priority `link_priority`: it stops
-every strut when this node dies or does not answer it for `link_lease_timeout`. /motors/stop succeeds only when every strut acknowledged its 0, and
-/motors/state separates commanded from confirmed speeds.
+every strut when this node dies or does not answer it for `link_lease_timeout`. /motors/stop
+succeeds only when every strut acknowledged its 0, and /motors/state separates commanded from
+confirmed speeds.
 
 The same code runs against real BlueZ and the simulated lab; the sim is reached through
 DBUS_SYSTEM_BUS_ADDRESS only.
@@ -139,7 +140,7 @@ class MotorDriverNode(Node):
         # The BLE links and their keep-alives run in a process of their own by default, its loop
         # at a real-time priority (bus_process.py: in this process they shared the GIL with the
         # executor, and on a loaded host every strut's watchdog tripped at once).
-        lease = float(p("link_lease_timeout", 1.0).value)
+        lease = float(p("link_lease_timeout", 3.0).value)
         if not (PING_PERIOD_S < lease <= 10.0):
             raise ConfigError(
                 f"link_lease_timeout must be in ({PING_PERIOD_S:g}, 10] s, got {lease:g}"

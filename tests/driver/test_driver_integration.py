@@ -198,7 +198,7 @@ def test_keepalives_go_on_while_the_node_process_does_not_run(
     node is frozen for 0.7 s (longer than the 0.5 s watchdog) mid-drive: its link process keeps
     feeding the watchdogs, nothing trips, the drive succeeds."""
     lab = lab_factory().lab
-    driver = start_driver(graph, dbus_address, link_lease_timeout=2.5)
+    driver = start_driver(graph, dbus_address)  # link_lease_timeout 3 s
     assert client.wait_connected(), driver.log()
     assert link_pid(driver) != driver.pid
     lab.clear_writes()

@@ -322,7 +322,7 @@ def test_a_frozen_node_has_its_link_process_stop_every_strut_after_the_lease(
     lab_graph, rclpy_context
 ):
     """SIGSTOP of the node alone: the link process stops every strut after link_lease_timeout
-    (1 s) and says why; the node, woken, fails the drive with that cause."""
+    (3 s) and says why; the node, woken, fails the drive with that cause."""
     graph, bus, lab = lab_graph
     watch = PoseWatch(rclpy_context)
     client = DriverClient(rclpy_context)
@@ -335,11 +335,11 @@ def test_a_frozen_node_has_its_link_process_stop_every_strut_after_the_lease(
         t_stop = time.monotonic()
         driver.signal(signal.SIGSTOP)
         try:
-            time.sleep(2.5)
-            after = watch.between(t_stop - 0.2, t_stop + 2.5)
+            time.sleep(4.5)
+            after = watch.between(t_stop - 0.2, t_stop + 4.5)
             stop_time = last_motion(after, eps=2e-5) - t_stop
             print(f"frozen node: robot stopped {stop_time:.3f} s after SIGSTOP")
-            assert 0.8 < stop_time < 1.0 + 0.6, stop_time  # lease 1 s, robot settles ~0.3 s
+            assert 2.8 < stop_time < 3.0 + 0.8, stop_time  # lease 3 s, robot settles ~0.3 s
             assert "watchdog: no command" not in lab.log(), lab.log()[-3000:]
         finally:
             driver.signal(signal.SIGCONT)

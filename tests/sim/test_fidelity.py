@@ -258,16 +258,17 @@ def test_fast_mode_measures_what_real_time_measures(graph: Graph, rclpy_context:
     Flat out, the physics runs ahead of the graph; the driver's lockstep holds it at motors-on
     and motors-off, so a drive is exactly as long in the physics as stamped (4.000 s) and the
     behavior the graph measures is the one the physics alone gives for a drive started at that
-    motors-on time (ROS-free reference, same seed, no noise): within 2 mm and 1 deg in both
-    modes (seen: 0.03-0.6 mm, 0.01-0.51 deg; once in CI 3.6 mm / 1.5 deg, unexplained: one such run
-    is measured again with a fresh lab, a second fails). (Comparing one real-time trial with one
+    motors-on time (ROS-free reference, same seed, no noise): the same to 0.01 mm and 0.01 deg in
+    both modes. (Until the sim graph's bridge stamped frames with their camera time, its offset
+    anchored at the first frame could be a whole streamed frame early, 20 ms at divisor 6: every
+    stamp looked exact, yet the window held the frames one period later, 0.1-3.6 mm off; see
+    closing note 6.) (Comparing one real-time trial with one
     fast trial directly says nothing at the 2 mm level: the robot is chaotic in its start time,
     a start 1/300 s later moves a 4 s trial by 14 mm and 8 deg here, so two runs agree only when
     they start on the same physics step.)
     """
     speeds = [200, 120, 60]
     for fast, rate in ((False, 300.0), (True, 300.0 / FAST_MOCAP_DIVISOR)):
-        mismatches: list[str] = []
         matched = False
         for _ in range(3):  # a driver fault is retried, as the planner does
             measured = measure_once(graph, rclpy_context, fast=fast, speeds=speeds)
@@ -287,13 +288,7 @@ def test_fast_mode_measures_what_real_time_measures(graph: Graph, rclpy_context:
             print(
                 f"{'fast' if fast else 'rt'}: graph vs physics {err_mm:.2f} mm, {err_deg:.2f} deg"
             )
-            if err_mm <= 2.0 and err_deg <= 1.0:
-                matched = True
-                break
-            # Open problem (closing note 5): one CI run in several differed from the physics
-            # by 3.6 mm / 1.5 deg with every stamp exact. One such run is tolerated and shown;
-            # a second fails the test.
-            mismatches.append(f"{err_mm:.2f} mm, {err_deg:.2f} deg: {got} vs {ref}")
-            print(f"MISMATCH with the physics reference, measured again: {mismatches[-1]}")
-            assert len(mismatches) < 2, mismatches
-        assert matched, f"no drive matched the physics (driver faults or mismatches {mismatches})"
+            assert err_mm <= 0.01 and err_deg <= 0.01, (fast, got, ref)
+            matched = True
+            break
+        assert matched, "every drive ended in a driver fault"

@@ -207,22 +207,22 @@ def main() -> None:
                              "'--full --columns fast' for the full protocol as demo runs it")  # fmt: skip
     args = parser.parse_args()
     budget = (100, 400) if args.full else (10, 20) if args.demo else (2, 2)
-    columns: dict[str, Callable[[int], dict[str, Any]]] = {
-        "before": lambda domain: run(budget, 0.0, 3, domain, before=True),
-        "s4 /3": lambda domain: run(budget, 0.0, 3, domain, extra={**S4_PARAMS, **S5_PARAMS}),
-        "s5 /6": lambda domain: run(budget, 0.0, 6, domain, extra=S5_PARAMS),
-        f"fast /{FAST_MOCAP_DIVISOR}": lambda domain: run(budget, 0.0, FAST_MOCAP_DIVISOR, domain),
-        "fast 300Hz": lambda domain: run(budget, 0.0, 1, domain),
-        "real time": lambda domain: run((1, 1), 1.0, 1, domain),
-    }
-    keys = {"before": "before", "s4": "s4 /3", "s5": "s5 /6", "fast": f"fast /{FAST_MOCAP_DIVISOR}",
-            "fast300": "fast 300Hz", "rt": "real time"}  # fmt: skip
+    fast = f"fast /{FAST_MOCAP_DIVISOR}"
+    columns: dict[str, tuple[str, Callable[[int], dict[str, Any]]]] = {
+        "before": ("before", lambda domain: run(budget, 0.0, 3, domain, before=True)),
+        "s4": ("s4 /3", lambda domain: run(budget, 0.0, 3, domain,
+                                          extra={**S4_PARAMS, **S5_PARAMS})),
+        "s5": ("s5 /6", lambda domain: run(budget, 0.0, 6, domain, extra=S5_PARAMS)),
+        "fast": (fast, lambda domain: run(budget, 0.0, FAST_MOCAP_DIVISOR, domain)),
+        "fast300": ("fast 300Hz", lambda domain: run(budget, 0.0, 1, domain)),
+        "rt": ("real time", lambda domain: run((1, 1), 1.0, 1, domain)),
+    }  # fmt: skip
     chosen = [k.strip() for k in args.columns.split(",") if k.strip()]
-    unknown = [k for k in chosen if k not in keys]
+    unknown = [k for k in chosen if k not in columns]
     if unknown or not chosen:
-        parser.error(f"--columns: unknown {unknown}; choose from {', '.join(keys)}")
+        parser.error(f"--columns: unknown {unknown}; choose from {', '.join(columns)}")
     with reserve_domain_id() as domain:
-        runs = {keys[k]: columns[keys[k]](domain) for k in chosen}
+        runs = {columns[k][0]: columns[k][1](domain) for k in chosen}
     names = list(runs)
     print(f"\n{'measure':<46}" + "".join(f"{k:>14}" for k in names) + "  goal")
 

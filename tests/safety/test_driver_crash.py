@@ -158,6 +158,14 @@ def start_driver(graph: Graph, bus: str) -> NodeProcess:
     )
 
 
+def start_long_drive(client: DriverClient, running: float) -> tuple[Any, float]:
+    """Send a 30 s drive at [220, 200, 180]; (goal handle, send time) once it ran `running` s."""
+    handle = client.send([220, 200, 180], 30.0)
+    t_on = time.monotonic()
+    assert wait_until(lambda: time.monotonic() - t_on > running, 5.0)
+    return handle, t_on
+
+
 def test_sigkill_of_the_driver_mid_drive_stops_the_robot_and_a_new_driver_reclaims_it(
     lab_graph, rclpy_context
 ):
@@ -169,9 +177,7 @@ def test_sigkill_of_the_driver_mid_drive_stops_the_robot_and_a_new_driver_reclai
         assert client.wait_connected(30.0), driver.log()
         assert "firmware watchdog declared" in driver.log()
         link = link_pid(driver)
-        client.send([220, 200, 180], 30.0)
-        t_on = time.monotonic()
-        assert wait_until(lambda: time.monotonic() - t_on > 2.5, 5.0)
+        _, t_on = start_long_drive(client, 2.5)
         running = watch.between(t_on + 1.0, t_on + 2.5)
         assert len(running) > 20, len(running)
         assert moved(running[0], running[-1]) > 0.005, "the drive did not move the robot"
@@ -222,9 +228,7 @@ def test_a_hung_driver_is_stopped_by_the_watchdog_and_cannot_restart_the_motors(
         driver = start_driver(graph, bus)
         assert client.wait_connected(30.0), driver.log()
         link = link_pid(driver)
-        handle = client.send([220, 200, 180], 30.0)
-        t_on = time.monotonic()
-        assert wait_until(lambda: time.monotonic() - t_on > 2.0, 5.0)
+        handle, _ = start_long_drive(client, 2.0)
         t_stop = time.monotonic()
         signal_driver(driver, link, signal.SIGSTOP)
         try:
@@ -296,9 +300,7 @@ def test_a_killed_node_has_its_link_process_stop_every_strut_at_once(lab_graph, 
         driver = start_driver(graph, bus)
         assert client.wait_connected(30.0), driver.log()
         link = link_pid(driver)
-        client.send([220, 200, 180], 30.0)
-        t_on = time.monotonic()
-        assert wait_until(lambda: time.monotonic() - t_on > 2.0, 5.0)
+        start_long_drive(client, 2.0)
         t_kill = time.monotonic()
         os.kill(driver.pid, signal.SIGKILL)
         assert wait_until(lambda: not alive(link), 5.0), "the link process outlived its node"
@@ -329,9 +331,7 @@ def test_a_frozen_node_has_its_link_process_stop_every_strut_after_the_lease(
     try:
         driver = start_driver(graph, bus)
         assert client.wait_connected(30.0), driver.log()
-        handle = client.send([220, 200, 180], 30.0)
-        t_on = time.monotonic()
-        assert wait_until(lambda: time.monotonic() - t_on > 1.5, 5.0)
+        handle, _ = start_long_drive(client, 1.5)
         t_stop = time.monotonic()
         driver.signal(signal.SIGSTOP)
         try:

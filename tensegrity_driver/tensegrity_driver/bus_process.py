@@ -104,6 +104,7 @@ class MotorBusProcess:
         self._next_id = 0
         self._ready = threading.Event()
         self._closed = threading.Event()
+        self._closing = False  # close() asked the child to exit
         self._gone = ""  # why the child is gone ("" while it runs)
         self._threads: list[threading.Thread] = []
 
@@ -145,6 +146,7 @@ class MotorBusProcess:
         process = self._process
         if process is None or self._closed.is_set():
             return
+        self._closing = True  # from now on the child's exit is the one asked for, not a loss
         with contextlib.suppress(Exception):
             self._send(("close",))
         try:
@@ -220,7 +222,9 @@ class MotorBusProcess:
             replace(s, state=LinkState.DISCONNECTED, confirmed=None, last_error=str(error))
             for s in self._status
         ]
-        if not self._closed.is_set():
+        if self._closing:
+            self._closed.set()
+        elif not self._closed.is_set():
             self._closed.set()
             LOG.error("%s: its struts' firmware watchdog stops them", error)
             self._on_state()

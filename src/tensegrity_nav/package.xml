@@ -12,6 +12,9 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>tensegrity_msgs</exec_depend>
   <exec_depend>tensegrity_qd</exec_depend>
+  <exec_depend>tensegrity_live</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-sklearn</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>

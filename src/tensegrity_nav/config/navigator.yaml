@@ -24,3 +24,4 @@ navigator:
     bodies: [strut_1, strut_2, strut_3]
     yaw_reference: strut_1        # must match the behavior_descriptor's
     mocap_topic: /mocap/rigid_bodies
+    frame_id: mocap               # frame of the /viz/navigation markers (the mocap frame)

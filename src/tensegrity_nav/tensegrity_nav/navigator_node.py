@@ -16,38 +16,37 @@ nothing moves; a cancel cancels the running drive goal at once (the driver stops
 Process layout: node ``navigator`` (parameters, the action server) on a multi-threaded executor
 (the episode blocks one of its threads; goals and cancels are answered by the others) and node
 ``navigator_io`` (driver/descriptor/recorder clients, mocap) on a single-threaded executor in the
-main thread; requests are sent from that executor's thread (see :meth:`GraphRobot.in_executor`).
+main thread; every request is sent from that executor's thread by the graph client
+(:class:`~tensegrity_qd.nodes.graph_lab.GraphLab`, the planner's Lab port too).
 """
 
 from __future__ import annotations
 
-import json
+import contextlib
 import math
 import signal
 import threading
 import time
-from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import rclpy
-from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.duration import Duration
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
-from rclpy.serialization import deserialize_message
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from rclpy.signals import SignalHandlerOptions
-from rclpy.task import Future
 from rclpy.time import Time
+from std_msgs.msg import Header
+from visualization_msgs.msg import MarkerArray
 
-from tensegrity_msgs.action import DriveMotors, Navigate
-from tensegrity_msgs.msg import RigidBodyArray, TrialRecord
-from tensegrity_msgs.srv import ComputeBehavior, RecordTrial
+from tensegrity_live.nav_markers import NavigationView
+from tensegrity_live.viz_node import to_marker
+from tensegrity_msgs.action import Navigate
+from tensegrity_msgs.msg import TrialRecord
 from tensegrity_nav.adaptation import GpSettings
 from tensegrity_nav.episode import (
     EpisodeResult,
@@ -58,18 +57,18 @@ from tensegrity_nav.episode import (
     StepRecord,
     run_episode,
 )
-from tensegrity_nav.planning import Arena, Plan, PlannerSettings, Pose2D
+from tensegrity_nav.planning import Arena, Plan, PlannerSettings, Pose2D, sequence_poses
 from tensegrity_nav.repertoire import RepertoireError, load_repertoire
+from tensegrity_qd.core import TrialSpec
+from tensegrity_qd.lab import DriveStatus, LabStopped
+from tensegrity_qd.nodes.graph_lab import GraphLab
 
 NAV_PROTOCOL = "navigation"  # TrialRecord.protocol and the bags' "kind" of a navigation step
+VIZ_TOPIC = "/viz/navigation"  # the live picture of the episode (tensegrity_live.nav_markers)
 
 
 class ConfigurationError(ValueError):
     """Bad parameters: reported at start-up, before any motor turns."""
-
-
-class StopRequestedError(Exception):
-    """The node shuts down while a step runs."""
 
 
 def stamp_of(seconds: float) -> Any:
@@ -79,38 +78,12 @@ def stamp_of(seconds: float) -> Any:
     return Time(nanoseconds=round(seconds * 1e9)).to_msg()
 
 
-def seconds_of(stamp: Any) -> float:
-    """builtin_interfaces/Time to float seconds."""
-    return float(stamp.sec) + float(stamp.nanosec) * 1e-9
-
-
-def pose_from_frame(
-    msg: Any, bodies: tuple[str, ...], yaw_reference: str
-) -> tuple[float, Pose2D] | None:
-    """(stamp, pose) of a RigidBodyArray: centroid of ``bodies``, yaw of ``yaw_reference``.
-
-    None unless every body is tracked with a finite pose (the descriptor's valid frame).
-    """
-    found: dict[str, Any] = {b.name: b for b in msg.bodies}
-    pts = []
-    yaw = math.nan
-    for name in bodies:
-        body = found.get(name)
-        if body is None or not body.tracked:
-            return None
-        p, q = body.pose.position, body.pose.orientation
-        if not all(math.isfinite(v) for v in (p.x, p.y, p.z, q.x, q.y, q.z, q.w)):
-            return None
-        pts.append((p.x, p.y))
-        if name == yaw_reference:
-            # ZYX yaw of the body: atan2(R[1,0], R[0,0]) of its rotation matrix.
-            yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
-    c = np.mean(np.asarray(pts), axis=0)
-    return seconds_of(msg.header.stamp), Pose2D(float(c[0]), float(c[1]), yaw)
-
-
 class GraphRobot:
-    """The episode's :class:`~tensegrity_nav.episode.Robot` port over the ROS graph."""
+    """The episode's :class:`~tensegrity_nav.episode.Robot` port over the graph client.
+
+    Every request goes through :class:`~tensegrity_qd.nodes.graph_lab.GraphLab` (the planner's
+    Lab port): one implementation of drive, measure, record, pose and clock.
+    """
 
     def __init__(self, io: NavigatorIo, node: NavigatorNode) -> None:
         self.io = io
@@ -119,54 +92,32 @@ class GraphRobot:
         self.goal: NavigationGoal | None = None
         self.cancel = threading.Event()
         self.pending_step: dict[str, str] = {}
+        self.pending_plan: tuple[Pose2D, Plan] | None = None
+        self.view = NavigationView()
 
-    # -- request plumbing -------------------------------------------------------------------
-    def in_executor(self, request: Callable[[], Future]) -> Future:
-        """Send a request from the I/O executor's thread and return its future.
+    def show(self) -> None:
+        """Publish the navigation picture (live view; the open step's bag records it)."""
+        header = Header(frame_id=self.node.frame_id, stamp=self.io.get_clock().now().to_msg())
+        self.io.viz_pub.publish(MarkerArray(markers=[to_marker(m, header)
+                                                     for m in self.view.markers()]))  # fmt: skip
 
-        rclpy's ActionClient registers a goal's future only after sending the request, so a
-        request sent from another thread can have its answer dropped by the executor in between.
-        """
-        executor = self.io.executor
-        if executor is None:
-            raise StopRequestedError("no executor")
-        task = executor.create_task(request)
-        done = threading.Event()
-        task.add_done_callback(lambda _t: done.set())
-        if not done.wait(10.0):
-            raise TimeoutError("the executor did not run a request within 10 s")
-        future = task.result()
-        if future is None:
-            raise RuntimeError(f"request {request} returned no future: {task.exception()}")
-        return future
-
-    def wait(self, future: Future, timeout: float, what: str, cancelable: bool = False) -> Any:
-        """Wait for a future; raise on shutdown or timeout; return None when canceled."""
-        done = threading.Event()
-        future.add_done_callback(lambda _f: done.set())
-        deadline = time.monotonic() + timeout
-        while not done.wait(0.01):
-            if self.io.stop.is_set():
-                raise StopRequestedError(what)
-            if cancelable and self.cancel.is_set():
-                return None
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"{what}: no answer within {timeout:.0f} s")
-        return future.result()
-
-    def record(self, request: RecordTrial.Request) -> None:
-        """Call the recorder; a failed bag is logged, never fatal to the episode."""
-        if not self.node.record:
+    def show_plan(self, step: int) -> None:
+        """The step about to run: the plan from the pose, recorded vs GP-corrected displacement."""
+        if self.pending_plan is None or self.goal is None:
             return
-        try:
-            response = self.wait(
-                self.in_executor(lambda: self.io.recorder.call_async(request)), 30.0, "recorder"
-            )
-        except TimeoutError as exc:
-            self.io.get_logger().error(str(exc))
-            return
-        if not response.success:
-            self.io.get_logger().error(f"trial_recorder: {response.message}")
+        pose, plan = self.pending_plan
+        nav = self.node.navigator
+        mean, _ = nav.model.predict()
+        scale = nav.scale(self.goal)
+        poses = sequence_poses(pose, plan.sequence, mean, scale)
+        recorded = nav.repertoire.behaviors[plan.elite] * scale
+        self.view.planned(
+            (pose.x, pose.y, pose.psi), [(p.x, p.y, p.psi) for p in poses], recorded,
+            plan.predicted,
+            f"step {step + 1}: {pose.distance_to(self.goal.x, self.goal.y):.2f} m to go, "
+            f"GP {nav.model.observations} obs",
+        )  # fmt: skip
+        self.show()
 
     # -- the port ---------------------------------------------------------------------------
     def pose(self) -> Pose2D | None:
@@ -174,61 +125,53 @@ class GraphRobot:
         deadline = time.monotonic() + 2.0
         while True:
             latest = self.io.latest_pose()
-            if latest is not None and self.io.now() - latest[0] <= self.node.pose_max_age:
-                return latest[1]
-            if time.monotonic() > deadline or self.io.stop.is_set():
+            if latest is not None and self.io.now() - latest.stamp <= self.node.pose_max_age:
+                return Pose2D(latest.x, latest.y, latest.yaw)
+            if time.monotonic() > deadline or self.io.stop_event.is_set():
                 why = (
                     "no mocap frame with every body tracked"
                     if latest is None
-                    else f"newest mocap pose is {self.io.now() - latest[0]:.2f} s old"
+                    else f"newest mocap pose is {self.io.now() - latest.stamp:.2f} s old"
                 )
                 self.io.get_logger().warning(f"no current pose: {why}")
                 return None
             time.sleep(0.02)
 
-    def wait_pose_after(self, t: float, timeout: float = 10.0) -> Pose2D | None:
-        """First valid pose stamped at or after ``t`` (ROS clock)."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            latest = self.io.latest_pose()
-            if latest is not None and latest[0] >= t:
-                return latest[1]
-            if self.io.stop.is_set():
-                raise StopRequestedError("waiting for mocap")
-            time.sleep(0.01)
-        return None
-
-    def sleep_ros(self, seconds: float) -> None:
-        """Sleep on the ROS clock (sim time too); shutdown and cancel interrupt it."""
-        end = self.io.now() + seconds
-        while self.io.now() < end and not self.cancel.is_set():
-            if self.io.stop.is_set():
-                raise StopRequestedError("cooldown")
-            time.sleep(0.01)
+    def wait_pose_after(self, t: float, timeout: float = 10.0) -> None:
+        """Wait for a valid pose stamped at or after ``t`` (ROS clock), at most ``timeout`` s."""
+        self.io.until(lambda: (p := self.io.latest_pose()) is not None and p.stamp >= t,
+                      time.monotonic() + timeout, "mocap pose", poll=0.01)  # fmt: skip
 
     def execute(self, step: int, parameters: tuple[int, int, int], duration: float) -> StepOutcome:
         """One step through the graph, recorded to its own bag."""
         io, node = self.io, self.node
         assert self.goal is not None
+        spec = TrialSpec(trial_id=step, parameters=parameters, phase="step", arm=node.arm,
+                         skip=False, parent_trial_id=None, duration=duration)  # fmt: skip
         bag = node.results_dir / self.episode_id / f"step_{step:03d}"
         meta = dict(self.pending_step, step=str(step), duration=str(duration))
+        io.experiment_id = self.episode_id
         if node.record:
             bag.parent.mkdir(parents=True, exist_ok=True)
-        self.record(
-            RecordTrial.Request(
-                command=RecordTrial.Request.OPEN, experiment_id=self.episode_id, trial_id=step,
-                bag_path=str(bag), parameters=list(parameters), metadata_json=json.dumps(meta),
-            )
-        )  # fmt: skip
-        outcome = self._drive_and_measure(parameters, duration)
+            io.open_recording(spec, bag, meta)
+        self.show_plan(step)
+        outcome = self._drive_and_measure(spec)
         status = {
             None: TrialRecord.STATUS_OK,
             NavStatus.TRACKING_LOST: TrialRecord.STATUS_TRACKING_LOST,
             NavStatus.DRIVER_FAULT: TrialRecord.STATUS_DRIVER_FAULT,
         }.get(outcome.failure, TrialRecord.STATUS_ABORTED)
         if outcome.failure is None:
-            self.sleep_ros(node.cooldown)  # the settled pose after the step ends up in its bag
-            self.wait_pose_after(io.now() - 1e-3)
+            if not self.cancel.is_set():  # the settled pose after the step ends up in its bag
+                io.sleep(node.cooldown)
+            with contextlib.suppress(TimeoutError):
+                self.wait_pose_after(io.now() - 1e-3)
+            after = io.latest_pose()
+            if after is not None:
+                left = math.hypot(self.goal.x - after.x, self.goal.y - after.y)
+                self.view.stepped(outcome.behavior, (after.x, after.y, after.yaw),
+                                  f"step {step + 1} done: {left:.2f} m to go")  # fmt: skip
+                self.show()
         record = TrialRecord()
         record.header.stamp = io.get_clock().now().to_msg()
         record.experiment_id, record.trial_id = self.episode_id, step
@@ -243,108 +186,45 @@ class GraphRobot:
         record.fitness, record.bin = math.nan, -1
         record.motors_on, record.motors_off = record.behavior.start, record.behavior.end
         io.trial_pub.publish(record)
-        self.record(
-            RecordTrial.Request(
-                command=RecordTrial.Request.CLOSE, experiment_id=self.episode_id, trial_id=step,
-                bag_path=str(bag), status=status,
-            )
-        )  # fmt: skip
+        if node.record:  # closes while the next step is planned; the next OPEN waits for it
+            io.close_recording(spec, status, outcome.message)
         return outcome
 
-    def _drive_and_measure(self, parameters: tuple[int, int, int], duration: float) -> StepOutcome:
-        io = self.io
+    def _drive_and_measure(self, spec: TrialSpec) -> StepOutcome:
         if self.cancel.is_set():
             return StepOutcome(NavStatus.CANCELED, message="canceled before the step")
-        goal = DriveMotors.Goal()
-        goal.speeds = list(parameters)
-        goal.duration = Duration(seconds=duration).to_msg()
-        handle = self.wait(
-            self.in_executor(lambda: io.drive.send_goal_async(goal)), 30.0, "drive goal"
-        )
-        if not handle.accepted:
+        drive = self.io.drive(spec, cancel=self.cancel)
+        on, off = drive.motors_on, drive.motors_off
+        if drive.status == DriveStatus.REJECTED:
             return StepOutcome(NavStatus.DRIVER_FAULT, message="the driver rejected the drive goal")
-        io.active_drive = handle
-        try:
-            response = self.wait(
-                self.in_executor(handle.get_result_async), duration * 50 + 30.0, "drive result",
-                cancelable=True,
-            )  # fmt: skip
-            if response is None:  # canceled: stop the motors now and wait for the driver
-                self.in_executor(handle.cancel_goal_async)
-                self.wait(self.in_executor(handle.get_result_async), 10.0, "drive cancel")
-                return StepOutcome(NavStatus.CANCELED, message="canceled during a step")
-        except StopRequestedError:
-            io.cancel_active_drive()
-            raise
-        finally:
-            io.active_drive = None
-        result = response.result
-        on, off = seconds_of(result.motors_on), seconds_of(result.motors_off)
-        if result.status == DriveMotors.Result.STATUS_CANCELED:
-            return StepOutcome(NavStatus.CANCELED, message=f"driver: {result.message}")
-        if result.status != DriveMotors.Result.STATUS_SUCCEEDED:
-            return StepOutcome(
-                NavStatus.DRIVER_FAULT, message=f"driver: {result.message}", motors_on=on,
-                motors_off=off,
-            )  # fmt: skip
-        request = ComputeBehavior.Request(start=result.motors_on, end=result.motors_off)
-        answer = self.wait(
-            self.in_executor(lambda: io.compute.call_async(request)), 30.0, "behavior compute"
-        )
-        b = answer.behavior
-        if not answer.success:
-            return StepOutcome(
-                NavStatus.TRACKING_LOST, (b.dx, b.dy, b.dpsi), f"descriptor: {answer.message}",
-                on, off,
-            )  # fmt: skip
-        return StepOutcome(None, (b.dx, b.dy, b.dpsi), "", on, off)
+        if drive.status == DriveStatus.CANCELED:
+            return StepOutcome(NavStatus.CANCELED, message="canceled during a step", motors_on=on,
+                               motors_off=off)  # fmt: skip
+        if drive.status != DriveStatus.SUCCEEDED:
+            return StepOutcome(NavStatus.DRIVER_FAULT, message=f"driver: {drive.message}",
+                               motors_on=on, motors_off=off)  # fmt: skip
+        m = self.io.measure(on, off)
+        if not m.ok:
+            return StepOutcome(NavStatus.TRACKING_LOST, (m.dx, m.dy, m.dpsi),
+                               f"descriptor: {m.message}", on, off)  # fmt: skip
+        return StepOutcome(None, (m.dx, m.dy, m.dpsi), "", on, off)
 
 
-class NavigatorIo(Node):
-    """Clients of the driver, descriptor and recorder; the mocap pose; the step records."""
+class NavigatorIo(GraphLab):
+    """The graph client (driver, descriptor, recorder, mocap pose) and the step records."""
 
     def __init__(
-        self, bodies: tuple[str, ...], yaw_reference: str, mocap_topic: str, use_sim_time: bool
-    ) -> None:
+        self, bodies: tuple[str, ...], yaw_reference: str, mocap_topic: str, use_sim_time: bool,
+        record: bool, server_timeout: float,
+    ) -> None:  # fmt: skip
         super().__init__(
             "navigator_io", parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)]
         )
-        self.bodies = bodies
-        self.yaw_reference = yaw_reference
-        self.stop = threading.Event()
-        self.active_drive: Any = None
-        self._raw: bytes | None = None
-        self._lock = threading.Lock()
-        self.drive = ActionClient(self, DriveMotors, "/motors/drive")
-        self.compute = self.create_client(ComputeBehavior, "/behavior/compute")
-        self.recorder = self.create_client(RecordTrial, "/recorder/trial")
+        self.setup_lab(record, server_timeout, drive_margin=30.0)
+        self.track_pose(bodies, yaw_reference, mocap_topic)
         self.trial_pub = self.create_publisher(TrialRecord, "/qd/trial", QoSProfile(depth=10))
-        self.create_subscription(
-            RigidBodyArray, mocap_topic, self._on_mocap, qos_profile_sensor_data, raw=True
-        )
-
-    def _on_mocap(self, raw: bytes) -> None:
-        with self._lock:  # decoded on demand only: 300 Hz stream, pose needed once per step
-            self._raw = raw
-
-    def latest_pose(self) -> tuple[float, Pose2D] | None:
-        """(stamp, pose) of the newest frame if every body is tracked in it."""
-        with self._lock:
-            raw = self._raw
-        if raw is None:
-            return None
-        msg = deserialize_message(raw, RigidBodyArray)
-        return pose_from_frame(msg, self.bodies, self.yaw_reference)
-
-    def now(self) -> float:
-        """ROS-clock seconds."""
-        return float(self.get_clock().now().nanoseconds) * 1e-9
-
-    def cancel_active_drive(self) -> None:
-        """Cancel the running drive goal (the driver stops every motor)."""
-        handle = self.active_drive
-        if handle is not None:
-            handle.cancel_goal_async()
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.viz_pub = self.create_publisher(MarkerArray, VIZ_TOPIC, latched)
 
 
 class NavigatorNode(Node):
@@ -375,6 +255,7 @@ class NavigatorNode(Node):
         self.bodies = tuple(str(v) for v in d("bodies", ["strut_1", "strut_2", "strut_3"]).value)
         self.yaw_reference = str(d("yaw_reference", "strut_1").value)
         self.mocap_topic = str(d("mocap_topic", "/mocap/rigid_bodies").value)
+        self.frame_id = str(d("frame_id", "mocap").value)
         if not experiment_dir:
             raise ConfigurationError("parameter experiment_dir is required (an experiment folder)")
         if self.yaw_reference not in self.bodies:
@@ -397,7 +278,8 @@ class NavigatorNode(Node):
         except (RepertoireError, ValueError) as exc:
             raise ConfigurationError(str(exc)) from exc
         sim_time = bool(self.get_parameter("use_sim_time").value)
-        self.io = NavigatorIo(self.bodies, self.yaw_reference, self.mocap_topic, sim_time)
+        self.io = NavigatorIo(self.bodies, self.yaw_reference, self.mocap_topic, sim_time,
+                              self.record, self.server_timeout)
         self.robot = GraphRobot(self.io, self)
         self.busy = threading.Lock()
         self.episodes = 0
@@ -423,26 +305,15 @@ class NavigatorNode(Node):
 
     def on_cancel(self, _handle: Any) -> CancelResponse:
         """Accept every cancel: stop the running step's motors at once."""
-        self.robot.cancel.set()
-        executor = self.io.executor
-        if executor is not None:  # the drive goal belongs to the I/O node's executor
-            executor.create_task(self.io.cancel_active_drive)
+        self.robot.cancel.set()  # the graph client cancels the drive goal within 50 ms
         return CancelResponse.ACCEPT
 
     def wait_for_servers(self) -> str:
-        """'' when the driver, descriptor (and recorder) answer; else what is missing."""
-        deadline = time.monotonic() + self.server_timeout
-        checks: list[tuple[str, Callable[[], bool]]] = [
-            ("/motors/drive action server", self.io.drive.server_is_ready),
-            ("/behavior/compute service", self.io.compute.service_is_ready),
-        ]
-        if self.record:
-            checks.append(("/recorder/trial service", self.io.recorder.service_is_ready))
-        for what, ready in checks:
-            while not ready():
-                if time.monotonic() > deadline or self.io.stop.is_set():
-                    return f"no {what} after {self.server_timeout:.0f} s"
-                time.sleep(0.05)
+        """'' when driver, descriptor (recorder), full mocap and every strut are up; else why."""
+        try:
+            self.io.wait_for_servers()
+        except (TimeoutError, LabStopped) as exc:
+            return str(exc)
         return ""
 
     def execute(self, handle: Any) -> Any:
@@ -473,6 +344,11 @@ class NavigatorNode(Node):
         robot = self.robot
         robot.cancel.clear()
         robot.episode_id, robot.goal = episode_id, goal
+        arena = self.navigator.arena
+        robot.view.arena = (arena.centre_x, arena.centre_y, arena.radius)
+        robot.view.start((goal.x, goal.y), goal.tolerance, None)
+        robot.pending_plan = None
+        robot.show()
         log = self.get_logger()
         result = Navigate.Result(episode_id=episode_id)
         missing = self.wait_for_servers()
@@ -497,17 +373,22 @@ class NavigatorNode(Node):
 
             def on_plan(_step: int, pose: Pose2D, plan: Plan) -> None:
                 robot.pending_step = self.step_metadata(episode_id, goal, pose, plan)
+                robot.pending_plan = pose, plan
 
             try:
                 episode = run_episode(
                     nav, robot, goal, on_step=on_step, on_plan=on_plan, canceled=canceled
                 )
-            except StopRequestedError as exc:
+            except LabStopped as exc:  # shutdown, or a part of the graph failed (it is named)
+                stopping = self.io.stop_event.is_set()
                 episode = EpisodeResult(
-                    NavStatus.CANCELED, f"navigator stopping: {exc}", None, None, goal
-                )
+                    NavStatus.CANCELED if stopping else NavStatus.DRIVER_FAULT,
+                    f"navigator stopping: {exc.cause}" if stopping else exc.cause, None, None, goal,
+                )  # fmt: skip
             except TimeoutError as exc:
                 episode = EpisodeResult(NavStatus.DRIVER_FAULT, str(exc), None, None, goal)
+            finally:
+                self.io.flush_recording(5.0 if self.io.stop_event.is_set() else 30.0)
         result.status = int(episode.status)
         result.message = episode.message
         result.steps = len(episode.steps)
@@ -578,6 +459,10 @@ def main(args: list[str] | None = None) -> None:
         print(f"navigator: cannot start: {exc}", flush=True)
         rclpy.try_shutdown()
         raise SystemExit(2) from exc
+    except KeyboardInterrupt:  # SIGINT while the repertoire loads: nothing moved yet
+        print("navigator: interrupted while starting", flush=True)
+        rclpy.try_shutdown()
+        raise SystemExit(130) from None
     io_executor = SingleThreadedExecutor()
     server_executor = MultiThreadedExecutor(num_threads=3)
     io_executor.add_node(node.io)
@@ -585,17 +470,17 @@ def main(args: list[str] | None = None) -> None:
 
     def on_signal(_signum: int, _frame: Any) -> None:
         node.robot.cancel.set()
-        node.io.stop.set()
+        node.io.stop_event.set()
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     thread = threading.Thread(target=server_executor.spin, name="navigate", daemon=True)
     thread.start()
     try:
-        while not node.io.stop.is_set():
+        while not node.io.stop_event.is_set():
             io_executor.spin_once(timeout_sec=0.05)
     finally:
-        node.io.stop.set()
+        node.io.stop_event.set()
         node.io.cancel_active_drive()  # the driver stops the motors of a running step
         deadline = time.monotonic() + 1.0
         while time.monotonic() < deadline and (thread.is_alive() and node.busy.locked()):

@@ -185,3 +185,15 @@ def steps_lower_bound(distance: float, tolerance: float, max_step: float) -> int
     if max_step <= 0:
         return 0 if distance <= tolerance else 10**9
     return max(0, math.ceil((distance - tolerance) / max_step - 1e-9))
+
+
+def sequence_poses(
+    pose: Pose2D, sequence: tuple[int, ...], mean: FloatArray, scale: float = 1.0
+) -> list[Pose2D]:
+    """Predicted poses after each step of ``sequence`` (elite indices) from ``pose``."""
+    out = []
+    x, y, psi = np.array(pose.x), np.array(pose.y), np.array(pose.psi)
+    for elite in sequence:
+        x, y, psi = world_step(x, y, psi, np.asarray(mean[elite], dtype=np.float64) * scale)
+        out.append(Pose2D(float(x), float(y), float(psi)))
+    return out

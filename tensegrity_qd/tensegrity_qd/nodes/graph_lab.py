@@ -1,10 +1,14 @@
-"""The Lab port over the ROS graph (mixed into the planner node): drive, measure, record, clock.
+"""The one graph client: drive, measure, record, pose, clock over the ROS graph.
 
-drive = ``/motors/drive`` action (cancelled on shutdown: the driver stops the motors), measure =
-``/behavior/compute``, recording = ``/recorder/trial``, faults = ``/sim/faults``, clock = the ROS
-clock (sim time under use_sim_time). Every request is sent from the executor's thread (rclpy's
-ActionClient registers a goal's future only after sending, so a request sent from the experiment
-thread can have its answer dropped); the experiment thread waits, interruptible by shutdown.
+Mixed into the planner node (its :class:`~tensegrity_qd.lab.Lab` port) and into the navigator's
+I/O node (``tensegrity_nav.navigator_node``: its Robot port), so both talk to the graph through
+one implementation. drive = ``/motors/drive`` action (cancelled on shutdown or on the caller's
+cancel: the driver stops the motors), measure = ``/behavior/compute``, recording =
+``/recorder/trial``, faults = ``/sim/faults``, pose = the newest fully tracked mocap frame
+(:meth:`GraphLab.track_pose`), clock = the ROS clock (sim time under use_sim_time). Every request
+is sent from the executor's thread (rclpy's ActionClient registers a goal's future only after
+sending, so a request sent from the experiment thread can have its answer dropped); the calling
+thread waits, interruptible by shutdown (:class:`LabStopped`).
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -26,6 +30,7 @@ from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
+from rclpy.serialization import deserialize_message
 from rclpy.task import Future
 from std_msgs.msg import String
 
@@ -40,6 +45,39 @@ from tensegrity_qd.lab.port import COMPONENTS, PLANNER_INTERRUPTED
 PART_SILENT_S = 3.0  # a part whose status topic is silent this long counts as failed
 DRIVER_SILENT_S = 5.0  # a drive is given up when /motors/state is silent this long
 STOP_REPORT_ENV = "TQD_STOP_REPORT"  # file in which the supervisor names the node that exited
+
+
+class MocapPose(NamedTuple):
+    """Planar pose of the robot in one mocap frame: stamp (s, ROS clock), x, y (m), yaw (rad)."""
+
+    stamp: float
+    x: float
+    y: float
+    yaw: float
+
+
+def pose_from_frame(msg: Any, bodies: tuple[str, ...], yaw_reference: str) -> MocapPose | None:
+    """Pose of a RigidBodyArray: centroid of ``bodies``, ZYX yaw of ``yaw_reference``.
+
+    None unless every body is tracked with a finite pose (the descriptor's valid frame).
+    """
+    found: dict[str, Any] = {b.name: b for b in msg.bodies}
+    xs, ys = [], []
+    yaw = math.nan
+    for name in bodies:
+        body = found.get(name)
+        if body is None or not body.tracked:
+            return None
+        p, q = body.pose.position, body.pose.orientation
+        if not all(math.isfinite(v) for v in (p.x, p.y, p.z, q.x, q.y, q.z, q.w)):
+            return None
+        xs.append(p.x)
+        ys.append(p.y)
+        if name == yaw_reference:
+            # ZYX yaw of the body: atan2(R[1,0], R[0,0]) of its rotation matrix.
+            yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+    stamp = stamp_seconds(msg.header.stamp)
+    return MocapPose(stamp, sum(xs) / len(xs), sum(ys) / len(ys), yaw)
 
 
 def supervisor_report() -> str:
@@ -82,6 +120,31 @@ class GraphLab(Node):
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, 10)
         self.stop_event = threading.Event()
         self.pending_close: Future | None = None
+        self.active_drive: Any = None  # goal handle of the running drive
+        self._mocap_raw: bytes | None = None
+        self._mocap_lock = threading.Lock()
+        self._pose_of: tuple[tuple[str, ...], str] = (), ""
+
+    def track_pose(self, bodies: tuple[str, ...], yaw_reference: str,
+                   topic: str = "/mocap/rigid_bodies") -> None:
+        """Keep the newest mocap frame of ``topic`` for :meth:`latest_pose` (decoded on demand)."""
+        if yaw_reference not in bodies:
+            raise ValueError(f"yaw_reference {yaw_reference!r} is not one of bodies {list(bodies)}")
+        self._pose_of = tuple(bodies), yaw_reference
+        self.create_subscription(RigidBodyArray, topic, self._on_mocap_raw,
+                                 qos_profile_sensor_data, raw=True)  # fmt: skip
+
+    def _on_mocap_raw(self, raw: bytes) -> None:
+        with self._mocap_lock:  # 300 Hz stream; a pose is needed once per step
+            self._mocap_raw = raw
+
+    def latest_pose(self) -> MocapPose | None:
+        """Pose in the newest mocap frame if every body is tracked in it (see track_pose)."""
+        with self._mocap_lock:
+            raw = self._mocap_raw
+        if raw is None:
+            return None
+        return pose_from_frame(deserialize_message(raw, RigidBodyArray), *self._pose_of)
 
     def on_motor_state(self, msg: MotorState) -> None:
         """Pre-flight: the driver reports every strut connected."""
@@ -145,12 +208,14 @@ class GraphLab(Node):
         what: str,
         component: str = "",
         watch_driver: bool = False,
+        cancel: threading.Event | None = None,
     ) -> Any:
         """Send a request from the executor's thread (closes rclpy's action-client race), wait.
 
         LabStopped on shutdown names the cause (:meth:`stop_cause`), also when, with
         ``watch_driver``, the driver's /motors/state went silent (it would never answer);
-        TimeoutError after ``timeout`` names the part that failed, else ``component``.
+        TimeoutError after ``timeout`` names the part that failed, else ``component``; None as
+        soon as ``cancel`` is set.
         """
         executor, done = self.executor, threading.Event()
         future = request() if executor is None else self._in_executor(executor, request)
@@ -159,6 +224,8 @@ class GraphLab(Node):
         while not done.wait(0.05):
             if self.stop_event.is_set():
                 raise LabStopped(self.stop_cause(what))
+            if cancel is not None and cancel.is_set():
+                return None
             if time.monotonic() > deadline:
                 part = self.failed_part() or f"{component}: no answer within {timeout:.0f} s"
                 raise TimeoutError(f"{part} (while waiting for the {what})")
@@ -262,8 +329,11 @@ class GraphLab(Node):
         self.pending_close = self._in_executor(executor, lambda: self.recorder.call_async(request)) \
             if executor is not None else self.recorder.call_async(request)  # fmt: skip
 
-    def drive(self, spec: TrialSpec) -> DriveResult:
-        """Run the drive action; on shutdown cancel it (the driver stops the motors)."""
+    def drive(self, spec: TrialSpec, cancel: threading.Event | None = None) -> DriveResult:
+        """Run the drive action; on shutdown or ``cancel`` cancel it (the driver stops the motors).
+
+        A drive canceled through ``cancel`` ends CANCELED with the driver's stamps.
+        """
         goal = DriveMotors.Goal(speeds=list(spec.parameters),
                                 duration=Duration(seconds=spec.duration).to_msg())  # fmt: skip
         try:
@@ -273,17 +343,30 @@ class GraphLab(Node):
             raise LabStopped(str(exc)) from exc
         if not handle.accepted:
             return DriveResult(DriveStatus.REJECTED)
+        self.active_drive = handle
         try:
             timeout = spec.duration * 50 + self.drive_margin
-            result = self.call(handle.get_result_async, timeout, "drive result", "driver",
-                               watch_driver=True).result  # fmt: skip
+            response = self.call(handle.get_result_async, timeout, "drive result", "driver",
+                                 watch_driver=True, cancel=cancel)  # fmt: skip
+            if response is None:  # the caller canceled: stop the motors now, wait for the driver
+                self._in_executor(self.executor, handle.cancel_goal_async)
+                response = self.call(handle.get_result_async, 10.0, "drive cancel", "driver")
+            result = response.result
         except (LabStopped, TimeoutError) as exc:
             self._in_executor(self.executor, handle.cancel_goal_async)  # the driver stops them
             if isinstance(exc, TimeoutError):
                 raise LabStopped(str(exc)) from exc
             raise
+        finally:
+            self.active_drive = None
         return DriveResult(DriveStatus(result.status), stamp_seconds(result.motors_on),
                            stamp_seconds(result.motors_off), result.message)  # fmt: skip
+
+    def cancel_active_drive(self) -> None:
+        """Cancel the running drive goal, if any (the driver stops every motor); any thread."""
+        handle = self.active_drive
+        if handle is not None:
+            handle.cancel_goal_async()
 
     def measure(self, start: float, end: float) -> Measurement:
         """Call /behavior/compute for the window."""

@@ -79,6 +79,8 @@ DEFAULT_TOPICS = [
     "/viz/markers:visualization_msgs/msg/MarkerArray",
     "/viz/struts:geometry_msgs/msg/PoseArray",
     "/viz/archive_image:sensor_msgs/msg/CompressedImage",
+    # the navigator's picture of an episode (target, plan, predicted vs measured step, path)
+    "/viz/navigation:visualization_msgs/msg/MarkerArray",
 ]
 # Recorded at most this often (log time). Derived visualisation topics restate the mocap stream
 # the bag holds at full rate (a replay through viz_publisher redraws them at any rate); at their

@@ -27,6 +27,7 @@ setup(
         "console_scripts": [
             "graph = tensegrity_bringup.graph:main",
             "demo = tensegrity_bringup.demo:main",
+            "navigate = tensegrity_bringup.navigate:main",
         ],
     },
 )

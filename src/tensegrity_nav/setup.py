@@ -15,6 +15,8 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
         ("share/" + PACKAGE + "/config", glob("config/*.yaml")),
+        # the small repertoire make navigate uses by default (100 trials, seed 0)
+        ("share/" + PACKAGE + "/repertoire", glob("repertoire/*.json")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
@@ -26,6 +28,7 @@ setup(
         "console_scripts": [
             "navigator = tensegrity_nav.navigator_node:main",
             "nav_report = tensegrity_nav.report:main",
+            "nav_goals = tensegrity_nav.goals_node:main",
         ],
     },
 )

@@ -267,12 +267,18 @@ def test_shipped_layout_is_the_generated_one_and_references_our_topics() -> None
     shipped = REPO / "src" / "tensegrity_live" / "layouts" / "tensegrity_qd.json"
     assert shipped.read_text() == layout.layout_json(), "regenerate: live_layout <file>"
     data = json.loads(shipped.read_text())
-    ids = layout.panel_ids(data["layout"])
+    ids = layout.panel_ids(data["layout"], data["configById"])
     assert sorted(ids) == sorted(data["configById"])
     kinds = {i.split("!")[0] for i in ids}
-    assert kinds == {"3D", "Image", "Plot", "RawMessages"}
+    assert kinds == {"Tab", "3D", "Image", "Plot", "RawMessages"}
+    tabs = data["configById"][data["layout"]]["tabs"]
+    assert [t["title"] for t in tabs] == ["Experiment", "Navigation"]
     three_d = data["configById"][layout.THREE_D]
     assert set(three_d["topics"]) == {"/viz/markers", "/viz/struts"}
+    nav_panels = layout.panel_ids(tabs[1]["layout"], data["configById"])
+    nav_topics = {t for k in nav_panels if k.startswith("3D")
+                  for t in data["configById"][k]["topics"]}  # fmt: skip
+    assert "/viz/navigation" in nav_topics  # the navigator's picture (tensegrity_live.nav_markers)
     assert data["configById"][layout.IMAGE]["imageMode"]["imageTopic"] == "/viz/archive_image"
     assert data["configById"][layout.RAW]["topicPath"] == "/qd/trial"
     plotted = [

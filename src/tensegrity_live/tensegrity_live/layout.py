@@ -8,7 +8,10 @@ The JSON is the classic layout format both Foxglove and Lichtblick import ("Impo
   of the current trial and the start frame axes, in the mocap frame;
 * ``Image``: ``/viz/archive_image``, the Fig. 5-style heatmaps of each arm;
 * ``Plot`` x 3: dX / dY / dPsi of every trial, coverage and QD score per arm;
-* ``RawMessages``: the latest ``/qd/trial``.
+* ``RawMessages``: the latest ``/qd/trial``;
+* a second tab, *Navigation*: a top-down ``3D`` view of ``/viz/navigation`` (the navigator's
+  target, tolerance circle, plan, the step as recorded / GP-corrected / measured, the path so far)
+  over the struts, the measured displacement of each step and the latest step record.
 
 ``live_layout [FILE]`` prints (or writes) it; a unit test checks the shipped file is this output.
 """
@@ -36,6 +39,11 @@ PLOT_BEHAVIOR = "Plot!behavior"
 PLOT_COVERAGE = "Plot!coverage"
 PLOT_QD = "Plot!qdscore"
 RAW = "RawMessages!trial"
+NAVIGATION_TOPIC = "/viz/navigation"
+TABS = "Tab!main"
+NAV_3D = "3D!navigation"
+NAV_PLOT = "Plot!navsteps"
+NAV_RAW = "RawMessages!navstep"
 
 
 def _series(path: str, label: str) -> dict[str, Any]:
@@ -148,20 +156,50 @@ def build_layout() -> dict[str, Any]:
             "second": RAW,
         },
     }
+    nav_3d = json.loads(json.dumps(three_d))
+    nav_3d["cameraState"].update({"distance": 2.6, "phi": 0.0, "thetaOffset": 0.0})
+    nav_3d["topics"] = {
+        NAVIGATION_TOPIC: {"visible": True},
+        MARKERS_TOPIC: {"visible": True},
+        STRUTS_TOPIC: {"visible": True, "type": "axis", "axisScale": 0.15},
+    }
+    nav_plot = _plot(
+        "Measured step (m, m, rad)",
+        [
+            _series(f"{TRIAL_TOPIC}.behavior.dx", "dX (m)"),
+            _series(f"{TRIAL_TOPIC}.behavior.dy", "dY (m)"),
+            _series(f"{TRIAL_TOPIC}.behavior.dpsi", "dPsi (rad)"),
+        ],
+    )
+    nav_tree = {
+        "direction": "row",
+        "splitPercentage": 64,
+        "first": NAV_3D,
+        "second": {"direction": "column", "splitPercentage": 50, "first": NAV_PLOT,
+                   "second": NAV_RAW},
+    }  # fmt: skip
+    tabs = {
+        "activeTabIdx": 0,
+        "tabs": [{"title": "Experiment", "layout": tree}, {"title": "Navigation", "layout": nav_tree}],
+    }
     return {
         "configById": {
+            TABS: tabs,
             THREE_D: three_d,
             IMAGE: image,
             PLOT_BEHAVIOR: behavior,
             PLOT_COVERAGE: coverage,
             PLOT_QD: qd,
             RAW: raw,
+            NAV_3D: nav_3d,
+            NAV_PLOT: nav_plot,
+            NAV_RAW: dict(raw),
         },
         "globalVariables": {},
         "userNodes": {},
         "linkedGlobalVariables": [],
         "playbackConfig": {"speed": 1.0},
-        "layout": tree,
+        "layout": TABS,
     }
 
 
@@ -170,11 +208,14 @@ def layout_json() -> str:
     return json.dumps(build_layout(), indent=2, sort_keys=False) + "\n"
 
 
-def panel_ids(tree: Any) -> list[str]:
-    """Every panel id of a mosaic tree, left to right."""
+def panel_ids(tree: Any, config: dict[str, Any] | None = None) -> list[str]:
+    """Every panel id of a mosaic tree, left to right (with ``config``: inside tabs too)."""
     if isinstance(tree, str):
+        if config is not None and tree.startswith("Tab!"):
+            inner = [panel_ids(t["layout"], config) for t in config[tree]["tabs"]]
+            return [tree, *(i for ids in inner for i in ids)]
         return [tree]
-    return panel_ids(tree["first"]) + panel_ids(tree["second"])
+    return panel_ids(tree["first"], config) + panel_ids(tree["second"], config)
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -40,6 +40,26 @@ EXECUTOR_ENV = "TQD_EXECUTOR"  # "events" (default) or "single"
 EXECUTOR_KINDS = ("events", "single")
 
 
+def helper_node(owner: Node, role: str) -> Node:
+    """A helper node in ``owner``'s process, named so that no remapping makes it collide.
+
+    ``ros2 launch``'s ``name=`` (``--ros-args -r __node:=NAME``) renames every node of a process,
+    so a helper created with a plain name would carry its owner's name (two ``/viz_publisher`` in
+    ``ros2 node list``, rcl's "Publisher already registered" for rosout). The helper ignores the
+    process's global arguments and is named ``_<owner>_<role>`` after the owner's actual name in
+    its namespace: hidden (a leading ``_``: ``ros2 node list`` shows it with ``--all`` only),
+    without parameter services or rosout (it only holds subscriptions).
+    """
+    return rclpy.create_node(
+        f"_{owner.get_name()}_{role}",
+        namespace=owner.get_namespace(),
+        context=owner.context,
+        use_global_arguments=False,
+        start_parameter_services=False,
+        enable_rosout=False,
+    )
+
+
 def install_stop_handlers() -> threading.Event:
     """SIGINT and SIGTERM set the returned event (call before ``rclpy.init``)."""
     stop = threading.Event()

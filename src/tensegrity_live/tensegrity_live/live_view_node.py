@@ -39,6 +39,7 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 
+from tensegrity_common import helper_node
 from tensegrity_live.channels import TopicFilter, parse_rate_limits, rate_for
 from tensegrity_live.msgdefs import DefinitionCache, MessageDefinitionError
 from tensegrity_live.node_main import run
@@ -126,7 +127,7 @@ class LiveView(Node):
         self._wake = self.create_guard_condition(self._drain_requests)
         self._listener = _Listener(self._requests, self._wake.trigger)
         # Sampled topics live on a node no executor spins: DDS keeps their newest sample only.
-        self.sampler = rclpy.create_node(f"{NODE_NAME}_sampler", context=self.context)
+        self.sampler = helper_node(self, "sampler")
         self.steady = rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME)
 
         self._start_server()

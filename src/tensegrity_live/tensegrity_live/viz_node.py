@@ -22,7 +22,6 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-import rclpy
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Point, Pose, PoseArray
 from rclpy.clock import Clock, ClockType
@@ -32,6 +31,7 @@ from sensor_msgs.msg import CompressedImage
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
+from tensegrity_common import helper_node
 from tensegrity_live import heatmap
 from tensegrity_live.markers import DELETEALL, BodyPose, MarkerSpec, TrialTrail, strut_markers
 from tensegrity_live.node_main import run
@@ -117,7 +117,7 @@ class VizPublisher(Node):
         latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.create_subscription(TrialRecord, "/qd/trial", self._on_trial, latched)
         self.create_subscription(MotorState, "/motors/state", self._on_motor_state, 10)
-        self.sampler = rclpy.create_node(f"{NODE_NAME}_sampler", context=self.context)
+        self.sampler = helper_node(self, "sampler")  # no executor spins it
         sensor = QoSProfile(depth=1, reliability=qos_profile_sensor_data.reliability)
         self._mocap = self.sampler.create_subscription(
             RigidBodyArray, mocap_topic, lambda _: None, sensor

@@ -22,7 +22,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.action import ActionClient
 from rclpy.callback_groups import ReentrantCallbackGroup
@@ -34,6 +33,7 @@ from rclpy.serialization import deserialize_message
 from rclpy.task import Future
 from std_msgs.msg import String
 
+from tensegrity_common import helper_node
 from tensegrity_msgs.action import DriveMotors
 from tensegrity_msgs.msg import MotorState, RigidBodyArray
 from tensegrity_msgs.srv import ComputeBehavior, RecordTrial
@@ -259,7 +259,7 @@ class GraphLab(Node):
         self.until(self.compute.service_is_ready, deadline, "/behavior/compute service")
         if self.record:
             self.until(self.recorder.service_is_ready, deadline, "/recorder/trial service")
-        probe = rclpy.create_node("map_elites_preflight", context=self.context)  # keeps 300 Hz
+        probe = helper_node(self, "preflight")  # keeps 300 Hz
         probe.create_subscription(RigidBodyArray, "/mocap/rigid_bodies", self.on_mocap,
                                   qos_profile_sensor_data)  # off the planner's executor  # fmt: skip
         executor = SingleThreadedExecutor(context=self.context)

@@ -5,6 +5,10 @@ start pose per target, identical for every row): success rate within the toleran
 mean steps, mean / median final error, and the straight-line lower bound on steps, for
 (1) the intact robot, (2) the damaged robot without adaptation, (3) the damaged robot with
 GP adaptation. Goals: intact >= 90 %, damaged + adaptation >= 80 % and clearly above (2).
+``--extended``: targets 0.3-1.0 m from the start, inside the arena (up to its edge; a target
+outside is turned until it lies inside), with a fourth row, the intact robot with the planner
+penalising the whole edge margin (``edge_from_target`` off, the planner before); goal: intact
+>= 95 %.
 
 ROS-free on the physics (tensegrity_nav.physics_robot, reset-free within an episode; the GP of a
 row persists across its episodes, as it would on a robot that stays damaged). The repertoire is
@@ -14,7 +18,7 @@ simulated robot by tensegrity_qd's scheduler; it is generated once and cached un
 (the fixture repertoire, the same target and start as the ROS-free row it is compared with).
 
     python tests/benchmarks/bench_navigation.py [--targets 20] [--damage 1,0,1] [--friction 1.0]
-        [--graph] [--quick]
+        [--graph] [--quick] [--extended]
     python tests/benchmarks/bench_navigation.py --make-fixture tests/nav/fixtures/repertoire
 """
 
@@ -37,7 +41,7 @@ for sub in ("src/tensegrity_sim", "src/tensegrity_nav", "tensegrity_qd", "tests"
 
 from tensegrity_nav.episode import NavigationGoal, Navigator, NavStatus, run_episode  # noqa: E402
 from tensegrity_nav.physics_robot import PhysicsRobot  # noqa: E402
-from tensegrity_nav.planning import steps_lower_bound  # noqa: E402
+from tensegrity_nav.planning import Arena, PlannerSettings, steps_lower_bound  # noqa: E402
 from tensegrity_nav.repertoire import Repertoire, RepertoireError, load_repertoire  # noqa: E402
 from tensegrity_sim.physics import (  # noqa: E402
     Damage,
@@ -121,13 +125,23 @@ class Target:
     bearing: float
 
 
-def make_targets(n: int, seed: int) -> list[Target]:
-    """``n`` targets 0.4-0.8 m away in uniformly random directions."""
+def make_targets(n: int, seed: int, distances: tuple[float, float] = (0.4, 0.8)) -> list[Target]:
+    """``n`` targets ``distances`` m away in uniformly random directions."""
     rng = np.random.default_rng(seed)
     return [
-        Target(10_000 + i, float(rng.uniform(0.4, 0.8)), float(rng.uniform(-math.pi, math.pi)))
+        Target(10_000 + i, float(rng.uniform(*distances)), float(rng.uniform(-math.pi, math.pi)))
         for i in range(n)
     ]
+
+
+def goal_inside(x0: float, y0: float, t: Target, arena: Arena) -> tuple[float, float]:
+    """The target ``t`` from (x0, y0), turned in 0.1 rad steps until it lies inside the arena."""
+    for k in range(64):
+        bearing = t.bearing + 0.1 * k
+        gx, gy = x0 + t.distance * math.cos(bearing), y0 + t.distance * math.sin(bearing)
+        if arena.contains(gx, gy):
+            return gx, gy
+    raise ValueError(f"no direction puts a {t.distance:.2f} m target inside the arena")
 
 
 @dataclass
@@ -142,10 +156,11 @@ class Row:
     wall: float
 
 
-def run_row(name: str, rep: Repertoire, targets: list[Target], damage: Damage, adapt: bool) -> Row:
+def run_row(name: str, rep: Repertoire, targets: list[Target], damage: Damage, adapt: bool,
+            planner: PlannerSettings | None = None) -> Row:  # fmt: skip
     """Every target in order on one robot; the navigator (and its GP) persists."""
     physics = TensegrityPhysics(PhysicsConfig(), NoiseModel(), 0, damage)
-    nav = Navigator(rep, adapt=adapt)
+    nav = Navigator(rep, adapt=adapt, planner=planner)
     reached, steps, errors, bounds = 0, [], [], []
     start = time.monotonic()
     for k, t in enumerate(targets):
@@ -153,12 +168,8 @@ def run_row(name: str, rep: Repertoire, targets: list[Target], damage: Damage, a
         robot = PhysicsRobot(physics, cooldown=COOLDOWN)
         p0 = robot.pose()
         assert p0 is not None
-        goal = NavigationGoal(
-            p0.x + t.distance * math.cos(t.bearing),
-            p0.y + t.distance * math.sin(t.bearing),
-            TOLERANCE,
-            MAX_STEPS,
-        )
+        gx, gy = goal_inside(p0.x, p0.y, t, nav.arena)
+        goal = NavigationGoal(gx, gy, TOLERANCE, MAX_STEPS)
         result = run_episode(nav, robot, goal)
         ok = result.status == NavStatus.REACHED
         reached += ok
@@ -227,6 +238,8 @@ def main() -> None:
     parser.add_argument("--graph", action="store_true", help="add one through-the-graph episode")
     parser.add_argument("--quick", action="store_true", help="fixture repertoire, 5 targets")
     parser.add_argument("--make-fixture", type=Path, help="write the small fixture and exit")
+    parser.add_argument("--extended", action="store_true",
+                        help="targets 0.3-1.0 m (to the arena edge) and the planner-before row")  # fmt: skip
     args = parser.parse_args()
     if args.make_fixture is not None:  # the paper run's state after 99 of its shared trials
         build_repertoire(args.make_fixture, 100, 400, max_trials=99)
@@ -235,23 +248,29 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     fixture = ROOT / "tests" / "nav" / "fixtures" / "repertoire"
     rep = load_repertoire(fixture) if args.quick else cached_repertoire(args.out)
-    targets = make_targets(5 if args.quick else args.targets, args.seed)
+    distances = (0.3, 1.0) if args.extended else (0.4, 0.8)
+    targets = make_targets(5 if args.quick else args.targets, args.seed, distances)
     gains = tuple(float(v) for v in args.damage.split(","))
     damage = Damage(gains, args.friction)  # type: ignore[arg-type]
     print(f"repertoire: {len(rep)} elites ({rep.source}), longest step {rep.max_step:.3f} m")
-    print(f"damage: {damage.describe()}; {len(targets)} targets; tolerance {TOLERANCE} m; "
+    print(f"damage: {damage.describe()}; {len(targets)} targets {distances[0]}-{distances[1]} m; "
+          f"tolerance {TOLERANCE} m; "
           f"budget {MAX_STEPS} steps of {rep.duration:g} s")  # fmt: skip
     rows = [
         run_row("intact", rep, targets, Damage(), adapt=True),
         run_row("damaged, no adaptation", rep, targets, damage, adapt=False),
         run_row("damaged, GP adaptation", rep, targets, damage, adapt=True),
     ]
+    if args.extended:
+        rows.append(run_row("intact, whole margin (before)", rep, targets, Damage(), adapt=True,
+                            planner=PlannerSettings(edge_from_target=False)))  # fmt: skip
     graph = graph_episode(targets[0], args.out) if args.graph else None
     n = len(targets)
     print()
     print(f"{'row':<26} {'success':>9} {'mean steps':>11} {'lower bound':>12} "
           f"{'mean err m':>11} {'median err m':>13} {'wall s':>8}  goal")  # fmt: skip
-    goals = {"intact": ">= 90 %", "damaged, no adaptation": "", "damaged, GP adaptation": ">= 80 %"}
+    goals = {"intact": ">= 95 %" if args.extended else ">= 90 %", "damaged, no adaptation": "",
+             "damaged, GP adaptation": ">= 80 %", "intact, whole margin (before)": ""}  # fmt: skip
     for r in rows:
         print(
             f"{r.name:<26} {100 * r.reached / n:>8.0f}% {np.mean(r.steps):>11.2f} "

@@ -40,7 +40,8 @@ def launched_nodes(path: Path) -> set[tuple[str, str]]:
 
 
 @pytest.mark.parametrize(("launch", "graph"), [
-    ("sim_lab.launch.py", "sim_graph.yaml"), ("lab.launch.py", "lab_graph.yaml")])  # fmt: skip
+    ("sim_lab.launch.py", "sim_graph.yaml"), ("lab.launch.py", "lab_graph.yaml"),
+    ("navigate.launch.py", "nav_graph.yaml")])  # fmt: skip
 def test_launch_file_mirrors_its_graph_yaml(launch: str, graph: str) -> None:
     spec = yaml.safe_load((BRINGUP / "config" / graph).read_text())
     expected = {(n["package"], n["executable"]) for n in spec["nodes"]}

@@ -107,15 +107,20 @@ def test_horizon_finds_two_step_sequences() -> None:
     assert two.cost == pytest.approx(2 * PlannerSettings().step_cost, abs=1e-9)
 
 
-def test_arena_edge_is_avoided() -> None:
+def test_arena_edge_is_avoided_beyond_the_targets_own_depth() -> None:
     rep = Repertoire.from_elites([(1, 1, 1), (2, 2, 2)], [(0.3, 0.0, 0.0), (0.0, 0.26, 0.0)])
     zeros = np.zeros_like(rep.behaviors)
     arena = Arena(radius=1.0, margin=0.2)
-    # From (0.7, 0) towards (0.95, 0.1): +x ends nearest but at the edge (1.0, 0).
-    p = plan(Pose2D(0.7, 0.0, 0.0), (0.95, 0.1), rep.behaviors, zeros, arena)
-    assert p.elite == 1
-    p_free = plan(Pose2D(0.7, 0.0, 0.0), (0.95, 0.1), rep.behaviors, zeros, Arena(radius=5.0))
-    assert p_free.elite == 0  # without the edge the +x elite is as good (and was preferred)
+    start = Pose2D(0.7, 0.0, 0.0)
+    # Target (0.88, 0.05), 8 cm into the margin: +x ends nearest (0.13 m) but at the edge (1, 0).
+    assert plan(start, (0.88, 0.05), rep.behaviors, zeros, arena).elite == 1
+    # without the edge the +x elite is the better one
+    assert plan(start, (0.88, 0.05), rep.behaviors, zeros, Arena(radius=5.0)).elite == 0
+    # A target as deep in the margin as the step's end is approached: +x ends 2 cm from it ...
+    assert plan(start, (0.98, 0.0), rep.behaviors, zeros, arena).elite == 0
+    # ... which the planner penalising the whole margin did not do (it ended short near the edge)
+    whole = PlannerSettings(edge_from_target=False)
+    assert plan(start, (0.98, 0.0), rep.behaviors, zeros, arena, whole).elite == 1
 
 
 def test_uncertainty_is_penalised() -> None:

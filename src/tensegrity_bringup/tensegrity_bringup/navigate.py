@@ -70,9 +70,19 @@ def tolerance(text: str) -> float:
     return value
 
 
-def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    """Command-line flags (documented in the README)."""
-    p = argparse.ArgumentParser(prog="navigate", description=__doc__.split("\n\n")[0])
+def parse_args(argv: Sequence[str] | None, exit_on_error: bool = True) -> argparse.Namespace:
+    """Command-line flags (documented in the README), every check of the run included.
+
+    ``exit_on_error=False`` (the launch file): ValueError naming the problem instead of exit 2.
+    """
+    p = argparse.ArgumentParser(prog="navigate", description=__doc__.split("\n\n")[0],
+                                exit_on_error=exit_on_error)  # fmt: skip
+
+    def fail(message: str) -> None:
+        if exit_on_error:
+            p.error(message)
+        raise ValueError(message)
+
     p.add_argument("--repertoire", type=Path, default=None,
                    help="experiment folder with checkpoint.json (e.g. from make demo ARGS=--full); "
                         "default: the small shipped repertoire")  # fmt: skip
@@ -104,14 +114,17 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--no-live-view", action="store_true", help="do not start live_view")
     p.add_argument("--live-view-port", type=port_number, default=8765,
                    help="live_view port on 127.0.0.1 (default 8765)")  # fmt: skip
-    args = p.parse_args(argv)
+    try:
+        args = p.parse_args(argv)
+    except argparse.ArgumentError as exc:  # only without exit_on_error
+        raise ValueError(str(exc)) from None
     if not args.no_live_view and not port_free(args.live_view_port):
-        p.error(f"--live-view-port {args.live_view_port}: 127.0.0.1:{args.live_view_port} is in "
+        fail(f"--live-view-port {args.live_view_port}: 127.0.0.1:{args.live_view_port} is in "
                 "use (pick another port or --no-live-view)")  # fmt: skip
     try:
         check_session(args)
     except ValueError as exc:
-        p.error(str(exc))
+        fail(str(exc))
     return args
 
 

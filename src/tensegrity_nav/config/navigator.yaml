@@ -19,6 +19,7 @@ navigator:
     beam: 24                      # states kept per depth of the beam search
     step_cost: 0.03               # m of cost per step (fewer steps preferred)
     edge_weight: 4.0              # cost per m of intrusion into the edge margin
+    edge_from_target: true        # ... only deeper into the margin than the target itself
     uncertainty_weight: 0.5       # cost per m of predicted positional std
     gp_length_scale: 0.2          # GP length scale in normalised descriptor units
     bodies: [strut_1, strut_2, strut_3]

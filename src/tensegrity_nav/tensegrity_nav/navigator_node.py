@@ -222,7 +222,9 @@ class NavigatorIo(GraphLab):
         )
         self.setup_lab(record, server_timeout, drive_margin=30.0)
         self.track_pose(bodies, yaw_reference, mocap_topic)
-        self.trial_pub = self.create_publisher(TrialRecord, "/qd/trial", QoSProfile(depth=10))
+        # latched like the planner's records: viz_publisher asks for TRANSIENT_LOCAL
+        records = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.trial_pub = self.create_publisher(TrialRecord, "/qd/trial", records)
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.viz_pub = self.create_publisher(MarkerArray, VIZ_TOPIC, latched)
 
@@ -250,6 +252,7 @@ class NavigatorNode(Node):
         beam = int(d("beam", 24).value)
         step_cost = float(d("step_cost", 0.03).value)
         edge_weight = float(d("edge_weight", 4.0).value)
+        edge_from_target = bool(d("edge_from_target", True).value)
         uncertainty_weight = float(d("uncertainty_weight", 0.5).value)
         length_scale = float(d("gp_length_scale", 0.2).value)
         self.bodies = tuple(str(v) for v in d("bodies", ["strut_1", "strut_2", "strut_3"]).value)
@@ -272,7 +275,8 @@ class NavigatorNode(Node):
                 repertoire,
                 adapt=self.adapt,
                 arena=Arena(radius, centre[0], centre[1], margin),
-                planner=PlannerSettings(horizon, beam, step_cost, edge_weight, uncertainty_weight),
+                planner=PlannerSettings(horizon, beam, step_cost, edge_weight, uncertainty_weight,
+                                        edge_from_target),
                 gp=GpSettings(length_scale=length_scale),
             )
         except (RepertoireError, ValueError) as exc:

@@ -10,7 +10,10 @@ again (closed loop, as Reset-free Trial and Error does with MCTS).
 Cost of a sequence of ``k`` steps: distance left to the target after it, plus ``step_cost`` per
 step (fewer steps win when both reach), plus, summed over its steps, ``edge_weight`` times how far
 a predicted position lies inside the arena's edge margin (or beyond the edge) and
-``uncertainty_weight`` times the predicted positional standard deviation of the step.
+``uncertainty_weight`` times the predicted positional standard deviation of the step. With
+``edge_from_target`` (default) a position is penalised only for lying deeper in the margin than
+the target itself: a target near the edge is approached as boldly as one in the middle (with the
+whole margin penalised, near-edge targets ended 13-14 cm short of a 10 cm tolerance).
 """
 
 from __future__ import annotations
@@ -74,6 +77,7 @@ class PlannerSettings:
     step_cost: float = 0.03
     edge_weight: float = 4.0
     uncertainty_weight: float = 0.5
+    edge_from_target: bool = True  # no edge penalty up to the target's own depth in the margin
 
     def __post_init__(self) -> None:
         if not 1 <= self.horizon <= 4:
@@ -129,6 +133,7 @@ def plan(
     tx, ty = float(target[0]), float(target[1])
     b = np.asarray(mean, dtype=np.float64) * scale
     pos_sd = np.hypot(std[:, 0], std[:, 1]) * scale
+    allowance = float(arena.intrusion(np.array(tx), np.array(ty))) if settings.edge_from_target else 0.0
     best_cost = np.full(n, np.inf)
     best_path: list[tuple[int, ...]] = [(i,) for i in range(n)]
     # Frontier: poses, accumulated penalty, the elites of the sequence so far.
@@ -143,7 +148,7 @@ def plan(
         x, y, psi = world_step(fx[:, None], fy[:, None], fpsi[:, None], b[None, :, :])
         pen = (
             fpen[:, None]
-            + settings.edge_weight * arena.intrusion(x, y)
+            + settings.edge_weight * np.maximum(arena.intrusion(x, y) - allowance, 0.0)
             + settings.uncertainty_weight * pos_sd[None, :]
         )
         cost = np.hypot(x - tx, y - ty) + settings.step_cost * depth + pen

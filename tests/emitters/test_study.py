@@ -111,3 +111,29 @@ def test_study_runs_the_simulated_robot(tmp_path: Path) -> None:
     moved = [t for t in [*shared, *trials] if t[3] == 0]
     assert moved, "no OK trial"
     assert any(abs(t[4]) + abs(t[5]) > 0.005 for t in moved)  # the robot moved
+
+
+def test_noise_aware_arms_and_corrected_metrics_per_seed(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    out = tmp_path / "s"
+    args = [str(out), "--world", "analytic", "--protocol", "t:10+20", "--seeds", "0", "1",
+            "--union-trials", "0", "--repro-k", "3", "--repro-seeds", "2", "--workers", "2",
+            "--emitter", "random", "gaussian@adaptive", "gaussian@deep_grid"]  # fmt: skip
+    assert main(args) == 0
+    rows = {r["emitter"]: r for r in csv.DictReader((out / "study.csv").open())}
+    assert set(rows) == {"random", "gaussian@adaptive", "gaussian@deep_grid"}
+    for em, r in rows.items():
+        assert float(r["trials_mean"]) == 30  # the adaptive arm's own re-runs are among its 20
+        rep = json.loads((out / "repro" / "t" / em / "seed1_k3_n30.json").read_text())
+        assert all(len(e[3]) == 3 for e in rep["elites"])  # every elite, each re-run's behavior
+        assert 0 < float(r["corrected_bins_mean"]) <= float(r["bins_final_max"])
+        assert 0 <= float(r["reproduce_share_min"]) <= 1
+    adaptive = json.loads((out / "arms" / "t" / "gaussian@adaptive" / "seed0.json").read_text())
+    seen = [tuple(t[:3]) for t in adaptive["trials"]]
+    assert len(set(seen)) < len(seen)  # the arm re-ran parameter sets itself
+    assert "corrected bins" in capsys.readouterr().out
+    for arm, why in (("random@adaptive", "random control keeps"),
+                     ("bop_elites@adaptive", "cannot be used with emitter 'bop_elites'"),
+                     ("gaussian@deep", "unknown archive 'deep'")):  # fmt: skip
+        assert main([str(tmp_path / "bad"), "--world", "analytic", "--emitter", arm]) == 2
+        assert why in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()

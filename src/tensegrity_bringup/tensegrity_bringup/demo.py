@@ -203,6 +203,18 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         "curiosity, surrogate, bop_elites)")  # fmt: skip
     p.add_argument("--emitter-options", type=json_object, default={},
                    help='JSON keyword options of the emitter, e.g. \'{"sigma": 10}\'')  # fmt: skip
+    p.add_argument("--archive", default="grid", choices=["grid", "adaptive", "deep_grid"],
+                   help="archive of the MAP-Elites arm (grid: the paper's; adaptive: adaptive "
+                        "sampling, each elite the median of its runs; deep_grid: Deep-Grid)")  # fmt: skip
+    p.add_argument("--archive-options", type=json_object, default={},
+                   help='JSON options of the archive, e.g. \'{"samples": 3}\' or \'{"depth": 5}\'')  # fmt: skip
+    p.add_argument("--reeval-k", type=positive_int, default=None,
+                   help="after the search, re-run every final elite K times (the corrected "
+                        "archive: Table I's corrected coverage and QD score)")  # fmt: skip
+    p.add_argument("--reeval-budget", type=positive_int, default=None,
+                   help="robot trials the re-evaluation may use (default: K x every elite)")  # fmt: skip
+    p.add_argument("--max-trials", type=positive_int, default=None,
+                   help="robot trials the whole experiment may use (search + re-evaluation)")  # fmt: skip
     p.add_argument("--n-sets", type=positive_int,
                    help=f"repeatability: parameter sets (default {DEFAULT_SETS})")  # fmt: skip
     p.add_argument("--repeats", type=positive_int,
@@ -240,12 +252,34 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         make_emitter(args.emitter, **args.emitter_options)
     except ValueError as exc:
         p.error(f"--emitter {args.emitter}: {exc}")
+    if args.protocol != "repeatability":  # archive, re-evaluation budget: before anything starts
+        from tensegrity_qd.core import ExperimentConfig
+
+        n_shared = args.n_shared or (PAPER_SHARED if args.full else DEFAULT_SHARED)
+        n_arm = args.n_arm or (PAPER_ARM if args.full else DEFAULT_ARM)
+        try:
+            r = reeval_values(args)
+            ExperimentConfig(protocol=args.protocol, n_shared=n_shared, n_arm=n_arm,
+                             emitter=args.emitter, emitter_options=args.emitter_options,
+                             archive=args.archive, archive_options=args.archive_options,
+                             reeval_k=r["reeval_k"], reeval_budget=r["reeval_budget"],
+                             max_trials=r["max_trials"])  # fmt: skip
+        except ValueError as exc:
+            p.error(str(exc))
     if not args.no_live_view and not port_free(args.live_view_port):
         p.error(
             f"--live-view-port {args.live_view_port}: 127.0.0.1:{args.live_view_port} is in use "
             "(pick another port or --no-live-view)"
         )
     return args
+
+
+def reeval_values(args: argparse.Namespace) -> dict[str, int]:
+    """The planner's re-evaluation parameters from the flags (0: not given)."""
+    if args.reeval_budget is not None and args.reeval_k is None:
+        raise ValueError(f"--reeval-budget {args.reeval_budget} needs --reeval-k K (re-runs per elite)")
+    return {"reeval_k": args.reeval_k or 0, "reeval_budget": args.reeval_budget or 0,
+            "max_trials": args.max_trials or 0}  # fmt: skip
 
 
 def trials_done(exp_dir: Path) -> int | None:
@@ -311,6 +345,10 @@ def run_demo(
             "results_dir": str(results), "experiment_id": exp_id,
             "emitter": args.emitter, "emitter_options": json.dumps(args.emitter_options)}},
     }  # fmt: skip
+    if args.protocol != "repeatability":
+        overrides["map_elites"]["ros__parameters"].update(
+            {"archive": args.archive, "archive_options": json.dumps(args.archive_options),
+             **reeval_values(args)})  # fmt: skip
     study = args.protocol == "repeatability"
     if study:
         n_sets = args.n_sets or (PAPER_SETS if args.full else DEFAULT_SETS)
@@ -325,6 +363,9 @@ def run_demo(
         total = n_shared + n_arm * (2 if args.protocol == "paper" else 1)
         budget = (f"{n_shared} shared + {n_arm} per arm = {total} trials "
                   f"of {args.duration:.0f} s")  # fmt: skip
+        if args.reeval_k:
+            budget += (f", then {args.reeval_k} re-runs of every final elite"
+                       + (f" (at most {args.reeval_budget})" if args.reeval_budget else ""))  # fmt: skip
     override_file = exp_dir / "demo_params.yaml"
     override_file.write_text(yaml.safe_dump(overrides))
     print(

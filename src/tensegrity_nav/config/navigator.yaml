@@ -4,6 +4,7 @@ navigator:
     use_sim_time: true
     experiment_dir: ""            # experiment folder holding checkpoint.json (required)
     arm: map_elites               # archive of that experiment to drive with
+    corrected: false              # true: its corrected repertoire (needs the experiment's reeval_k re-runs)
     adapt: true                   # GP correction of the elites' displacements (false = baseline)
     results_dir: results/navigation  # bags: <results_dir>/<episode_id>/step_NNN
     record: true                  # one bag per step through /recorder/trial

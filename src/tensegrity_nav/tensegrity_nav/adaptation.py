@@ -72,6 +72,9 @@ class BehaviorModel:
             np.asarray(self.settings.signal_std), self._mean.shape
         ).copy()
         self._std[:] = self._prior_std if adapt else 0.0
+        # the repertoire's own spread (repeat data): the step's noise, with or without adaptation
+        self._spread = np.zeros_like(self._mean) if repertoire.spread is None else repertoire.spread
+        self._std = np.hypot(self._std, self._spread)
 
     @property
     def observations(self) -> int:
@@ -105,7 +108,8 @@ class BehaviorModel:
         rep = self.repertoire.behaviors
         if not self.adapt or not self._obs_index:
             self._mean = rep.copy()
-            self._std = self._prior_std.copy() if self.adapt else np.zeros_like(rep)
+            prior = self._prior_std.copy() if self.adapt else np.zeros_like(rep)
+            self._std = np.hypot(prior, self._spread)
             return
         x = self._x[self._obs_index]
         y = np.asarray(self._obs_delta)
@@ -124,7 +128,7 @@ class BehaviorModel:
             mean[:, k] += mu
             std[:, k] = latent
         mean[:, 2] = wrap(mean[:, 2])
-        self._mean, self._std = mean, std
+        self._mean, self._std = mean, np.hypot(std, self._spread)
 
     def predict(self) -> tuple[FloatArray, FloatArray]:
         """Predicted behaviors (N, 3) and their standard deviations (N, 3), robot frame."""

@@ -237,6 +237,7 @@ class NavigatorNode(Node):
         d = self.declare_parameter
         experiment_dir = str(d("experiment_dir", "").value)
         self.arm = str(d("arm", "map_elites").value)
+        self.corrected = bool(d("corrected", False).value)
         self.adapt = bool(d("adapt", True).value)
         self.results_dir = Path(str(d("results_dir", "results/navigation").value)).expanduser()
         self.record = bool(d("record", True).value)
@@ -270,7 +271,7 @@ class NavigatorNode(Node):
         if self.cooldown < 0 or self.default_tolerance <= 0 or self.default_max_steps < 1:
             raise ConfigurationError("cooldown must be >= 0, tolerance > 0 and max_steps >= 1")
         try:
-            repertoire = load_repertoire(experiment_dir, self.arm)
+            repertoire = load_repertoire(experiment_dir, self.arm, self.corrected)
             self.navigator = Navigator(
                 repertoire,
                 adapt=self.adapt,

@@ -242,17 +242,20 @@ def rebuild_experiment(
         if len(found) != 1 or next(iter(found)) not in PROTOCOLS:
             raise RebuildError(f"cannot tell the protocol of {source}: records say {sorted(found)}")
         protocol = next(iter(found))
+    kind = str(config.get("archive", "grid"))
+    options = config.get("archive_options") or {}
     try:
-        rebuilt = rebuild_records(recs, spec, protocol)
+        rebuilt = rebuild_records(recs, spec, protocol, kind, options)
     except ValueError as exc:
         raise RebuildError(f"cannot rebuild {source}: {exc}") from exc
     from tensegrity_qd.analysis.report import rebuild_archives
 
-    archives = rebuild_archives(rebuilt, spec, protocol)
+    archives = rebuild_archives(rebuilt, spec, protocol, kind, options)
     if out.exists():
         _clear_rebuild(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = write_report(rebuilt, out / "report", spec, protocol, figures=figures)
+    paths = write_report(rebuilt, out / "report", spec, protocol, figures=figures,
+                         archive=kind, archive_options=options)  # fmt: skip
     archive_dicts = {arm: a.to_dict() for arm, a in archives.items()}
     (out / ARCHIVES_FILE).write_text(json.dumps(archive_dicts, indent=1) + "\n")
     with (out / "trials.jsonl").open("w") as f:

@@ -13,6 +13,13 @@ unique behaviours and .32 x 100 + .75 x 400 = .66 x 500 for the mean fitness of 
 
 Fitness is recomputed from each record's behavior with the given GridSpec, so a report built
 with another grid or fitness normalisation (a rebuild) is self-consistent.
+
+Corrected metrics (:mod:`tensegrity_qd.core.corrected`): when the experiment ran a re-evaluation
+phase (``reeval_k`` re-runs of every final elite, phase ``reevaluation``), each arm's total row
+gives its QD score beside the *corrected* coverage and QD score (every re-run elite kept where
+the median of its re-runs lands) and the share of re-run elites that reproduce their bin, and a
+``re-evaluation`` row per arm counts those robot trials; the coverage figure marks the corrected
+coverage at the end of each arm's curve. All of it from the records (the bags) alone.
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ from tensegrity_qd.core import (
     PAPER_GRID,
     PHASE_MUTATION,
     PHASE_RANDOM,
+    PHASE_REEVAL,
     PHASE_SHARED,
     STATUS_OK,
     STATUS_SKIPPED,
@@ -44,6 +52,7 @@ from tensegrity_qd.core import (
     arms_of,
     fitness,
 )
+from tensegrity_qd.core.corrected import Corrected, correct, reruns_by_parameters
 
 RecordLike = TrialRecordData | Mapping[str, Any]
 ARM_PHASE = {ARM_MAP_ELITES: PHASE_MUTATION, ARM_RANDOM: PHASE_RANDOM}
@@ -64,6 +73,11 @@ class TableRow:
     coverage: float  # unique_behaviors / cells
     mean_fitness_unique: float  # NaN when no unique behavior
     mean_fitness_all: float  # NaN when no OK trial
+    qd_score: float = math.nan  # total rows: sum of the final elites' fitness
+    corrected_coverage: float = math.nan  # total rows with re-runs: corrected archive / cells
+    corrected_qd: float = math.nan  # ... its QD score
+    reproduce: float = math.nan  # ... share of the re-run elites that reproduce their bin
+    checked: int = 0  # ... elites re-run
 
 
 @dataclass(frozen=True)
@@ -93,23 +107,55 @@ def _protocol(recs: Sequence[TrialRecordData], protocol: str | None) -> str:
 
 
 def rebuild_archives(
-    records: Iterable[RecordLike], spec: GridSpec = PAPER_GRID, protocol: str | None = None
-) -> dict[str, Archive]:
+    records: Iterable[RecordLike], spec: GridSpec = PAPER_GRID, protocol: str | None = None,
+    archive: str = "grid", archive_options: Mapping[str, Any] | None = None,
+) -> dict[str, Archive]:  # fmt: skip
     """Rebuild the archives the records imply on ``spec`` (any grid or fitness normalisation)."""
-    return archives_from_records(records, spec, protocol)
+    return archives_from_records(records, spec, protocol, archive, archive_options)
+
+
+def corrected_archives(
+    records: Iterable[RecordLike], spec: GridSpec = PAPER_GRID, protocol: str | None = None,
+    archive: str = "grid", archive_options: Mapping[str, Any] | None = None,
+) -> dict[str, Corrected]:  # fmt: skip
+    """Per arm with re-evaluation-phase records: the corrected archive of its final archive."""
+    recs = _records(records)
+    proto = _protocol(recs, protocol)
+    final = archives_from_records(recs, spec, proto, archive, archive_options)
+    out = {}
+    for arm, a in final.items():
+        runs = [(r.parameters, (r.dx, r.dy, r.dpsi) if r.status == STATUS_OK else None)
+                for r in recs if r.phase == PHASE_REEVAL and r.arm == arm
+                and r.status != STATUS_SKIPPED]  # fmt: skip
+        if runs:
+            out[arm] = correct(a, reruns_by_parameters(runs))
+    return out
 
 
 def rebuild_records(
-    records: Iterable[RecordLike], spec: GridSpec = PAPER_GRID, protocol: str | None = None
-) -> list[TrialRecordData]:
+    records: Iterable[RecordLike], spec: GridSpec = PAPER_GRID, protocol: str | None = None,
+    archive: str = "grid", archive_options: Mapping[str, Any] | None = None,
+) -> list[TrialRecordData]:  # fmt: skip
     """Recompute fitness, bins, out-of-bounds and new-elite flags of records on ``spec``."""
+    from tensegrity_qd.core.stores import make_store
+
     recs = _records(records)
     arms = arms_of(_protocol(recs, protocol))
-    archives = {a: Archive(spec) for a in arms}
+    archives = {a: make_store(archive, spec, archive_options) if a == ARM_MAP_ELITES
+                else make_store("grid", spec)
+                for a in arms}  # fmt: skip
+    probe = Archive(spec)
     out = []
     for r in recs:
         if r.status != STATUS_OK:
             out.append(r)
+            continue
+        if r.phase == PHASE_REEVAL:
+            flat, bi, oob = probe.index(r.dx, r.dy, r.dpsi)
+            kw = r.to_dict()
+            kw.update(fitness=fitness(r.dx, r.dy, r.dpsi, spec), bin=flat, bin_index=list(bi),
+                      out_of_bounds=oob, new_elite=False)  # fmt: skip
+            out.append(TrialRecordData.from_mapping(kw))
             continue
         targets = list(arms) if r.arm == ARM_SHARED else [r.arm]
         res = [archives[a].add(r.parameters, r.dx, r.dy, r.dpsi, r.trial_id) for a in targets]
@@ -153,45 +199,67 @@ def _row(
 
 
 def table_one(
-    records: Iterable[RecordLike], spec: GridSpec = PAPER_GRID, protocol: str | None = None
-) -> list[TableRow]:
-    """Table I rows: phase 1 (shared), each arm's phase, each arm's total."""
+    records: Iterable[RecordLike], spec: GridSpec = PAPER_GRID, protocol: str | None = None,
+    archive: str = "grid", archive_options: Mapping[str, Any] | None = None,
+) -> list[TableRow]:  # fmt: skip
+    """Table I rows: phase 1 (shared), each arm's phase, re-evaluation, each arm's total.
+
+    A total row counts the search's trials; its corrected columns come from the arm's
+    re-evaluation row (the re-runs of its final elites), when the experiment ran one.
+    """
     recs = _records(records)
     proto = _protocol(recs, protocol)
     arms = arms_of(proto)
     shared = [r for r in recs if r.phase == PHASE_SHARED]
-    phase1 = archives_from_records(shared, spec, proto)
-    final = archives_from_records(recs, spec, proto)
-    first = phase1[arms[0]]
+    phase1 = archives_from_records(shared, spec, proto, archive, archive_options)
+    final = archives_from_records(recs, spec, proto, archive, archive_options)
+    corrected = corrected_archives(recs, spec, proto, archive, archive_options)
+    first = archives_from_records(shared, spec, proto)[arms[0]]  # the paper's grid
     rows = [_row(f"phase 1 ({len(shared)})", ARM_SHARED, shared,
                  [e.fitness for e in first.elites()], spec)]  # fmt: skip
-    totals = []
+    totals, checks = [], []
     for arm in arms:
-        own = [r for r in recs if r.phase != PHASE_SHARED and r.arm == arm]
+        own = [r for r in recs if r.phase not in (PHASE_SHARED, PHASE_REEVAL) and r.arm == arm]
         before = {e.bin for e in phase1[arm].elites()}
         new = [e.fitness for e in final[arm].elites() if e.bin not in before]
         rows.append(_row(f"{ARM_LABEL[arm]} ({len(own)})", arm, own, new, spec))
         everything = shared + own
         label = f"{ARM_LABEL[arm]} total ({len(everything)})"
-        totals.append(_row(label, arm, everything, [e.fitness for e in final[arm].elites()], spec))
-    return rows + totals
+        row = _row(label, arm, everything, [e.fitness for e in final[arm].elites()], spec)
+        extra: dict[str, Any] = {"qd_score": final[arm].stats.qd_score}
+        c = corrected.get(arm)
+        if c is not None:
+            extra.update(corrected_coverage=c.coverage, corrected_qd=c.qd_score,
+                         reproduce=c.reproduce_share, checked=c.checked)  # fmt: skip
+            runs = [r for r in recs if r.phase == PHASE_REEVAL and r.arm == arm]
+            checks.append(_row(f"{ARM_LABEL[arm]} re-evaluation ({len(runs)}, k={c.k})", arm,
+                               runs, [e.fitness for e in c.archive.elites()], spec))  # fmt: skip
+        totals.append(TableRow(**{**row.__dict__, **extra}))
+    return rows + checks + totals
 
 
-def _fmt(v: float) -> str:
-    return "–" if math.isnan(v) else f"{v:.2f}"
+def _fmt(v: float, digits: int = 2) -> str:
+    return "–" if math.isnan(v) else f"{v:.{digits}f}"
+
+
+def _pct(v: float) -> str:
+    return "–" if math.isnan(v) else f"{100 * v:.1f} %"
 
 
 def table_markdown(rows: Sequence[TableRow]) -> str:
-    """Table I as a Markdown table."""
+    """Table I as a Markdown table (corrected columns: total rows of re-evaluated arms)."""
     head = (
         "| | trials | measured | skipped | failed | unique behaviors | coverage "
-        "| mean fitness (unique) | mean fitness (all trials) |\n"
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+        "| mean fitness (unique) | mean fitness (all trials) | QD score | corrected coverage "
+        "| corrected QD score | reproduce |\n"
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     )
     body = "".join(
         f"| {r.label} | {r.trials} | {r.measured} | {r.skipped} | {r.failed} "
         f"| {r.unique_behaviors} | {100 * r.coverage:.1f} % "
-        f"| {_fmt(r.mean_fitness_unique)} | {_fmt(r.mean_fitness_all)} |\n"
+        f"| {_fmt(r.mean_fitness_unique)} | {_fmt(r.mean_fitness_all)} | {_fmt(r.qd_score, 1)} "
+        f"| {_pct(r.corrected_coverage)} | {_fmt(r.corrected_qd, 1)} "
+        f"| {_pct(r.reproduce) + (f' of {r.checked}' if r.checked else '')} |\n"
         for r in rows
     )
     return head + body
@@ -199,7 +267,8 @@ def table_markdown(rows: Sequence[TableRow]) -> str:
 
 CSV_COLUMNS = (
     "label", "arm", "trials", "measured", "skipped", "failed", "unique_behaviors", "coverage",
-    "mean_fitness_unique", "mean_fitness_all",
+    "mean_fitness_unique", "mean_fitness_all", "qd_score", "corrected_coverage", "corrected_qd",
+    "reproduce", "checked",
 )  # fmt: skip
 
 
@@ -282,12 +351,17 @@ def plot_fig6(archive: Archive, path: Path, title: str = "") -> Path:
 
 
 def coverage_curves(
-    records: Iterable[RecordLike], spec: GridSpec = PAPER_GRID, protocol: str | None = None
-) -> dict[str, tuple[list[int], list[float]]]:
-    """Per arm: (trial counts, coverage 0..1 after each trial feeding that arm)."""
-    recs = _records(records)
+    records: Iterable[RecordLike], spec: GridSpec = PAPER_GRID, protocol: str | None = None,
+    archive: str = "grid", archive_options: Mapping[str, Any] | None = None,
+) -> dict[str, tuple[list[int], list[float]]]:  # fmt: skip
+    """Per arm: (trial counts, coverage 0..1 of the reported archive after each search trial)."""
+    from tensegrity_qd.core.stores import make_store
+
+    recs = [r for r in _records(records) if r.phase != PHASE_REEVAL]
     arms = arms_of(_protocol(recs, protocol))
-    archives = {a: Archive(spec) for a in arms}
+    archives = {a: make_store(archive, spec, archive_options) if a == ARM_MAP_ELITES
+                else make_store("grid", spec)
+                for a in arms}  # fmt: skip
     curves: dict[str, tuple[list[int], list[float]]] = {a: ([0], [0.0]) for a in arms}
     for r in recs:
         targets = list(arms) if r.arm == ARM_SHARED else [r.arm]
@@ -298,16 +372,32 @@ def coverage_curves(
                 archives[a].add(r.parameters, r.dx, r.dy, r.dpsi, r.trial_id)
             xs, ys = curves[a]
             xs.append(xs[-1] + 1)
-            ys.append(len(archives[a]) / spec.cells)
+            ys.append(len(archives[a].archive) / spec.cells)
     return curves
 
 
-def plot_coverage(curves: Mapping[str, tuple[list[int], list[float]]], path: Path) -> Path:
-    """Coverage (%) versus trial count, one line per arm."""
+def plot_coverage(
+    curves: Mapping[str, tuple[list[int], list[float]]], path: Path,
+    corrected: Mapping[str, Corrected] | None = None,
+    reeval_trials: Mapping[str, int] | None = None,
+) -> Path:  # fmt: skip
+    """Coverage (%) versus trial count, one line per arm; corrected coverage after the re-runs.
+
+    ``corrected``: per arm, drawn as a marker at the arm's search trials plus its re-evaluation
+    trials (``reeval_trials``), joined to the raw curve's end by a dashed line.
+    """
     fig = Figure(figsize=(6.4, 4.0), layout="constrained")
     ax = fig.subplots()
     for arm, (xs, ys) in curves.items():
-        ax.step(xs, [100 * v for v in ys], where="post", label=arm)
+        (line,) = ax.step(xs, [100 * v for v in ys], where="post", label=f"{arm} (raw)")
+        c = (corrected or {}).get(arm)
+        if c is not None:
+            x_end = xs[-1] + (reeval_trials or {}).get(arm, 0)
+            ax.plot([xs[-1], x_end], [100 * ys[-1], 100 * c.coverage], ls="--",
+                    color=line.get_color())  # fmt: skip
+            ax.plot([x_end], [100 * c.coverage], marker="o", color=line.get_color(),
+                    label=f"{arm} corrected ({c.checked} elites x {c.k} re-runs; "
+                    f"{100 * c.reproduce_share:.0f} % reproduce)")  # fmt: skip
     ax.set_xlabel("trials (shared phase included)")
     ax.set_ylabel("coverage (% of bins)")
     ax.grid(True, alpha=0.3)
@@ -334,6 +424,8 @@ def write_report(
     spec: GridSpec = PAPER_GRID,
     protocol: str | None = None,
     figures: bool = True,
+    archive: str = "grid",
+    archive_options: Mapping[str, Any] | None = None,
 ) -> ReportPaths:
     """Write Table I (Markdown, CSV), Fig. 5 and Fig. 6 per arm, coverage curve, elites CSV.
 
@@ -346,7 +438,7 @@ def write_report(
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OSError(f"cannot create report folder {out}: {exc}") from exc
-    rows = table_one(recs, spec, proto)
+    rows = table_one(recs, spec, proto, archive, archive_options)
     md = out / "table1.md"
     md.write_text(
         f"# Table I ({proto} protocol, {len(recs)} trials, {spec.cells} bins)\n\n"
@@ -355,14 +447,49 @@ def write_report(
     )
     csv_path = out / "table1.csv"
     write_table_csv(rows, csv_path)
-    archives = archives_from_records(recs, spec, proto)
+    archives = archives_from_records(recs, spec, proto, archive, archive_options)
+    corrected = corrected_archives(recs, spec, proto, archive, archive_options)
     fig5, fig6, elites = {}, {}, {}
-    for arm, archive in archives.items():
-        elites[arm] = write_elites_csv(archive, out / f"elites_{arm}.csv")
+    for arm, a in archives.items():
+        elites[arm] = write_elites_csv(a, out / f"elites_{arm}.csv")
+        c = corrected.get(arm)
+        if c is not None:
+            elites[f"{arm}_corrected"] = write_corrected_csv(c, out / f"elites_{arm}_corrected.csv")
         if figures:
-            fig5[arm] = plot_fig5(archive, out / f"fig5_{arm}.png", f"Fig. 5 — {arm} arm")
-            fig6[arm] = plot_fig6(archive, out / f"fig6_{arm}.png", f"Fig. 6 — {arm} arm")
+            fig5[arm] = plot_fig5(a, out / f"fig5_{arm}.png", f"Fig. 5 — {arm} arm")
+            fig6[arm] = plot_fig6(a, out / f"fig6_{arm}.png", f"Fig. 6 — {arm} arm")
     cov = None
     if figures:
-        cov = plot_coverage(coverage_curves(recs, spec, proto), out / "coverage.png")
+        runs = {arm: sum(1 for r in recs if r.phase == PHASE_REEVAL and r.arm == arm)
+                for arm in archives}  # fmt: skip
+        cov = plot_coverage(coverage_curves(recs, spec, proto, archive, archive_options),
+                            out / "coverage.png", corrected, runs)  # fmt: skip
     return ReportPaths(md, csv_path, fig5, fig6, cov, elites)
+
+
+def write_corrected_csv(c: Corrected, path: Path) -> Path:
+    """Every reported elite with its re-runs: reported and median behavior, spread, hits.
+
+    The navigator loads a corrected repertoire (and the per-elite spread) from this file.
+    """
+    from tensegrity_qd.core.corrected import median_behavior
+
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(["bin", "f1", "f2", "f3", "trial_id", "dx", "dy", "dpsi", "runs", "failed",
+                    "hits", "reproduces", "median_bin", "median_dx", "median_dy", "median_dpsi",
+                    "sd_dx", "sd_dy", "sd_dpsi", "kept"])  # fmt: skip
+        kept = {(e.parameters, e.bin) for e in c.archive.elites()}
+        for ch in c.checks:
+            e = ch.elite
+            if ch.runs:
+                m = median_behavior(ch.runs)
+                b = np.asarray(ch.runs)
+                rel = np.remainder(b[:, 2] - m[2] + math.pi, 2 * math.pi) - math.pi
+                sd = (float(b[:, 0].std()), float(b[:, 1].std()), float(rel.std()))
+            else:
+                m, sd = (math.nan,) * 3, (math.nan,) * 3
+            w.writerow([e.bin, *e.parameters, e.trial_id, e.dx, e.dy, e.dpsi, len(ch.runs),
+                        ch.failed, ch.hits, int(ch.reproduces), ch.median_bin, *m, *sd,
+                        int((e.parameters, ch.median_bin) in kept)])  # fmt: skip
+    return path

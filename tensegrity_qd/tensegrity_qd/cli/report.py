@@ -21,6 +21,7 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from tensegrity_qd.analysis.audit import Audit, audit_trials
 from tensegrity_qd.core import PROTOCOL as REPEATABILITY
@@ -46,6 +47,15 @@ def grid_of(folder: Path) -> tuple[GridSpec, str | None]:
         grid = GridSpec.from_mapping(data["grid"]) if "grid" in data else GridSpec()
         return grid, data.get("protocol")
     return GridSpec(), None
+
+
+def archive_of(folder: Path) -> tuple[str, dict[str, Any]]:
+    """The MAP-Elites arm's archive kind and options from the frozen config (else the grid)."""
+    config = folder / "config.json"
+    if config.is_file():
+        data = json.loads(config.read_text()).get("config", {})
+        return str(data.get("archive", "grid")), dict(data.get("archive_options") or {})
+    return "grid", {}
 
 
 def read_bags(folder: Path) -> tuple[dict[int, TrialRecordData | None], list[TrialBag], dict[str, str]]:
@@ -83,7 +93,7 @@ def audit_experiment(
         try:
             scheduler = load_scheduler(folder / CHECKPOINT)
             planned = list(scheduler.records)
-            slots_done, total = scheduler.slots_done, scheduler.config.total_slots
+            slots_done, total = scheduler.slots_done, scheduler.total_slots
         except (CheckpointError, ValueError, OSError) as exc:
             print(f"report: cannot read {folder / CHECKPOINT}: {exc}", file=sys.stderr)
     config = folder / "config.json"
@@ -131,13 +141,14 @@ def main(argv: Sequence[str] | None = None) -> None:
         print(f"report: no trial records in {args.experiment}/bags", file=sys.stderr)
         raise SystemExit(2)
     spec, protocol = grid_of(args.experiment)
+    kind, options = archive_of(args.experiment)
     out = args.out or args.experiment / "report"
-    paths = write_report(records, out, spec, protocol)
+    paths = write_report(records, out, spec, protocol, archive=kind, archive_options=options)
     audit = audit_experiment(args.experiment, bag_records, problems)
     notes = audit.notes()
     with paths.table_md.open("a", encoding="utf-8") as table:  # the notes belong to Table I
         table.write("\n" + notes)
-    print(table_markdown(table_one(records, spec, protocol)))
+    print(table_markdown(table_one(records, spec, protocol, kind, options)))
     print("\n" + notes)
     print(f"{len(records)} trials from {len(bags)} bags; report in {out}")
     for label, value in (("Table I", paths.table_md), ("Table I (CSV)", paths.table_csv),

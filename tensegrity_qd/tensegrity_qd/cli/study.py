@@ -15,7 +15,12 @@ also checkpoints every ``CHECKPOINT_EVERY`` trials and resumes mid-run by replay
 * ``union/chunk<I>.json``: random trials for the reachable-bins estimate (cached across studies
   in the same OUT);
 * ``repro/<protocol>/<emitter>/seed<S>.json``: each final elite re-run ``repro_k`` times on fresh
-  noise seeds; its bin is *reproducible* when at least half the re-runs land in it.
+  noise seeds; its bin is *reproducible* when at least half the re-runs land in it; the corrected
+  archive keeps each elite where the median of its re-runs lands (corrected bins, QD score).
+
+An arm is an emitter, optionally with a noise-aware archive: ``gaussian@adaptive`` (adaptive
+sampling: the arm re-runs promising parameter sets itself, inside its N2 trials), or
+``gaussian@deep_grid`` (Deep-Grid).
 
 Jobs run in parallel on local processes (``--workers``, default: the machine's cores) or on a
 Dask cluster (``--dask tcp://HOST:PORT``; dask.distributed). The report (``study.md``,
@@ -48,7 +53,9 @@ from typing import Any
 import numpy as np
 
 from tensegrity_qd.core.archive import Archive, GridSpec
+from tensegrity_qd.core.corrected import correct, reruns_by_parameters
 from tensegrity_qd.core.emitters import EMITTERS, make_emitter
+from tensegrity_qd.core.stores import ARCHIVES, Store, check_archive, make_store
 
 FORMAT = "tensegrity_qd.study/1"
 RANDOM = "random"  # the paper's control arm: uniform random parameters
@@ -61,7 +68,7 @@ STATUS_OK, STATUS_SKIPPED, STATUS_FAILED = 0, 1, 2
 NOISE_ARM = 0
 NOISE_UNION = 50_000_000
 NOISE_REPRO = 80_000_000
-THRESHOLD_EMITTERS = ("iso_line", "curiosity", "surrogate", "bop_elites")
+THRESHOLD_EMITTERS = ("iso_line", "curiosity", "surrogate", "noisy_surrogate", "bop_elites")
 
 
 # ------------------------------------------------------------------------------------- worlds
@@ -196,13 +203,41 @@ def job_shared(out: str, settings_d: Mapping[str, Any], protocol: str, n1: int, 
     return str(path)
 
 
-def _add(archive: Archive, t: Trial, trial_id: int) -> tuple[bool, float | None]:
-    """Offer an OK trial to an archive; (new bin?, fitness)."""
+def arm_kind(arm: str) -> tuple[str, str]:
+    """An arm's (emitter, archive kind): ``EMITTER`` (the paper's grid) or ``EMITTER@ARCHIVE``."""
+    emitter, _, kind = arm.partition("@")
+    return emitter, kind or "grid"
+
+
+def check_arm(arm: str, threshold: int) -> None:
+    """ValueError naming an unknown emitter or archive, or an archive the emitter cannot use."""
+    emitter, kind = arm_kind(arm)
+    if emitter != RANDOM and emitter not in EMITTERS:
+        raise ValueError(f"unknown emitter {emitter!r} in arm {arm!r}; valid: {[RANDOM, *sorted(EMITTERS)]}")  # fmt: skip
+    if kind not in ARCHIVES:
+        raise ValueError(f"unknown archive {kind!r} in arm {arm!r}; valid: {sorted(ARCHIVES)}")
+    if emitter == RANDOM and kind != "grid":
+        raise ValueError(f"arm {arm!r}: the random control keeps the paper's grid archive")
+    if emitter != RANDOM:
+        make_emitter(emitter, **emitter_options(emitter, threshold))
+        check_archive(kind, {}, emitter)
+
+
+def arm_store(arm: str, grid: GridSpec) -> Store:
+    """A fresh archive store of an arm."""
+    return make_store(arm_kind(arm)[1], grid)
+
+
+def _add(archive: Archive | Store, t: Trial, trial_id: int) -> tuple[bool, float | None]:
+    """Offer an OK trial to an archive or store; (new bin in the reported archive?, fitness)."""
     if t[3] != STATUS_OK:
         return False, None
-    before = len(archive)
+    def reported() -> Archive:
+        return archive if isinstance(archive, Archive) else archive.archive
+
+    before = len(reported())
     r = archive.add((t[0], t[1], t[2]), t[4], t[5], t[6], trial_id)
-    return len(archive) > before, r.fitness
+    return len(reported()) > before, r.fitness
 
 
 def _behavior(t: Trial) -> tuple[float, float, float] | None:
@@ -223,35 +258,44 @@ def job_arm(
     emitter: str,
     seed: int,
 ) -> str:
-    """One arm: the seed's shared phase, then N2 trials proposed by ``emitter`` (or random)."""
+    """One arm: the seed's shared phase, then N2 trials proposed by ``emitter`` (or random).
+
+    ``emitter`` may name an archive kind too (``gaussian@adaptive``): the arm's store then asks
+    for its re-runs before the emitter proposes, each one of the N2 trials.
+    """
     path = Path(out) / "arms" / protocol / emitter / f"seed{seed}.json"
     if path.exists():
         return str(path)
     settings = StudySettings.from_mapping(settings_d)
     behave = behavior_of(settings.world, settings.duration)
     shared = _read_json(Path(out) / "shared" / protocol / f"seed{seed}.json")["trials"]
-    archive = Archive(settings.grid)
-    em = None if emitter == RANDOM else make_emitter(emitter, **emitter_options(emitter, settings.threshold))  # fmt: skip
+    store = arm_store(emitter, settings.grid)
+    name = arm_kind(emitter)[0]
+    em = None if name == RANDOM else make_emitter(name, **emitter_options(name, settings.threshold))  # fmt: skip
     for k, t in enumerate(shared):
-        _, f = _add(archive, t, k)
+        _, f = _add(store, t, k)
         if em is not None:
-            em.tell((t[0], t[1], t[2]), _behavior(t), f, archive)
+            em.tell((t[0], t[1], t[2]), _behavior(t), f, store.archive)
     partial = path.with_suffix(".partial.json")
     trials: list[Trial] = _read_json(partial)["trials"] if partial.exists() else []
     for j, t in enumerate(trials):  # resume: replay tell in order
-        _, f = _add(archive, t, n1 + j)
+        _, f = _add(store, t, n1 + j)
         if em is not None:
-            em.tell((t[0], t[1], t[2]), _behavior(t), f, archive)
+            em.tell((t[0], t[1], t[2]), _behavior(t), f, store.archive)
     for j in range(len(trials), n2):
         k = n1 + j
         rng = np.random.default_rng([seed, 1, k])
         t0 = time.perf_counter()
-        p = _random_p(rng) if em is None else em.ask(archive, rng)
+        again = store.next_reevaluation()
+        if again is not None:
+            p = again[0]
+        else:
+            p = _random_p(rng) if em is None else em.ask(store.archive, rng)
         ask_s = time.perf_counter() - t0
         t = _run_trial(p, NOISE_ARM + seed * 100_000 + k, settings, behave, ask_s)
-        _, f = _add(archive, t, k)
+        _, f = _add(store, t, k)
         if em is not None:
-            em.tell(p, _behavior(t), f, archive)
+            em.tell(p, _behavior(t), f, store.archive)
         trials.append(t)
         if (j + 1) % CHECKPOINT_EVERY == 0 and j + 1 < n2:
             _write_json(partial, {"trials": trials})
@@ -271,12 +315,12 @@ def job_union(out: str, settings_d: Mapping[str, Any], chunk: int) -> str:
     return str(path)
 
 
-def final_archive(shared: list[Trial], trials: list[Trial], grid: GridSpec) -> Archive:
-    """The archive an arm ends with."""
-    archive = Archive(grid)
+def final_archive(shared: list[Trial], trials: list[Trial], grid: GridSpec, arm: str = RANDOM) -> Archive:  # fmt: skip
+    """The (reported) archive an arm ends with."""
+    store = arm_store(arm, grid)
     for k, t in enumerate([*shared, *trials]):
-        _add(archive, t, k)
-    return archive
+        _add(store, t, k)
+    return store.archive
 
 
 def _arm_trials(out: Path, protocol: str, emitter: str, seed: int) -> list[Trial]:
@@ -294,9 +338,10 @@ def job_repro(
     out: str, settings_d: Mapping[str, Any], protocol: str, emitter: str, seed: int, k: int,
     sample: int = 0,
 ) -> str:  # fmt: skip
-    """Re-run the final elites of an arm ``k`` times each on fresh noise seeds.
+    """Re-run the final (reported) elites of an arm ``k`` times each on fresh noise seeds.
 
     ``sample`` > 0 re-runs that many elites drawn at random (an estimate, for expensive worlds).
+    Each row keeps the re-runs' behaviors (the corrected archive is built from them).
     """
     settings = StudySettings.from_mapping(settings_d)
     shared = _read_json(Path(out) / "shared" / protocol / f"seed{seed}.json")["trials"]
@@ -306,7 +351,7 @@ def job_repro(
     if path.exists():
         return str(path)
     behave = behavior_of(settings.world, settings.duration)
-    archive = final_archive(shared, arm, settings.grid)
+    archive = final_archive(shared, arm, settings.grid, emitter)
     elites = archive.elites()
     chosen = list(range(len(elites)))
     if 0 < sample < len(elites):
@@ -315,11 +360,13 @@ def job_repro(
     for i in chosen:
         e = elites[i]
         hits = 0
+        runs: list[list[float] | None] = []
         for r in range(k):
             b = behave(e.parameters, NOISE_REPRO + seed * 1_000_000 + i * 100 + r)
+            runs.append(None if b is None else [float(v) for v in b])
             if b is not None and archive.index(*b)[0] == e.bin:
                 hits += 1
-        rows.append([e.bin, list(e.parameters), hits])
+        rows.append([e.bin, list(e.parameters), hits, runs])
     _write_json(path, {"format": FORMAT, "k": k, "elites_total": len(elites), "trials": len(shared) + len(arm), "elites": rows})  # fmt: skip
     return str(path)
 
@@ -491,13 +538,21 @@ def load_arms(out: Path) -> list[ArmResult]:
 
 
 def coverage_curve(arm: ArmResult, grid: GridSpec) -> np.ndarray:
-    """Bins after each trial (index i: after i + 1 trials, shared ones included)."""
-    archive = Archive(grid)
+    """Bins of the reported archive after each trial (index i: after i + 1 trials, shared too)."""
+    store = arm_store(arm.emitter, grid)
     curve = []
     for k, t in enumerate([*arm.shared, *arm.trials]):
-        _add(archive, t, k)
-        curve.append(len(archive))
+        _add(store, t, k)
+        curve.append(len(store.archive))
     return np.array(curve)
+
+
+def corrected_of(arm: ArmResult, grid: GridSpec, repro: Mapping[str, Any]) -> tuple[float, float, float, int, int, int]:  # fmt: skip
+    """An arm's corrected bins, QD score, reproducing share, elites checked, reported, k."""
+    archive = final_archive(arm.shared, arm.trials, grid, arm.emitter)
+    runs = [(tuple(p), None if b is None else (b[0], b[1], b[2])) for _, p, _, bs in repro["elites"] for b in bs]  # fmt: skip
+    c = correct(archive, reruns_by_parameters(runs))  # type: ignore[arg-type]
+    return (float(len(c.archive)), c.qd_score, c.reproduce_share, c.checked, c.reported, c.k)
 
 
 def bins_of(trials: Iterable[Trial], archive: Archive) -> set[int]:
@@ -542,7 +597,7 @@ def summarise(out: Path, settings: StudySettings) -> tuple[list[dict[str, Any]],
                 ratios.append((c[n - 1] - c[a.n_shared - 1]) / max(new_rnd, 1))
                 hit = np.flatnonzero(c >= rnd[n - 1])
                 to_random.append(float(hit[0] + 1) if len(hit) else math.nan)
-            qd.append(final_archive(a.shared, a.trials, settings.grid).stats.qd_score)
+            qd.append(final_archive(a.shared, a.trials, settings.grid, a.emitter).stats.qd_score)
             asks.append(float(np.mean([t[7] for t in a.trials])) if a.trials else math.nan)
             skipped.append(sum(t[3] == STATUS_SKIPPED for t in a.trials))
         row["new_vs_random"] = _stat(ratios)
@@ -556,12 +611,19 @@ def summarise(out: Path, settings: StudySettings) -> tuple[list[dict[str, Any]],
             seed = int(path.name.split("_")[0].removeprefix("seed"))
             if seed not in latest or int(d["trials"]) >= int(latest[seed]["trials"]):
                 latest[seed] = d
-        repro = []
-        for d in latest.values():
+        repro, corr = [], []
+        by_seed = {a.seed: a for a in mine}
+        for seed, d in sorted(latest.items()):
             k = int(d["k"])
-            good = sum(1 for _, _, hits in d["elites"] if hits >= k / 2)
+            good = sum(1 for e in d["elites"] if e[2] >= k / 2)
             repro.append((good, len(d["elites"]), k, int(d["elites_total"])))
+            if seed in by_seed and all(len(e) > 3 for e in d["elites"]) and int(d["trials"]) == len(by_seed[seed].shared) + len(by_seed[seed].trials):  # fmt: skip
+                corr.append(corrected_of(by_seed[seed], settings.grid, d))
         row["repro"] = repro
+        row["corrected_bins"] = _stat([c[0] for c in corr]) if corr else None
+        row["corrected_qd"] = _stat([c[1] for c in corr]) if corr else None
+        row["reproduce_share"] = _stat([c[2] for c in corr]) if corr else None
+        row["corrected_detail"] = corr
         rows.append(row)
     return rows, facts
 
@@ -572,6 +634,12 @@ def _stat(vals: Sequence[float]) -> dict[str, float] | None:
         return None
     return {"mean": float(np.mean(v)) if v else math.nan, "min": float(min(v)) if v else math.nan,
             "max": float(max(v)) if v else math.nan, "n": len(v), "of": len(vals)}  # fmt: skip
+
+
+def _percent(s: dict[str, float] | None) -> dict[str, float] | None:
+    if s is None:
+        return None
+    return {k: (v * 100 if k in ("mean", "min", "max") else v) for k, v in s.items()}
 
 
 def _fmt(s: dict[str, float] | None, digits: int = 0) -> str:
@@ -592,7 +660,8 @@ def write_report(out: Path, settings: StudySettings) -> str:
     rows, facts = summarise(out, settings)
     head = ["protocol", "emitter", "seeds", "trials", *[f"bins@{m}" for m in MILESTONES],
             "% reachable (final)", "phase-2 new bins / random", "trials to random's final",
-            "QD score", "ask s/trial", "skipped", "reproducible bins (k re-runs)"]  # fmt: skip
+            "QD score", "ask s/trial", "skipped", "reproducible bins (k re-runs)",
+            "corrected bins", "corrected QD score", "% of elites reproducing"]  # fmt: skip
     lines = [
         f"# Emitter study ({settings.world} world, {settings.duration:g} s trials, "
         f"threshold {settings.threshold})",
@@ -621,11 +690,14 @@ def write_report(out: Path, settings: StudySettings) -> str:
         cells = [r["protocol"], r["emitter"], seeds_txt, _fmt(r["trials"]),
                  *[_fmt(r[f"bins@{m}"]) for m in MILESTONES], share_txt,
                  _fmt(r["new_vs_random"], 2), _fmt(r["trials_to_random_final"]),
-                 _fmt(r["qd_score"], 1), _fmt(r["ask_s"], 3), _fmt(r["skipped"]), repro_txt]  # fmt: skip
+                 _fmt(r["qd_score"], 1), _fmt(r["ask_s"], 3), _fmt(r["skipped"]), repro_txt,
+                 _fmt(r["corrected_bins"]), _fmt(r["corrected_qd"], 1),
+                 _fmt(_percent(r["reproduce_share"]), 0)]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
         flat = {"protocol": r["protocol"], "emitter": r["emitter"], "seeds": r["seeds"]}
         for key in ["trials", *[f"bins@{m}" for m in MILESTONES], "bins_final", "reachable_share",
-                    "new_vs_random", "trials_to_random_final", "qd_score", "ask_s", "skipped"]:  # fmt: skip
+                    "new_vs_random", "trials_to_random_final", "qd_score", "ask_s", "skipped",
+                    "corrected_bins", "corrected_qd", "reproduce_share"]:  # fmt: skip
             s = r[key]
             for stat in ("mean", "min", "max"):
                 flat[f"{key}_{stat}"] = "" if s is None else s[stat]
@@ -639,7 +711,11 @@ def write_report(out: Path, settings: StudySettings) -> str:
               "Unfinished arms (a study stopped early) are reported at the length they reached; "
               "ratios to random compare both arms at the length both reached. Reproducible bins: "
               "final elites whose bin holds at least half of k re-runs on fresh noise seeds "
-              "(first seed of each arm).", ""]  # fmt: skip
+              "(the first --repro-seeds seeds of each arm). Corrected bins / QD score: the "
+              "corrected archive (every re-run elite kept where the median of its k re-runs "
+              "lands; Flageat & Cully 2023), over the seeds whose every elite was re-run; "
+              "% reproducing: of those elites. The re-runs measure the archive and are not "
+              "part of any arm's trials; an arm's own re-runs (EMITTER@adaptive) are.", ""]  # fmt: skip
     md = "\n".join(lines) + "\n"
     (out / "study.md").write_text(md)
     if csv_rows:
@@ -737,7 +813,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--protocol", nargs="+", default=["paper"],
                    help=f"protocols: {sorted(PROTOCOLS)} or NAME:N1+N2 (default paper = 100+400)")  # fmt: skip
     p.add_argument("--emitter", nargs="+", default=[RANDOM, "gaussian"],
-                   help=f"arms: {RANDOM} and/or emitters {sorted(EMITTERS)}")  # fmt: skip
+                   help=f"arms: {RANDOM} and/or emitters {sorted(EMITTERS)}, each optionally "
+                        f"EMITTER@ARCHIVE with an archive of {sorted(ARCHIVES)}")  # fmt: skip
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--union-trials", type=int, default=5000,
                    help="random pool for the reachable-bins estimate (0: none)")  # fmt: skip
@@ -760,9 +837,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         protocols = tuple(parse_protocol(t) for t in args.protocol)
-        bad = [e for e in args.emitter if e != RANDOM and e not in EMITTERS]
+        bad = [e for e in args.emitter if arm_kind(e)[0] not in (RANDOM, *EMITTERS)]
         if bad:
             raise ValueError(f"unknown emitter(s) {bad}; valid: {[RANDOM, *sorted(EMITTERS)]}")
+        for arm in args.emitter:  # emitters, archives and options: before any trial runs
+            check_arm(arm, args.threshold)
         if len(set(args.seeds)) != len(args.seeds) or any(s < 0 for s in args.seeds):
             raise ValueError(f"seeds must be distinct non-negative integers, got {args.seeds}")
         if min(args.union_trials, args.repro_k, args.repro_seeds, args.repro_sample) < 0:
@@ -775,9 +854,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(f"--threshold must be 0..765, got {args.threshold}")
         if args.workers is not None and args.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {args.workers}")
-        for em in args.emitter:  # options are validated before any trial runs
-            if em != RANDOM:
-                make_emitter(em, **emitter_options(em, args.threshold))
         settings = StudySettings(args.world, args.duration, args.threshold)
         plan = StudyPlan(protocols, tuple(args.emitter), tuple(args.seeds), args.union_trials,
                          args.repro_k, args.repro_seeds, args.repro_sample)  # fmt: skip

@@ -46,6 +46,7 @@ class Phase(StrEnum):
     MUTATION = "mutation"
     RANDOM = "random_control"
     REPEAT = "repeat"
+    REEVAL = "reevaluation"  # k re-runs of every final elite (the corrected archive's data)
 
 
 class Arm(StrEnum):
@@ -72,6 +73,7 @@ PHASE_SHARED = Phase.SHARED.value
 PHASE_MUTATION = Phase.MUTATION.value
 PHASE_RANDOM = Phase.RANDOM.value
 PHASE_REPEAT = Phase.REPEAT.value
+PHASE_REEVAL = Phase.REEVAL.value
 ARM_SHARED = Arm.SHARED.value
 ARM_MAP_ELITES = Arm.MAP_ELITES.value
 ARM_RANDOM = Arm.RANDOM.value

@@ -340,7 +340,7 @@ class ExperimentRunner:
             if label not in WAIT_MARKS
         ]
         self.log.info(
-            f"[{exp.slots_done}/{exp.config.total_slots}] trial {r.trial_id} {r.phase} "
+            f"[{exp.slots_done}/{exp.total_slots}] trial {r.trial_id} {r.phase} "
             f"p={r.parameters} {behavior} | {arms} | software ms: {', '.join(steps)}"
         )
 
@@ -363,8 +363,10 @@ class ExperimentRunner:
                 self.log.info("repeatability study\n" + summary + recommendation_text(rep))
                 self.log.info(f"report written: {study_paths.markdown.parent}")
                 return
-            paths = write_report(exp.records, out, exp.config.grid, exp.config.protocol)
-            rows = table_one(exp.records, exp.config.grid, exp.config.protocol)
+            c = exp.config
+            paths = write_report(exp.records, out, c.grid, c.protocol, archive=c.archive,
+                                 archive_options=c.archive_options)  # fmt: skip
+            rows = table_one(exp.records, c.grid, c.protocol, c.archive, c.archive_options)
             self.log.info("Table I\n" + table_markdown(rows))
             self.log.info(f"report written: {paths.table_md.parent}")
         except Exception as exc:

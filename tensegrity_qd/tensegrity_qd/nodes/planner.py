@@ -44,7 +44,8 @@ def _protocol_parameters() -> dict[str, Any]:
         "protocol": e.protocol, "n_shared": e.n_shared, "n_arm": e.n_arm, "sigma": e.sigma,
         "threshold": e.threshold, "duration": e.duration, "cooldown": e.cooldown, "seed": e.seed,
         "interleave_arms": e.interleave_arms, "max_retries": e.max_retries, "emitter": e.emitter,
-        "n_sets": REPEAT.n_sets, "repeats": REPEAT.repeats,
+        "archive": e.archive, "reeval_k": e.reeval_k, "reeval_budget": e.reeval_budget,
+        "max_trials": e.max_trials, "n_sets": REPEAT.n_sets, "repeats": REPEAT.repeats,
     }  # fmt: skip
 
 
@@ -59,6 +60,7 @@ class MapElitesNode(GraphLab):
                                      ParameterDescriptor(dynamic_typing=True)).value)  # fmt: skip
         values["parameter_sets"] = d("parameter_sets", Parameter.Type.INTEGER_ARRAY).value
         options = str(d("emitter_options", "").value)
+        archive_options = str(d("archive_options", "").value)
         bins, lower = list(d("grid_bins", list(grid.bins)).value), d("grid_lower", list(grid.lower))
         upper, mode = d("grid_upper", list(grid.upper)), d("fitness_mode", grid.fitness_mode)
         results_dir = Path(d("results_dir", "results").value).expanduser()
@@ -72,6 +74,9 @@ class MapElitesNode(GraphLab):
             values["grid"] = GridSpec(tuple(bins), tuple(lower.value), tuple(upper.value), mode.value)
             if values["protocol"] != REPEAT.protocol:
                 values["emitter_options"] = json.loads(options) if options.strip() else {}
+                values["archive_options"] = (
+                    json.loads(archive_options) if archive_options.strip() else {}
+                )
             config = make_config(values)
         except (ValueError, TypeError) as exc:
             raise ConfigurationError(str(exc)) from exc

@@ -43,11 +43,20 @@ def _lazy(class_name: str) -> Callable[..., Emitter]:
     return factory
 
 
+def _noisy(**options: Any) -> Emitter:
+    """Build the noise-aware SurrogateEmitter (aims at bins a re-run lands in too)."""
+    if "reproducible" in options:
+        raise TypeError("noisy_surrogate is the surrogate with reproducible=true; do not pass it")
+    cls: Callable[..., Emitter] = __getattr__("SurrogateEmitter")
+    return cls(reproducible=True, **options)
+
+
 EMITTERS: dict[str, Callable[..., Emitter]] = {
     "gaussian": GaussianEmitter,
     "iso_line": IsoLineEmitter,
     "curiosity": CuriosityEmitter,
     "surrogate": _lazy("SurrogateEmitter"),
+    "noisy_surrogate": _noisy,
     "bop_elites": _lazy("BOPElitesEmitter"),
 }
 

@@ -14,6 +14,13 @@ the candidate with the largest predictive uncertainty is taken instead.
 Training data: every trial told, plus the archive's elites it was not told about (a scheduler
 may tell an emitter only the trials it proposed, not the shared first phase).
 
+Noise-aware variant (``reproducible=True``, registered as ``noisy_surrogate``): the score is the
+probability that a trial **and a re-run** both land in the same empty bin, so it aims at bins the
+robot repeats rather than at ones reached on the lucky side of the noise. The GP's white kernel
+is the robot's trial-to-trial noise, the rest of its predictive variance the model's doubt about
+the noise-free behavior ``f(p)``; per dimension ``E_f[P(f + noise in bin)^2]`` (Gauss-Hermite
+over ``f``), multiplied over the dimensions and summed over the empty bins.
+
 Determinism: the kernel hyperparameters are re-optimised from the same initial kernel each
 time the number of data crosses a multiple of ``refit_every`` (on exactly those data) and held
 fixed in between, so a model rebuilt by replaying ``tell`` over an arm's records (resume)
@@ -96,8 +103,14 @@ class SurrogateEmitter:
         refit_every: int = 10,
         min_data: int = 10,
         threshold: int = 0,
+        reproducible: bool = False,
     ) -> None:
         """Configure (ValueError names a bad option)."""
+        if not isinstance(reproducible, bool):
+            raise ValueError(f"reproducible must be true or false, got {reproducible!r}")
+        self.reproducible = reproducible
+        if reproducible:
+            self.name = "noisy_surrogate"
         self.candidates = _check_count("candidates", candidates, 1)
         self.local_candidates = _check_count("local_candidates", local_candidates, 0)
         self.local_sigma = check_positive("local_sigma", local_sigma)
@@ -112,6 +125,7 @@ class SurrogateEmitter:
         self._x: list[tuple[int, int, int]] = []
         self._y: list[tuple[float, float, float, float]] = []
         self._told: set[tuple[int, int, int, float, float, float]] = set()
+        self._told_p: set[tuple[int, int, int]] = set()
         self._gp: GaussianProcessRegressor | None = None
         self._fitted_key: tuple[int, tuple[tuple[int, int, int], ...]] | None = None
         self._kernel: Kernel | None = None
@@ -134,12 +148,14 @@ class SurrogateEmitter:
         self._x.append(p)
         self._y.append((dx, dy, math.cos(dpsi), math.sin(dpsi)))
         self._told.add((*p, dx, dy, dpsi))
+        self._told_p.add(p)
 
     def _data(self, archive: Archive) -> tuple[list[tuple[int, int, int]], list[tuple[float, float, float, float]]]:  # fmt: skip
         """Told trials, then the archive's elites it was not told about (a shared phase)."""
         xs, ys = list(self._x), list(self._y)
         for e in archive.elites():
-            if (*e.parameters, e.dx, e.dy, e.dpsi) not in self._told:
+            told = (*e.parameters, e.dx, e.dy, e.dpsi) in self._told
+            if not told and e.parameters not in self._told_p:  # a median of told runs: not new
                 xs.append(e.parameters)
                 ys.append((e.dx, e.dy, math.cos(e.dpsi), math.sin(e.dpsi)))
         return xs, ys
@@ -199,6 +215,48 @@ class SurrogateEmitter:
             np.maximum(psi_sd, floor),
         )
 
+    def noise_std(self, archive: Archive) -> tuple[float, float, float]:
+        """The trial-to-trial noise the GP learnt: sd of dX, dY (m) and of cos/sin dPsi."""
+        gp = self._fit(archive)
+        level = float(gp.kernel_.k2.noise_level)
+        ystd = np.broadcast_to(np.asarray(getattr(gp, "_y_train_std", 1.0), dtype=np.float64), (4,))
+        sd = np.sqrt(level) * ystd
+        sx, sy = (max(abs(lo), abs(hi)) for lo, hi in zip(archive.spec.lower[:2], archive.spec.upper[:2], strict=True))  # fmt: skip
+        return float(sd[0] * sx), float(sd[1] * sy), float(max(sd[2], sd[3]))
+
+    def reproducible_probability(self, p: np.ndarray, archive: Archive) -> np.ndarray:
+        """P(a trial and a re-run of each row of ``p`` land in the same empty bin)."""
+        mx, tx, my, ty, mpsi, tpsi = self.predict(p, archive)
+        nx, ny, nc = self.noise_std(archive)
+        gp = self._fit(archive)
+        mu = np.atleast_2d(gp.predict(self._features(p)))
+        r = np.sqrt(np.maximum(mu[:, 2] ** 2 + mu[:, 3] ** 2, 1e-2))
+        npsi = np.minimum(nc / r, 2 * math.pi)  # the noise of the angle, linearised like predict
+        spec = archive.spec
+        edges = [np.linspace(lo, hi, n + 1) for lo, hi, n in zip(spec.lower, spec.upper, spec.bins, strict=True)]  # fmt: skip
+        nodes, weights = np.polynomial.hermite.hermgauss(7)
+        weights = weights / math.sqrt(math.pi)
+
+        def twice(mean: np.ndarray, total: np.ndarray, noise: np.ndarray | float,
+                  e: np.ndarray, angle: bool) -> np.ndarray:  # fmt: skip
+            noise_a = np.maximum(np.broadcast_to(np.asarray(noise, dtype=np.float64), mean.shape), 1e-6)
+            model = np.sqrt(np.maximum(total**2 - noise_a**2, 1e-12))
+            out = np.zeros((len(mean), len(e) - 1))
+            for x, w in zip(nodes, weights, strict=True):
+                f = mean + math.sqrt(2.0) * model * x
+                q = angle_probs(f, noise_a, e) if angle else interval_probs(f, noise_a, e)
+                out += w * q * q
+            return out
+
+        px = twice(mx, tx, nx, edges[0], False)
+        py = twice(my, ty, ny, edges[1], False)
+        ppsi = twice(mpsi, tpsi, npsi, edges[2], True)
+        empty = np.ones(spec.bins, dtype=np.float64)
+        for e in archive.elites():
+            empty[e.bin_index] = 0.0
+        score: np.ndarray = np.einsum("mi,mj,mk,ijk->m", px, py, ppsi, empty, optimize=True)
+        return score
+
     def empty_probability(self, p: np.ndarray, archive: Archive) -> np.ndarray:
         """Predicted probability that a trial of each row of ``p`` lands in an empty bin."""
         mx, sx, my, sy, mpsi, spsi = self.predict(p, archive)
@@ -245,7 +303,10 @@ class SurrogateEmitter:
             k = int(np.argmax(sx / width[0] + sy / width[1] + spsi / width[2]))
             self.last_score = math.nan
         else:
-            score = self.empty_probability(pool, archive)
+            if self.reproducible:
+                score = self.reproducible_probability(pool, archive)
+            else:
+                score = self.empty_probability(pool, archive)
             k = int(np.argmax(score))
             self.last_score = float(score[k])
         return to_parameters(pool[k])

@@ -29,17 +29,20 @@ from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 import numpy as np
 
-from tensegrity_qd.core.archive import Archive
+from tensegrity_qd.core.archive import Archive, EliteEntry, fitness
+from tensegrity_qd.core.corrected import reeval_order
 from tensegrity_qd.core.emitters import Emitter
 from tensegrity_qd.core.records import (
     ARM_SHARED,
     MEASURED,
+    PHASE_REEVAL,
     STATUS_NAMES,
     Status,
     TrialOutcome,
     TrialRecordData,
     TrialSpec,
 )
+from tensegrity_qd.core.stores import Store, make_store
 from tensegrity_qd.core.variation import below_threshold, random_parameters
 
 if TYPE_CHECKING:
@@ -93,10 +96,15 @@ def check_outcome(
     return spec, b
 
 
-def fill_archives(archives: Mapping[str, Archive], records: Iterable[TrialRecordData]) -> None:
-    """Add the OK records (in the given order) to their archive(s); shared ones feed all."""
+def fill_archives(
+    archives: Mapping[str, Archive | Store], records: Iterable[TrialRecordData]
+) -> None:
+    """Add the OK records (in the given order) to their archive(s); shared ones feed all.
+
+    Re-evaluation-phase records feed no archive (they check the final one).
+    """
     for r in records:
-        if r.status != Status.OK:
+        if r.status != Status.OK or r.phase == PHASE_REEVAL:
             continue
         targets = list(archives) if r.arm == ARM_SHARED else [r.arm]
         for arm in targets:
@@ -137,18 +145,50 @@ class Scheduler:
         self.plan = plan
         self.experiment_id = experiment_id
         self.emitters: dict[str, Emitter] = dict(emitters or {})
-        self.archives: dict[str, Archive] = {arm: Archive(config.grid) for arm in config.arms}
+        kind = str(getattr(config, "archive", "grid"))
+        options = getattr(config, "archive_options", {})
+        # the random control arm is the paper's plain archive whatever the MAP-Elites arm keeps
+        self.stores: dict[str, Store] = {
+            arm: make_store(kind, config.grid, options) if arm in self.emitters
+            else make_store("grid", config.grid)
+            for arm in config.arms
+        }
         self.records: list[TrialRecordData] = []
+        self._reeval: list[tuple[str, EliteEntry]] | None = None
         self._slot = 0
         self._attempt = 0
         self._aborts = 0
         self._pending: TrialSpec | None = None
 
+    @property
+    def archives(self) -> dict[str, Archive]:
+        """The reported archive of every arm."""
+        return {arm: store.archive for arm, store in self.stores.items()}
+
     # -- scheduling -----------------------------------------------------------------------
     @property
+    def reeval_k(self) -> int:
+        """Re-runs per final elite in the re-evaluation phase (0: none)."""
+        return int(getattr(self.config, "reeval_k", 0))
+
+    def reeval_plan(self) -> list[tuple[str, EliteEntry]]:
+        """(arm, elite) of every re-evaluation slot; empty until the search slots are consumed."""
+        if self.reeval_k < 1 or self._slot < self.config.total_slots:
+            return []
+        if self._reeval is None:
+            budget = int(getattr(self.config, "reeval_budget", 0))
+            self._reeval = reeval_order(self.archives, self.reeval_k, budget)
+        return self._reeval
+
+    @property
+    def total_slots(self) -> int:
+        """Budget slots: the search's, then (once known) the re-evaluation phase's."""
+        return self.config.total_slots + len(self.reeval_plan())
+
+    @property
     def done(self) -> bool:
-        """True when every budget slot is consumed."""
-        return self._slot >= self.config.total_slots
+        """True when every budget slot is consumed (the re-evaluation phase's too)."""
+        return self._slot >= self.total_slots
 
     @property
     def pending(self) -> TrialSpec | None:
@@ -165,11 +205,28 @@ class Scheduler:
         """Budget slots consumed."""
         return self._slot
 
+    def slot_of(self, k: int) -> tuple[Slot, int | None]:
+        """Plan of budget slot ``k`` and, in the re-evaluation phase, the elite's trial id."""
+        search = self.config.total_slots
+        if k < search:
+            return self.plan.slot(k), None
+        arm, elite = self.reeval_plan()[k - search]
+        duration = float(getattr(self.config, "duration", 10.0))
+        return Slot(PHASE_REEVAL, arm, duration, parameters=elite.parameters), elite.trial_id
+
     def _propose(self, slot: Slot) -> tuple[tuple[int, int, int], int | None]:
-        """Parameters and parent trial of the current slot's first attempt."""
+        """Parameters and parent trial of the current slot's first attempt.
+
+        An emitter slot first runs the re-evaluation its arm's store asks for (adaptive
+        sampling: a candidate's next run), else asks the emitter.
+        """
         if slot.parameters is not None:
             return slot.parameters, None
         rng = np.random.default_rng([self.config.seed, self._slot])
+        if slot.emit:
+            again = self.stores[slot.arm].next_reevaluation()
+            if again is not None:
+                return again
         if slot.emit and len(self.archives[slot.arm]) > 0:
             emitter = self.emitters[slot.arm]
             params = emitter.ask(self.archives[slot.arm], rng)
@@ -182,12 +239,13 @@ class Scheduler:
             return self._pending
         if self.done:
             return None
-        slot = self.plan.slot(self._slot)
+        slot, checked = self.slot_of(self._slot)
         last = self.records[-1] if self.records else None
         if self._attempt > 0 and last is not None and last.slot == self._slot:
             params, parent = last.parameters, last.parent_trial_id  # a retry: same parameters
         else:
             params, parent = self._propose(slot)
+            parent = checked if checked is not None else parent
         self._pending = TrialSpec(
             trial_id=self.next_trial_id,
             phase=slot.phase,
@@ -215,9 +273,13 @@ class Scheduler:
         spec, b = check_outcome(self._pending, outcome)
         st = outcome.status
         kw: dict[str, Any] = {}
-        if st == Status.OK:
-            targets = list(self.archives) if spec.arm == ARM_SHARED else [spec.arm]
-            results = [self.archives[a].add(spec.parameters, *b, spec.trial_id) for a in targets]
+        if st == Status.OK and spec.phase == PHASE_REEVAL:  # checks the final archive only
+            flat, bi, oob = self.archives[spec.arm].index(*b)
+            kw = {"fitness": fitness(*b, self.config.grid), "bin": flat, "bin_index": bi,
+                  "out_of_bounds": oob}  # fmt: skip
+        elif st == Status.OK:
+            targets = list(self.stores) if spec.arm == ARM_SHARED else [spec.arm]
+            results = [self.stores[a].add(spec.parameters, *b, spec.trial_id) for a in targets]
             r = results[0]
             kw = {
                 "fitness": r.fitness,
@@ -253,7 +315,8 @@ class Scheduler:
             **kw,
         )
         self.records.append(record)
-        self._tell_emitter(record)
+        if spec.phase != PHASE_REEVAL:
+            self._tell_emitter(record)
         self._pending = None
         self._advance(st)
         return record
@@ -338,6 +401,7 @@ class Scheduler:
             raise ValueError(
                 f"experiment state: pending trial {spec.trial_id} != next id {len(ids)}"
             )
+        exp._slot = slot  # the re-evaluation plan is known once the search slots are consumed
         exp.replay(records)
         if set(stored) != set(exp.archives) or any(stored[k] != exp.archives[k] for k in stored):
             raise ValueError("experiment state: stored archives differ from what the records imply")
@@ -348,8 +412,10 @@ class Scheduler:
         """Rebuild archives and emitters from ``records`` (a fresh scheduler, in trial order)."""
         for r in records:
             self.records.append(r)
-            fill_archives(self.archives, [r])
-            self._tell_emitter(r)
+            fill_archives(self.stores, [r])
+            if r.phase != PHASE_REEVAL:
+                self._tell_emitter(r)
+        self._reeval = None
 
 
 def run_outcomes(

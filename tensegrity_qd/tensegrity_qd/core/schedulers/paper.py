@@ -34,6 +34,7 @@ from tensegrity_qd.core.records import (
     TrialRecordData,
 )
 from tensegrity_qd.core.schedulers.base import Scheduler, Slot, fill_archives
+from tensegrity_qd.core.stores import check_archive, make_store
 
 DEFAULT_EMITTER = "gaussian"
 
@@ -75,6 +76,11 @@ class ExperimentConfig:
     interleave_arms: bool = True
     max_retries: int = 2
     emitter: str = DEFAULT_EMITTER
+    archive: str = "grid"
+    archive_options: Mapping[str, Any] = field(default_factory=dict)
+    reeval_k: int = 0
+    reeval_budget: int = 0
+    max_trials: int = 0
 
     def __post_init__(self) -> None:
         """Validate every field."""
@@ -98,6 +104,42 @@ class ExperimentConfig:
             raise ValueError(f"emitter_options must be a mapping, got {self.emitter_options!r}")
         set_(self, "emitter_options", dict(self.emitter_options))
         self.make_emitter()  # bad options fail here, before anything moves
+        if not isinstance(self.archive_options, Mapping):
+            raise ValueError(f"archive_options must be a mapping, got {self.archive_options!r}")
+        set_(self, "archive_options", dict(self.archive_options))
+        check_archive(self.archive, self.archive_options,
+                      self.emitter if ARM_MAP_ELITES in self.arms else None)  # fmt: skip
+        self._check_reevaluation()
+
+    def _check_reevaluation(self) -> None:
+        """K >= 1 re-runs, a budget that can re-run one elite and fits in what max_trials leaves."""
+        set_ = object.__setattr__
+        k = self.reeval_k
+        if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+            raise ValueError(f"reeval_k must be >= 1 re-runs per elite (0: no re-evaluation), got {k!r}")
+        set_(self, "reeval_budget", checks.integer("reeval_budget", self.reeval_budget, 0))
+        set_(self, "max_trials", checks.integer("max_trials", self.max_trials, 0))
+        if self.reeval_budget and k < 1:
+            raise ValueError(f"reeval_budget {self.reeval_budget} needs reeval_k >= 1 re-runs per elite, got {k}")
+        if k and self.reeval_budget and self.reeval_budget < k:
+            raise ValueError(f"reeval_budget {self.reeval_budget} cannot re-run one elite reeval_k = {k} times")
+        if self.max_trials:
+            search = self.total_slots
+            left = self.max_trials - search
+            if left < 0:
+                raise ValueError(f"max_trials {self.max_trials} is smaller than the search's {search} trials")
+            if k and self.reeval_budget > left:
+                raise ValueError(
+                    f"reeval_budget {self.reeval_budget} is larger than what is left of max_trials "
+                    f"{self.max_trials} after the search's {search} trials ({left})"
+                )
+            if k and left < k:
+                raise ValueError(
+                    f"max_trials {self.max_trials} leaves {left} trials after the search's {search}: "
+                    f"too few to re-run one elite reeval_k = {k} times"
+                )
+            if k and not self.reeval_budget:
+                set_(self, "reeval_budget", left)
 
     @property
     def arms(self) -> tuple[str, ...]:
@@ -121,6 +163,7 @@ class ExperimentConfig:
         d = {f.name: getattr(self, f.name) for f in fields(self)}
         d["grid"] = self.grid.to_dict()
         d["emitter_options"] = dict(self.emitter_options)
+        d["archive_options"] = dict(self.archive_options)
         return d
 
     @classmethod
@@ -180,11 +223,14 @@ def archives_from_records(
     records: Iterable[TrialRecordData | Mapping[str, Any]],
     spec: GridSpec,
     protocol: str | None = None,
+    archive: str = "grid",
+    archive_options: Mapping[str, Any] | None = None,
 ) -> dict[str, Archive]:
-    """Rebuild the archives implied by records (OK trials only, in trial order).
+    """Rebuild the reported archives implied by records (OK trials only, in trial order).
 
     Shared-arm trials feed every archive of the protocol (taken from the records when
-    ``protocol`` is None).
+    ``protocol`` is None). ``archive``: the MAP-Elites arm's store kind (the random arm's is
+    always the plain grid); re-evaluation-phase records feed none.
     """
     recs = sorted((TrialRecordData.coerce(r) for r in records), key=lambda r: r.trial_id)
     if protocol is None:
@@ -192,6 +238,7 @@ def archives_from_records(
         if len(protocols) > 1:
             raise ValueError(f"records mix protocols {sorted(protocols)}")
         protocol = protocols.pop() if protocols else ProtocolName.PAPER.value
-    archives = {arm: Archive(spec) for arm in arms_of(protocol)}
-    fill_archives(archives, recs)
-    return archives
+    stores = {arm: make_store(archive, spec, archive_options) if arm == ARM_MAP_ELITES
+              else make_store("grid", spec) for arm in arms_of(protocol)}  # fmt: skip
+    fill_archives(stores, recs)
+    return {arm: s.archive for arm, s in stores.items()}

@@ -44,6 +44,7 @@ STATE_FORMAT = "tensegrity_qd.repeatability/1"
 # Planner parameters that only one kind of protocol uses (dropped for the other kind).
 EXPERIMENT_ONLY_KEYS = (
     "n_shared", "n_arm", "sigma", "interleave_arms", "duration", "emitter", "emitter_options",
+    "archive", "archive_options", "reeval_k", "reeval_budget", "max_trials",
 )  # fmt: skip
 STUDY_ONLY_KEYS = ("n_sets", "repeats", "durations", "parameter_sets")
 

@@ -9,6 +9,10 @@ GP adaptation. Goals: intact >= 90 %, damaged + adaptation >= 80 % and clearly a
 outside is turned until it lies inside), with a fourth row, the intact robot with the planner
 penalising the whole edge margin (``edge_from_target`` off, the planner before); goal: intact
 >= 95 %.
+``--corrected K`` adds (4) the damaged robot without adaptation driving the *corrected*
+repertoire (every elite re-run K times on the intact robot, kept at the median of its re-runs,
+its spread counted as step uncertainty: tensegrity_qd.core.corrected), beside (2) on the same
+targets (goal: a success rate above the raw repertoire's).
 
 ROS-free on the physics (tensegrity_nav.physics_robot, reset-free within an episode; the GP of a
 row persists across its episodes, as it would on a robot that stays damaged). The repertoire is
@@ -18,7 +22,7 @@ simulated robot by tensegrity_qd's scheduler; it is generated once and cached un
 (the fixture repertoire, the same target and start as the ROS-free row it is compared with).
 
     python tests/benchmarks/bench_navigation.py [--targets 20] [--damage 1,0,1] [--friction 1.0]
-        [--graph] [--quick] [--extended]
+        [--graph] [--quick] [--extended] [--corrected K]
     python tests/benchmarks/bench_navigation.py --make-fixture tests/nav/fixtures/repertoire
 """
 
@@ -114,6 +118,48 @@ def cached_repertoire(out: Path) -> Repertoire:
         shutil.rmtree(folder)
     tmp.rename(folder)
     return load_repertoire(folder, "map_elites")
+
+
+def corrected_repertoire(rep: Repertoire, k: int, out: Path) -> Repertoire:
+    """``rep`` re-run ``k`` times per elite on the intact physics (cached), at the re-runs' medians."""
+    import json
+
+    from tensegrity_qd.core import Archive, GridSpec
+    from tensegrity_qd.core.corrected import correct, median_behavior
+
+    cache = out / f"corrected_k{k}_{len(rep)}.json"
+    runs: dict[str, list[list[float] | None]] = json.loads(cache.read_text()) if cache.exists() else {}
+    physics = TensegrityPhysics(PhysicsConfig(), NoiseModel(), 0)
+    start = time.monotonic()
+    for i, p in enumerate(rep.parameters):
+        key = ",".join(str(int(v)) for v in p)
+        while len(runs.setdefault(key, [])) < k:
+            o = evaluate(tuple(int(v) for v in p), rep.duration, seed=70_000_000 + i * 100 + len(runs[key]), physics=physics)  # fmt: skip
+            runs[key].append([o.dx, o.dy, o.dpsi] if o.ok else None)
+        if (i + 1) % 20 == 0:
+            cache.write_text(json.dumps(runs))
+            print(f"  corrected repertoire: {i + 1}/{len(rep)} elites, {time.monotonic() - start:.0f} s", flush=True)  # fmt: skip
+    cache.write_text(json.dumps(runs))
+    archive = Archive(GridSpec(lower=rep.lower, upper=rep.upper))
+    for p, b, tid in zip(rep.parameters, rep.behaviors, rep.trial_ids, strict=True):
+        archive.add(tuple(int(v) for v in p), *(float(v) for v in b), int(tid))
+    reruns = {tuple(int(v) for v in key.split(",")): [None if b is None else (b[0], b[1], b[2]) for b in bs] for key, bs in runs.items()}  # fmt: skip
+    c = correct(archive, reruns)  # type: ignore[arg-type]
+    checks = [ch for ch in c.checks if ch.runs]
+    spread = []
+    for ch in checks:
+        b = np.asarray(ch.runs)
+        m = median_behavior(ch.runs)
+        spread.append((b[:, 0].std(), b[:, 1].std(), np.angle(np.exp(1j * (b[:, 2] - m[2]))).std()))
+    print(f"corrected repertoire: {len(checks)} elites re-run {k} times, {c.reproducible} "
+          f"({100 * c.reproduce_share:.0f} %) reproduce their bin, corrected coverage "
+          f"{len(c.archive)} bins")  # fmt: skip
+    return Repertoire.from_elites(
+        [ch.elite.parameters for ch in checks], [median_behavior(ch.runs) for ch in checks],
+        lower=rep.lower, upper=rep.upper, duration=rep.duration,
+        trial_ids=[ch.elite.trial_id for ch in checks], source=rep.source + " (corrected)",
+        arm=rep.arm, spread=spread,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -240,6 +286,9 @@ def main() -> None:
     parser.add_argument("--make-fixture", type=Path, help="write the small fixture and exit")
     parser.add_argument("--extended", action="store_true",
                         help="targets 0.3-1.0 m (to the arena edge) and the planner-before row")  # fmt: skip
+    parser.add_argument("--corrected", type=int, default=0, metavar="K",
+                        help="add the damaged robot without adaptation on the corrected "
+                             "repertoire (K re-runs per elite)")  # fmt: skip
     args = parser.parse_args()
     if args.make_fixture is not None:  # the paper run's state after 99 of its shared trials
         build_repertoire(args.make_fixture, 100, 400, max_trials=99)
@@ -256,6 +305,8 @@ def main() -> None:
     print(f"damage: {damage.describe()}; {len(targets)} targets {distances[0]}-{distances[1]} m; "
           f"tolerance {TOLERANCE} m; "
           f"budget {MAX_STEPS} steps of {rep.duration:g} s")  # fmt: skip
+    if args.corrected < 0:
+        parser.error(f"--corrected must be >= 1 re-runs per elite, got {args.corrected}")
     rows = [
         run_row("intact", rep, targets, Damage(), adapt=True),
         run_row("damaged, no adaptation", rep, targets, damage, adapt=False),
@@ -264,13 +315,17 @@ def main() -> None:
     if args.extended:
         rows.append(run_row("intact, whole margin (before)", rep, targets, Damage(), adapt=True,
                             planner=PlannerSettings(edge_from_target=False)))  # fmt: skip
+    if args.corrected:
+        fixed = corrected_repertoire(rep, args.corrected, args.out)
+        rows.append(run_row("damaged, no adapt., corrected", fixed, targets, damage, adapt=False))
     graph = graph_episode(targets[0], args.out) if args.graph else None
     n = len(targets)
     print()
     print(f"{'row':<26} {'success':>9} {'mean steps':>11} {'lower bound':>12} "
           f"{'mean err m':>11} {'median err m':>13} {'wall s':>8}  goal")  # fmt: skip
     goals = {"intact": ">= 95 %" if args.extended else ">= 90 %", "damaged, no adaptation": "",
-             "damaged, GP adaptation": ">= 80 %", "intact, whole margin (before)": ""}  # fmt: skip
+             "damaged, GP adaptation": ">= 80 %", "intact, whole margin (before)": "",
+             "damaged, no adapt., corrected": "> damaged, no adaptation"}  # fmt: skip
     for r in rows:
         print(
             f"{r.name:<26} {100 * r.reached / n:>8.0f}% {np.mean(r.steps):>11.2f} "

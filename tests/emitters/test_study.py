@@ -130,7 +130,14 @@ def test_noise_aware_arms_and_corrected_metrics_per_seed(tmp_path: Path, capsys:
     adaptive = json.loads((out / "arms" / "t" / "gaussian@adaptive" / "seed0.json").read_text())
     seen = [tuple(t[:3]) for t in adaptive["trials"]]
     assert len(set(seen)) < len(seen)  # the arm re-ran parameter sets itself
-    assert "corrected bins" in capsys.readouterr().out
+    md = capsys.readouterr().out
+    assert "corrected bins" in md and "Bin stay" in md and "| 6x6x3 | 108 |" in md
+    # the same study re-binned on a coarser grid (no robot trial): fewer, steadier bins
+    assert main([str(out), "--report-only", "--bins", "6", "6", "3"]) == 0
+    coarse = {r["emitter"]: r for r in csv.DictReader((out / "grid_6x6x3" / "study.csv").open())}
+    for em, r in coarse.items():
+        assert float(r["bins_final_mean"]) <= float(rows[em]["bins_final_mean"])
+    assert main([str(out), "--bins", "6", "6", "3", *args[1:]]) == 2  # only with --report-only
     for arm, why in (("random@adaptive", "random control keeps"),
                      ("bop_elites@adaptive", "cannot be used with emitter 'bop_elites'"),
                      ("gaussian@deep", "unknown archive 'deep'")):  # fmt: skip

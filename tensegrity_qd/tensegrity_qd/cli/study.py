@@ -439,19 +439,19 @@ class StudyPlan:
     def jobs(self, out: str, settings_d: Mapping[str, Any]) -> list[Job]:
         """Every job, in priority order.
 
-        Seed by seed (shared phase, then its arms), then the elite re-runs of the first
-        ``repro_seeds`` seeds, the union pool last: a long study stopped early has whole seeds.
+        Seed by seed (shared phase, its arms, then, for the first ``repro_seeds`` seeds, the
+        re-runs of its arms' elites), the union pool last: a long study stopped early has whole
+        seeds with their corrected metrics.
         """
         jobs: list[Job] = []
-        for s in self.seeds:
+        for i, s in enumerate(self.seeds):
             for name, n1, n2 in self.protocols:
                 shared = f"shared/{name}/{s}"
                 jobs.append(Job(shared, job_shared, (out, settings_d, name, n1, s)))
                 for em in self.emitters:
                     arm_args = (out, settings_d, name, n1, n2, em, s)
                     jobs.append(Job(f"arm/{name}/{em}/{s}", job_arm, arm_args, (shared,)))
-        if self.repro_k > 0:
-            for s in self.seeds[: self.repro_seeds]:
+            if self.repro_k > 0 and i < self.repro_seeds:
                 for name, _, _ in self.protocols:
                     for em in self.emitters:
                         rep_args = (out, settings_d, name, em, s, self.repro_k, self.repro_sample)
@@ -616,13 +616,16 @@ def summarise(out: Path, settings: StudySettings) -> tuple[list[dict[str, Any]],
         for seed, d in sorted(latest.items()):
             k = int(d["k"])
             good = sum(1 for e in d["elites"] if e[2] >= k / 2)
-            repro.append((good, len(d["elites"]), k, int(d["elites_total"])))
+            entry = (good, len(d["elites"]), k, int(d["elites_total"]))
             if seed in by_seed and all(len(e) > 3 for e in d["elites"]) and int(d["trials"]) == len(by_seed[seed].shared) + len(by_seed[seed].trials):  # fmt: skip
-                corr.append(corrected_of(by_seed[seed], settings.grid, d))
+                got = corrected_of(by_seed[seed], settings.grid, d)
+                corr.append(got)
+                entry = (round(got[2] * got[3]) if got[3] else 0, got[3], k, got[4])  # this grid
+            repro.append(entry)
         row["repro"] = repro
-        row["corrected_bins"] = _stat([c[0] for c in corr]) if corr else None
-        row["corrected_qd"] = _stat([c[1] for c in corr]) if corr else None
-        row["reproduce_share"] = _stat([c[2] for c in corr]) if corr else None
+        row["corrected_bins"] = _stat([x[0] for x in corr]) if corr else None
+        row["corrected_qd"] = _stat([x[1] for x in corr]) if corr else None
+        row["reproduce_share"] = _stat([x[2] for x in corr]) if corr else None
         row["corrected_detail"] = corr
         rows.append(row)
     return rows, facts
@@ -655,9 +658,50 @@ def _fmt(s: dict[str, float] | None, digits: int = 0) -> str:
     return text
 
 
-def write_report(out: Path, settings: StudySettings) -> str:
-    """study.md, study.csv, coverage.png, trials.png; returns the Markdown."""
+STAY_GRIDS = ((12, 12, 6), (12, 12, 3), (6, 6, 6), (6, 6, 3))
+
+
+def bin_stay(out: Path, settings: StudySettings) -> list[str]:
+    """Markdown lines: how often two re-runs of one elite share a bin, per candidate grid.
+
+    Over every re-run elite of every arm (the repeat data the re-run measure gives): the
+    probability that two re-runs of the same parameters land in the same bin (the repeatability
+    study's same-bin probability), mean and best over the elites, and the share of elites at
+    least 0.5: an elite whose pair probability is p reproduces its bin with about that chance,
+    so these bound the reproducing share any archive can report on that grid.
+    """
+    from tensegrity_qd.analysis.repeatability import RepeatOutcome, same_bin_probability
+
+    groups: dict[tuple[int, int, int], list[RepeatOutcome]] = {}
+    for path in sorted((out / "repro").glob("*/*/seed*_k*.json")):
+        for row in _read_json(path)["elites"]:
+            if len(row) < 4:
+                continue
+            p = (int(row[1][0]), int(row[1][1]), int(row[1][2]))
+            for b in row[3]:
+                if b is not None:
+                    groups.setdefault(p, []).append(RepeatOutcome(p, settings.duration, *b))
+    groups = {p: g for p, g in groups.items() if len(g) >= 2}
+    if not groups:
+        return []
+    g0 = settings.grid
+    lines = ["", f"Bin stay (repeat data: {len(groups)} parameter sets, "
+             f"{sum(len(g) for g in groups.values())} re-runs): probability that two re-runs of one "
+             "elite land in the same bin", "",
+             "| grid | bins | mean | best | elites with p >= 0.5 |", "|---|---:|---:|---:|---:|"]  # fmt: skip
+    for bins in STAY_GRIDS:
+        archive = Archive(GridSpec(bins, g0.lower, g0.upper, g0.fitness_mode, g0.fitness_norm))
+        ps = np.array([same_bin_probability(g, archive) for g in groups.values()])
+        lines.append(f"| {'x'.join(map(str, bins))} | {archive.spec.cells} | {ps.mean():.2f} | "
+                     f"{ps.max():.2f} | {100 * (ps >= 0.5).mean():.0f} % |")  # fmt: skip
+    return lines
+
+
+def write_report(out: Path, settings: StudySettings, dest: Path | None = None) -> str:
+    """study.md, study.csv, coverage.png, trials.png (into ``dest``, default OUT); the Markdown."""
     rows, facts = summarise(out, settings)
+    dest = out if dest is None else dest
+    dest.mkdir(parents=True, exist_ok=True)
     head = ["protocol", "emitter", "seeds", "trials", *[f"bins@{m}" for m in MILESTONES],
             "% reachable (final)", "phase-2 new bins / random", "trials to random's final",
             "QD score", "ask s/trial", "skipped", "reproducible bins (k re-runs)",
@@ -716,18 +760,19 @@ def write_report(out: Path, settings: StudySettings) -> str:
               "lands; Flageat & Cully 2023), over the seeds whose every elite was re-run; "
               "% reproducing: of those elites. The re-runs measure the archive and are not "
               "part of any arm's trials; an arm's own re-runs (EMITTER@adaptive) are.", ""]  # fmt: skip
+    lines += bin_stay(out, settings)
     md = "\n".join(lines) + "\n"
-    (out / "study.md").write_text(md)
+    (dest / "study.md").write_text(md)
     if csv_rows:
-        with (out / "study.csv").open("w", newline="") as fh:
+        with (dest / "study.csv").open("w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=list(csv_rows[0]))
             w.writeheader()
             w.writerows(csv_rows)
-    _figures(out, settings, facts)
+    _figures(out, settings, facts, dest)
     return md
 
 
-def _figures(out: Path, settings: StudySettings, facts: Mapping[str, Any]) -> None:
+def _figures(out: Path, settings: StudySettings, facts: Mapping[str, Any], dest: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -755,7 +800,7 @@ def _figures(out: Path, settings: StudySettings, facts: Mapping[str, Any]) -> No
         ax.set_title(f"coverage, protocol {protocol} (band: min–max over seeds)")
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "coverage.png", dpi=110)
+    fig.savefig(dest / "coverage.png", dpi=110)
     plt.close(fig)
     # Where each emitter's phase-2 trials went (first seed of each arm): dX-dY of every OK trial,
     # coloured by outcome, over the reachable bins' footprint.
@@ -801,7 +846,7 @@ def _figures(out: Path, settings: StudySettings, facts: Mapping[str, Any]) -> No
     for ax in list(axes.flat)[len(keys) :]:
         ax.axis("off")
     fig.tight_layout()
-    fig.savefig(out / "trials.png", dpi=100)
+    fig.savefig(dest / "trials.png", dpi=100)
     plt.close(fig)
 
 
@@ -829,6 +874,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=10.0, help="trial length (s)")
     p.add_argument("--threshold", type=int, default=100, help="skip when f1+f2+f3 < threshold")
     p.add_argument("--report-only", action="store_true", help="rebuild the report, run nothing")
+    p.add_argument("--bins", type=int, nargs=3, metavar=("NX", "NY", "NPSI"),
+                   help="with --report-only: the report on another grid (as `rebuild --bins`), "
+                        "into OUT/grid_NXxNYxNPSI")  # fmt: skip
     return p
 
 
@@ -862,7 +910,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                       log=lambda s: print(s, file=sys.stderr, flush=True))  # fmt: skip
         elif (args.out / "study.json").exists():
             settings = StudySettings.from_mapping(_read_json(args.out / "study.json")["settings"])
-        print(write_report(args.out, settings))
+        dest = None
+        if args.bins is not None:
+            if not args.report_only:
+                raise ValueError("--bins re-bins a finished study's report: use it with --report-only")
+            g = settings.grid
+            settings = StudySettings(settings.world, settings.duration, settings.threshold,
+                                     GridSpec(tuple(args.bins), g.lower, g.upper, g.fitness_mode, g.fitness_norm))  # fmt: skip
+            dest = args.out / f"grid_{'x'.join(map(str, args.bins))}"
+        print(write_report(args.out, settings, dest))
     except (ValueError, ImportError, FileNotFoundError) as exc:
         print(f"study: error: {exc}", file=sys.stderr)
         return 2

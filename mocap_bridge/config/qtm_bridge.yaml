@@ -18,7 +18,8 @@ qtm_bridge:
     reconnect_backoff_factor: 2.0
     command_timeout: 5.0         # s, per RT command
     first_frame_timeout: 2.0     # s without a first frame after StreamFrames = not measuring
-    stall_timeout: 1.0           # s without frames while streaming = stalled, reconnect
+    stall_timeout: 1.0           # s without frames while streaming (wall and ROS clock) = stalled, reconnect
+    max_held_silence: 30.0       # s: a ROS clock standing still (held sim lab) excuses silence this long at most
     diagnostics_period: 1.0      # s
     startup_grace: 15.0          # s: "QTM not listening" is INFO this long after start, then ERROR
     float32_precision: true      # poses rounded to the float32 precision QTM sends (bags compress 2x)

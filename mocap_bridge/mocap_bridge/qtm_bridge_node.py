@@ -16,6 +16,7 @@ after the bridge): it is logged at INFO for `startup_grace` seconds, then as an 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
@@ -124,6 +125,7 @@ class QtmBridgeNode(Node):
             command_timeout=p["command_timeout"],
             first_frame_timeout=p["first_frame_timeout"],
             stall_timeout=p["stall_timeout"],
+            max_held_silence=p["max_held_silence"],
             backoff_initial=p["reconnect_initial_delay"],
             backoff_max=p["reconnect_max_delay"],
             backoff_factor=p["reconnect_backoff_factor"],
@@ -148,13 +150,22 @@ class QtmBridgeNode(Node):
         self._last_diag_frames = 0
         self._last_diag_dropped = 0
         self._last_diag_time = time.monotonic()
+        # Stream interruptions after streaming began (stall, disconnect, not measuring): on the
+        # ROS clock from the last frame's stamp to the next session's start, for the planner to
+        # mark the trial it cut (diagnostics `interruptions`, `last_interruption`).
+        self._last_stamp_ns = 0
+        self._interruptions = 0
+        self._interruption: tuple[float, float, str] | None = None
         self._last_logged: tuple[State, str] | None = None
         self._repeats = 0
         self._encoder = RigidBodyArrayEncoder(self._frame_id, ())
 
+        # The stall watch counts on the ROS clock too: a simulated lab holding its physics (its
+        # /clock stands still) sends no frames without being stalled; real QTM: ROS = wall time.
         self._client = QtmStreamClient(
-            config, self._on_frame, on_status=self._on_status, on_session=self._on_session
-        )
+            config, self._on_frame, on_status=self._on_status, on_session=self._on_session,
+            clock=lambda: self._clock.now().nanoseconds * 1e-9,
+        )  # fmt: skip
         self.create_timer(p["diagnostics_period"], self._publish_diagnostics)
         self.get_logger().info(
             f"qtm_bridge: QTM {config.host}:{config.port} protocol {config.version}, "
@@ -181,6 +192,7 @@ class QtmBridgeNode(Node):
             "command_timeout": 5.0,
             "first_frame_timeout": 2.0,
             "stall_timeout": 1.0,
+            "max_held_silence": 30.0,
             "diagnostics_period": 1.0,
             "startup_grace": 15.0,
             "float32_precision": True,
@@ -209,6 +221,15 @@ class QtmBridgeNode(Node):
             message = f"{message} (repeated {self._repeats} times)"
         else:
             self._last_logged, self._repeats = key, 0
+        ros_now = self._clock.now().nanoseconds * 1e-9
+        if state in (State.ERROR, State.DISCONNECTED, State.NOT_MEASURING) and self._streamed:
+            if self._interruption is None or not math.isnan(self._interruption[1]):
+                self._interruptions += 1
+                self._interruption = (self._last_stamp_ns * 1e-9, math.nan, message)
+        elif state == State.STREAMING and self._interruption is not None:
+            start, end, why = self._interruption
+            if math.isnan(end):
+                self._interruption = (start, ros_now, why)
         if state == State.STREAMING:
             self._streamed = True
             logger.info(message)
@@ -279,6 +300,7 @@ class QtmBridgeNode(Node):
                         self._pose_encoder.encode(sec, nanosec, position, orientation)
                     )
         done = time.monotonic_ns()
+        self._last_stamp_ns = stamp_ns
         with self._lock:  # the bookkeeping, once the frame is out
             self._gaps.update(frame.frame_number)
             self._tracking.update([b.tracked for b in bodies])
@@ -334,6 +356,10 @@ class QtmBridgeNode(Node):
             ("last_frame_number", str(last_frame)),
             ("frame_number_restarts", str(restarts)),
             ("sessions", str(client.sessions)),
+            ("longest_frame_gap_s", f"{client.longest_gap:.3f}"),
+            ("interruptions", str(self._interruptions)),
+            ("last_interruption", "" if self._interruption is None else
+             "{:.6f} {:.6f} {}".format(*self._interruption)),  # ROS s from, to (nan: still), why
             ("latency_receive_to_publish_p50_ms", fmt(lat50, 1e3)),
             ("latency_receive_to_publish_p99_ms", fmt(lat99, 1e3)),
             ("stamp_age_at_publish_p50_ms", fmt(lag50, 1e3)),
@@ -358,6 +384,12 @@ class QtmBridgeNode(Node):
     def destroy_node(self) -> None:
         """Stop the QTM client before the publishers go away."""
         self._client.stop()
+        with contextlib.suppress(Exception):  # diagnostics only
+            self.get_logger().info(
+                f"stream: {self._client.frames} frames in {self._client.sessions} session(s), "
+                f"longest gap between frames {self._client.longest_gap:.3f} s (wall), "
+                f"{self._interruptions} interruption(s)"
+            )
         super().destroy_node()
 
 

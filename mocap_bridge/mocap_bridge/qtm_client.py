@@ -73,6 +73,7 @@ class StreamConfig:
     command_timeout: float = 5.0
     first_frame_timeout: float = 2.0
     stall_timeout: float = 1.0
+    max_held_silence: float = 30.0
     backoff_initial: float = 0.5
     backoff_max: float = 5.0
     backoff_factor: float = 2.0
@@ -84,7 +85,10 @@ class StreamConfig:
         parts = self.version.strip().split(".")
         if len(parts) != 2 or not all(p.isdigit() for p in parts):
             raise BridgeConfigError(f"version {self.version!r} is not of the form 'major.minor'")
-        for name in ("command_timeout", "first_frame_timeout", "stall_timeout", "backoff_initial"):
+        for name in (
+            "command_timeout", "first_frame_timeout", "stall_timeout", "max_held_silence",
+            "backoff_initial",
+        ):  # fmt: skip
             if getattr(self, name) <= 0:
                 raise BridgeConfigError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.backoff_max < self.backoff_initial or self.backoff_factor < 1.0:
@@ -104,6 +108,7 @@ class StreamConfig:
             command_timeout=self.command_timeout,
             first_frame_timeout=self.first_frame_timeout,
             stall_timeout=self.stall_timeout,
+            max_held_silence=self.max_held_silence,
             backoff_initial=self.backoff_initial,
             backoff_max=self.backoff_max,
             backoff_factor=self.backoff_factor,
@@ -179,8 +184,16 @@ class QtmStreamClient:
         on_frame: Callable[[Frame], None],
         on_status: Callable[[State, str], None] | None = None,
         on_session: Callable[[Session], None] | None = None,
+        clock: Callable[[], float] | None = None,
     ) -> None:
+        """``clock`` (seconds; e.g. the ROS clock): the stream stalls only when it ran on too.
+
+        A simulated lab whose time stands still (its physics held) sends no frames and is not
+        stalled; a real QTM's clock is the wall clock. Without ``clock``, wall time only.
+        """
         self.config = config.validate()
+        self._clock = clock
+        self._last_frame_clock = 0.0
         self._on_frame = on_frame
         self._on_status = on_status
         self._on_session = on_session
@@ -194,6 +207,7 @@ class QtmStreamClient:
         self._thread: threading.Thread | None = None
         self._stop: asyncio.Event | None = None
         self._last_frame_monotonic = 0.0
+        self.longest_gap = 0.0  # wall seconds between two frames of one session, the longest
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -352,7 +366,12 @@ class QtmStreamClient:
                 problem.append(exc)
                 connection.disconnect()
                 return
-            self._last_frame_monotonic = time.monotonic()
+            now = time.monotonic()
+            if first.done():  # the longest wall gap between two frames of a session
+                self.longest_gap = max(self.longest_gap, now - self._last_frame_monotonic)
+            self._last_frame_monotonic = now
+            if self._clock is not None:
+                self._last_frame_clock = self._clock()
             self.frames += 1
             if not first.done():
                 first.set_result(None)
@@ -426,7 +445,7 @@ class QtmStreamClient:
                     raise _SessionEndError(
                         State.NOT_MEASURING, f"QTM stopped measuring ({stop_event.result().name})"
                     )
-                silence = time.monotonic() - self._last_frame_monotonic
+                silence = self._silence()
                 if silence > cfg.stall_timeout:
                     raise _SessionEndError(
                         State.DISCONNECTED,
@@ -434,6 +453,18 @@ class QtmStreamClient:
                     )
         finally:
             stopper.cancel()
+
+
+    def _silence(self) -> float:
+        """Seconds without a frame: on the wall clock, and on ``clock`` while it stood still.
+
+        A clock that stood still since the last frame (a held simulated lab) excuses the silence
+        up to ``max_held_silence`` wall seconds (a lab paused as a whole is then a stall too).
+        """
+        wall = time.monotonic() - self._last_frame_monotonic
+        if self._clock is None or wall > self.config.max_held_silence:
+            return wall
+        return min(wall, max(0.0, self._clock() - self._last_frame_clock))
 
 
 def config_from_values(

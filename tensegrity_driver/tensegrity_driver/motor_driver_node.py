@@ -130,7 +130,12 @@ class MotorDriverNode(Node):
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         # Simulated lab only: hold its physics at motors-on and motors-off, so a drive is as
         # long in the physics as stamped at any speed-up (sim_lockstep.py). Off in the real lab.
-        self.lockstep = SimLockstep(self) if bool(p("sim_lockstep", False).value) else None
+        # `sim_lockstep_timeout`: wall s a hold may take to be confirmed (a lab on a schedule
+        # first runs up to the drive's scheduled start; sim_lab.yaml gives it more).
+        lockstep_timeout = float(p("sim_lockstep_timeout", 1.0).value)
+        self.lockstep = (
+            SimLockstep(self, lockstep_timeout) if bool(p("sim_lockstep", False).value) else None
+        )
         self.state_pub = self.create_publisher(MotorState, "/motors/state", reliable)
         self.telemetry_pub = self.create_publisher(
             StrutTelemetry, "/motors/telemetry", qos_profile_sensor_data

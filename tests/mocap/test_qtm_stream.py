@@ -348,3 +348,81 @@ def test_protocol_errors_reported(cls: type[QtmServer], text: str) -> None:
         client.stop()
         bad.stop()
     assert not got.frames
+
+
+class PausingFeeder(Feeder):
+    """A Feeder whose frames pause (connection open, nothing sent) while ``paused`` is set."""
+
+    def __init__(self, server: QtmServer, rate: float = 100.0) -> None:
+        super().__init__(server, rate)
+        self.paused = threading.Event()
+
+    def _run(self) -> None:
+        k = 0
+        while not self._stop.is_set():
+            if not self.paused.is_set():
+                k += 1
+                self.server.publish_frame(k * 10000, list(ground_truth(k)))
+            time.sleep(1.0 / self.rate)
+
+
+class FakeClock:
+    """The lab clock the bridge reads (seconds): runs with the wall clock unless frozen."""
+
+    def __init__(self) -> None:
+        self.frozen_at: float | None = None
+
+    def __call__(self) -> float:
+        return self.frozen_at if self.frozen_at is not None else time.monotonic()
+
+
+@pytest.mark.parametrize("clock_runs", [True, False], ids=["clock runs", "no clock"])
+def test_a_stream_paused_longer_than_the_stall_timeout_is_a_stall(
+    server: QtmServer, clock_runs: bool
+) -> None:
+    """A genuine pause (QTM sends nothing, its clock runs on): stalled, reconnected, streams again."""
+    got = Collector()
+    clock = FakeClock() if clock_runs else None
+    client = QtmStreamClient(StreamConfig(port=server.port, **FAST), got.frame, got.status,  # type: ignore[arg-type]
+                             clock=clock)  # fmt: skip
+    client.start()
+    try:
+        with PausingFeeder(server) as feeder:
+            assert wait_until(lambda: len(got.frames) > 10, 5.0), got.states
+            feeder.paused.set()
+            assert wait_until(lambda: got.saw(State.DISCONNECTED, "stream stalled"), 3.0), got.states
+            feeder.paused.clear()
+            count = len(got.frames)
+            assert wait_until(lambda: len(got.frames) > count + 10, 5.0), got.states
+    finally:
+        client.stop()
+    assert client.sessions >= 2
+
+
+def test_a_held_lab_is_not_a_stall_but_a_paused_lab_is_after_max_held_silence(
+    server: QtmServer,
+) -> None:
+    """Frames pause 3x the stall timeout while the lab clock stands still: one session, no stall;
+    the same pause longer than max_held_silence is one."""
+    got = Collector()
+    clock = FakeClock()
+    client = QtmStreamClient(StreamConfig(port=server.port, **{**FAST, "max_held_silence": 2.5}),  # type: ignore[arg-type]
+                             got.frame, got.status, clock=clock)  # fmt: skip
+    client.start()
+    try:
+        with PausingFeeder(server) as feeder:
+            assert wait_until(lambda: len(got.frames) > 10, 5.0), got.states
+            clock.frozen_at = clock()
+            feeder.paused.set()
+            time.sleep(1.5)  # 3x stall_timeout
+            assert not got.saw(State.DISCONNECTED), got.states
+            clock.frozen_at = None
+            feeder.paused.clear()
+            count = len(got.frames)
+            assert wait_until(lambda: len(got.frames) > count + 10, 5.0), got.states
+            assert client.sessions == 1
+            clock.frozen_at = clock()  # the lab paused as a whole, past max_held_silence
+            feeder.paused.set()
+            assert wait_until(lambda: got.saw(State.DISCONNECTED, "stream stalled"), 4.0), got.states
+    finally:
+        client.stop()

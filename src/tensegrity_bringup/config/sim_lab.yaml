@@ -22,6 +22,9 @@ motor_driver:
     # (before the start is written) and at motors-off (until the stop is written), so a 10 s
     # drive is 10 s of physics at any speed-up (tensegrity_driver/sim_lockstep.py).
     sim_lockstep: true
+    # a hold before a drive is confirmed once the lab reached the drive's scheduled start (the
+    # planner's lab_schedule): up to the whole cooldown of physics on a loaded machine
+    sim_lockstep_timeout: 10.0
 qtm_bridge:
   ros__parameters:
     use_sim_time: true
@@ -75,4 +78,8 @@ map_elites:
     duration: 10.0
     cooldown: 2.0
     seed: 0
+    # Deterministic mode (simulated lab only): sim_lab starts every drive exactly `cooldown`
+    # after the previous one's end, holding its physics until the drive begins, so the same
+    # seed gives the same experiment (README "Deterministic mode"). Never on a real lab.
+    lab_schedule: true
     results_dir: results

@@ -343,7 +343,9 @@ def run_demo(
             "protocol": args.protocol, "n_shared": n_shared, "n_arm": n_arm,
             "seed": args.seed, "duration": args.duration, "cooldown": args.cooldown,
             "results_dir": str(results), "experiment_id": exp_id,
-            "emitter": args.emitter, "emitter_options": json.dumps(args.emitter_options)}},
+            "emitter": args.emitter, "emitter_options": json.dumps(args.emitter_options),
+            # deterministic mode when accelerated; real time stays paced by the wall clock
+            "lab_schedule": args.rtf != 1.0}},
     }  # fmt: skip
     if args.protocol != "repeatability":
         overrides["map_elites"]["ros__parameters"].update(

@@ -1,8 +1,9 @@
-"""A progress bar (tqdm) for an experiment run by the graph: trials done, ETA, coverage, QD score.
+"""A progress bar (tqdm) for an experiment run by the graph: slots done, ETA, coverage, QD score.
 
 The planner appends one JSON record per finished trial to ``<experiment>/trials.jsonl``; a
 watcher thread follows that file (nothing on the ROS graph), so the bar works for any graph the
-supervisor starts. Coverage and QD score per arm follow the paper's archives: an arm's archive
+supervisor starts. The bar counts budget slots (a retried trial's slot once), so it ends at 100 %
+with retries shown beside it; the checkpoint's slot counter is the exact count when readable. Coverage and QD score per arm follow the paper's archives: an arm's archive
 holds the shared random trials plus its own (864 bins, the best fitness per bin).
 """
 
@@ -20,6 +21,7 @@ from tqdm import tqdm  # type: ignore[import-untyped]
 
 GRID_CELLS = 12 * 12 * 6
 SHARED = "shared"
+STATUS_OK, STATUS_SKIPPED = 0, 1  # TrialRecord status values (tensegrity_qd.core.Status)
 
 
 def arm_stats(
@@ -53,6 +55,32 @@ class _TqdmWriter:
         """Nothing buffered."""
 
 
+def slots_done(records: list[dict[str, Any]], checkpoint: Path | None = None) -> int:
+    """Budget slots consumed: the checkpoint's counter, else what the records alone show.
+
+    From the records: a slot is consumed once a trial of it is OK or skipped, or a later slot
+    started (a slot given up after its retries shows when the next one starts).
+    """
+    if checkpoint is not None:
+        with contextlib.suppress(OSError, ValueError, TypeError, KeyError):
+            return int(json.loads(checkpoint.read_text())["slot"])
+    done: set[int] = set()
+    latest = -1
+    for r in records:
+        slot = int(r.get("slot", -1))
+        if r.get("status") in (STATUS_OK, STATUS_SKIPPED):
+            done.add(slot)
+        latest = max(latest, slot)
+    done.update(s for s in {int(r.get("slot", -1)) for r in records} if s < latest)
+    done.discard(-1)
+    return len(done)
+
+
+def retries(records: list[dict[str, Any]]) -> int:
+    """Trials that ran a slot again (attempt > 0)."""
+    return sum(1 for r in records if int(r.get("attempt", 0)) > 0)
+
+
 def read_records(path: Path) -> list[dict[str, Any]]:
     """Records of a trials.jsonl (a partial last line is skipped)."""
     records = []
@@ -65,25 +93,39 @@ def read_records(path: Path) -> list[dict[str, Any]]:
 
 @contextlib.contextmanager
 def experiment_progress(exp_dir: Path, total: int, period: float = 0.5) -> Iterator[IO[str]]:
-    """Show a bar while the body runs; yields a stream to print node output through."""
-    path = exp_dir / "trials.jsonl"
-    initial = len(read_records(path))  # a resumed experiment starts where it was
-    bar = tqdm(total=total, initial=initial, unit="trial", dynamic_ncols=True, desc="trials",
+    """Show a bar of budget slots while the body runs; yields a stream for node output."""
+    path, checkpoint = exp_dir / "trials.jsonl", exp_dir / "checkpoint.json"
+    records = read_records(path)
+    initial = slots_done(records, checkpoint)  # a resumed experiment starts where it was
+    bar = tqdm(total=total, initial=initial, unit="slot", dynamic_ncols=True, desc="slots",
                smoothing=0.05)  # fmt: skip
     stop = threading.Event()
 
+    def show(seen: int) -> int:
+        records = read_records(path)
+        done = slots_done(records, checkpoint)
+        if done != seen:
+            bar.update(done - seen)
+        stats = arm_stats(records)
+        extra = retries(records)
+        bar.set_postfix_str(
+            (f"retries {extra}  " if extra else "")
+            + "  ".join(f"{arm}: cov {100 * c:.1f}% QD {q:.1f}" for arm, (c, q) in stats.items())
+        )
+        return done
+
+    seen = [initial]
+
     def watch() -> None:
-        seen = initial
+        size = -1
         while not stop.wait(period):
-            records = read_records(path)
-            if len(records) == seen:
+            try:
+                now = path.stat().st_size
+            except OSError:  # no trial finished yet
                 continue
-            bar.update(len(records) - seen)
-            seen = len(records)
-            stats = arm_stats(records)
-            bar.set_postfix_str(
-                "  ".join(f"{arm}: cov {100 * c:.1f}% QD {q:.1f}" for arm, (c, q) in stats.items())
-            )
+            if now != size:
+                size = now
+                seen[0] = show(seen[0])
 
     thread = threading.Thread(target=watch, name="progress", daemon=True)
     thread.start()
@@ -92,4 +134,5 @@ def experiment_progress(exp_dir: Path, total: int, period: float = 0.5) -> Itera
     finally:
         stop.set()
         thread.join()
+        seen[0] = show(seen[0])  # the last trial's slot (the checkpoint is written before it)
         bar.close()

@@ -322,6 +322,13 @@ class QtmServer:
             return True
         return all(self._frame_number % d == 0 for d in self._divisors)
 
+    def next_on_every_stream(self) -> bool:
+        """Whether every client's stream carries the next frame number (True: none streams)."""
+        if not self.faults.measuring:
+            return True
+        upcoming = self._frame_number + 1
+        return all(upcoming % d == 0 for d in self._divisors)
+
     def skip_frame(self) -> int:
         """Advance the frame number without sending anything (a frame no client streams)."""
         with self._lock:

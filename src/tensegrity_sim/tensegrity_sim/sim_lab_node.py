@@ -34,12 +34,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import String
+from std_msgs.msg import Float64, String
 
 from tensegrity_common import (
     HELD_TOPIC,
     HOLD_TOPIC,
     LOCKSTEP_QOS,
+    REST_TOPIC,
     init_without_signal_handlers,
     install_stop_handlers,
     make_executor,
@@ -180,6 +181,7 @@ class SimLabNode(Node):
         # stream), so each advance is one MuJoCo call: fewer GIL round trips on the serial path.
         config = PhysicsConfig(body_names=names, sample_period=LAB_SAMPLE_PERIOD)
         self.physics = TensegrityPhysics(config, noise, seed, self.damage)
+        self.seed = seed
         self.reset_seed = seed
         self.lock = threading.Lock()
         self.commanded = [0, 0, 0]
@@ -199,6 +201,8 @@ class SimLabNode(Node):
         self.mocap_seen = 0.0  # monotonic time of the last /mocap/rigid_bodies message
         self.waited = 0.0  # wall seconds the lab waited for the graph
         self.held_wall = 0.0  # wall seconds the physics was held by the driver (lockstep)
+        # the longest single pause of the physics (wall s) by kind, logged at the end
+        self.longest = {"hold": 0.0, "start hold": 0.0, "pacing wait": 0.0}
         self.mocap_event = threading.Event()  # set by every /mocap/rigid_bodies message
         if self.max_mocap_lag > 0:
             self.create_subscription(
@@ -215,6 +219,13 @@ class SimLabNode(Node):
         self.hold_changed = threading.Event()
         self.held_pub = self.create_publisher(Clock, HELD_TOPIC, LOCKSTEP_QOS)
         self.create_subscription(Clock, HOLD_TOPIC, self.on_hold, LOCKSTEP_QOS, raw=True)
+        # The planner's schedule (deterministic mode, tensegrity_common.lockstep): every drive
+        # starts exactly `rest` s after the previous one ended; the lab runs the rest and holds
+        # there until the drive begins (at most `rest_timeout` wall s, then it runs on).
+        self.rest_timeout = float(d("rest_timeout", 20.0).value)
+        self.rest_request: float | None = None  # a new schedule the physics thread has not seen
+        self.rest_held_wall = 0.0  # wall seconds the physics waited at a scheduled start
+        self.create_subscription(Float64, REST_TOPIC, self.on_rest, LOCKSTEP_QOS)
 
         struts = [
             StrutSpec(
@@ -276,6 +287,35 @@ class SimLabNode(Node):
         self.hold_until = sec + nanosec * 1e-9 if (sec or nanosec) else None
         self.hold_changed.set()
 
+    def on_rest(self, msg: Float64) -> None:
+        """The planner's schedule: rest between drives (s; <= 0 ends the schedule)."""
+        self.rest_request = float(msg.data) if math.isfinite(msg.data) else 0.0
+        self.hold_changed.set()
+
+    def hold_for_drive(self, sim_time: float) -> bool:
+        """At a scheduled start: hold the physics until a drive begins (a driver hold arrives).
+
+        Also ends at a new schedule, at stop, or after `rest_timeout` wall seconds (warned; then
+        False).
+        """
+        self.publish_clock(sim_time)
+        start = time.monotonic()
+        while not self.stop_event.is_set():
+            self.hold_changed.clear()
+            if self.hold_until is not None or self.rest_request is not None:
+                break
+            if time.monotonic() - start > self.rest_timeout:
+                self.get_logger().warning(
+                    f"no drive began at the scheduled start t={sim_time + 1 / self.frequency:.3f} s "
+                    f"within {self.rest_timeout:g} s: running on"
+                )
+                self.rest_held_wall += time.monotonic() - start
+                return False
+            self.hold_changed.wait(0.05)
+        self.rest_held_wall += time.monotonic() - start
+        self.longest["start hold"] = max(self.longest["start hold"], time.monotonic() - start)
+        return True
+
     def hold(self, sim_time: float) -> None:
         """Hold the physics at `sim_time` (on /clock and confirmed) while the driver's hold lasts."""
         self.publish_clock(sim_time)
@@ -295,6 +335,7 @@ class SimLabNode(Node):
                 break
             self.hold_changed.wait(0.05)
         self.held_wall += time.monotonic() - start
+        self.longest["hold"] = max(self.longest["hold"], time.monotonic() - start)
 
     def wait_for_graph(self, sim_time: float) -> None:
         """Hold the physics while the mocap stream in the graph lags more than `max_mocap_lag`.
@@ -313,6 +354,7 @@ class SimLabNode(Node):
                 break
             self.mocap_event.wait(0.01)
         self.waited += time.monotonic() - start
+        self.longest["pacing wait"] = max(self.longest["pacing wait"], time.monotonic() - start)
 
     # -- BLE and faults ----------------------------------------------------------------------
     def on_speed(self, strut_index: int, speed: int) -> None:
@@ -419,18 +461,55 @@ class SimLabNode(Node):
         on_stream = True  # every QTM stream carried the current frame (or none streams)
         classified: float | None = None  # the hold time last seen, and whether it asked "now"
         hold_now = False
+        # The planner's schedule (deterministic mode): a drive starts at `start_frame` at the
+        # earliest (`rest` after the previous drive's end); reaching it first, the lab holds.
+        rest = 0.0
+        start_frame: int | None = None
+        reset_pending = False  # a new schedule: the robot back at its start pose on a stream frame
+        drive_active = False  # a driver hold "now" began a drive that has not released yet
+        rest_frames = 0
         while not self.stop_event.is_set():
+            request = self.rest_request
+            if request is not None:
+                self.rest_request = None
+                rest, start_frame, reset_pending = max(0.0, request), None, request > 0
+                rest_frames = round(rest * self.frequency)
+            if reset_pending and on_stream:
+                owed, quiet_since, reset_pending = 0, sim_time, False
+                self.start_schedule(sim_time)
+                start_frame = frame + rest_frames
             until = self.hold_until
+            if until is None and drive_active:  # released without an end hold (a failed drive)
+                drive_active = False
+                start_frame = frame + rest_frames if rest else None
             if until is not None:
                 if until != classified:  # a new hold: at a time already reached, it means now
                     classified, hold_now = until, until <= sim_time + 1e-9
-                if (
-                    on_stream
-                    if hold_now
-                    else (frame + 1) * frame_period > until + 0.5 * frame_period
-                ):
+                    if not hold_now:  # a drive's end: a drive runs (even one started unheld)
+                        drive_active, start_frame = True, None
+                if hold_now:  # on a frame every stream carries, not before a scheduled start
+                    due = on_stream and not reset_pending and (
+                        start_frame is None or frame >= start_frame
+                    )
+                else:
+                    due = (frame + 1) * frame_period > until + 0.5 * frame_period
+                if due:
                     qtm.flush()  # the graph sees every frame so far while the lab holds
+                    if hold_now:
+                        drive_active, start_frame = True, None
                     self.hold(sim_time)  # the frame at `until` (or the current one) was the last
+                    if drive_active and self.hold_until is None:  # released at the drive's end
+                        drive_active = False
+                        start_frame = frame + rest_frames if rest else None
+            elif (
+                start_frame is not None
+                and frame + 1 >= start_frame
+                and qtm.next_on_every_stream()
+            ):  # the scheduled start is the next frame: hold before it until the drive begins
+                qtm.flush()
+                if not self.hold_for_drive(sim_time):
+                    start_frame = None  # nobody drove: run on
+                continue
             with self.lock:
                 wanted = (self.commanded[0], self.commanded[1], self.commanded[2])
                 damage = self.damage
@@ -506,6 +585,17 @@ class SimLabNode(Node):
                 self.reset_robot()
         return 0
 
+    def start_schedule(self, sim_time: float) -> None:
+        """A new schedule: the robot back at its start pose (seed), as at the lab's start."""
+        self.reset_seed = self.seed
+        self.physics.reset(self.seed)
+        with self.lock:
+            self.physics.set_speeds(tuple(self.commanded))
+        self.get_logger().info(
+            f"deterministic schedule from t={sim_time:.3f} s: robot at its start pose, drives "
+            "start exactly one rest after the previous drive's end"
+        )
+
     def reset_robot(self) -> None:
         """Put the robot back at the origin (seeded, so runs stay reproducible)."""
         self.reset_seed += 1
@@ -564,7 +654,10 @@ class SimLabNode(Node):
         with contextlib.suppress(Exception):  # diagnostics only, after everything stopped
             self.get_logger().info(
                 f"physics thread: held {self.held_wall:.1f} wall s by the driver's lockstep, "
-                f"waited {self.waited:.1f} wall s for the graph's mocap stream (max_mocap_lag)"
+                f"{self.rest_held_wall:.1f} wall s at scheduled drive starts, "
+                f"waited {self.waited:.1f} wall s for the graph's mocap stream (max_mocap_lag); "
+                "longest pause (wall s): "
+                + ", ".join(f"{kind} {seconds:.3f}" for kind, seconds in self.longest.items())
             )
 
 

@@ -10,7 +10,9 @@ motors-on is duration + cooldown + the drive's own start latency, and a bag hold
 ``open_lead`` s of the resting robot before motors-on. Trials below the speed threshold are
 recorded as skipped without robot time (inside the cooldown of the trial before). A run's first
 trial drives as soon as its bag is open; the run waits out its last cooldown before it returns
-done. After a crash a new runner on the same folder resumes: the interrupted trial is recorded
+done. Deterministic mode (``lab_schedule``, the simulated lab): the lab itself starts every drive
+exactly one cooldown after the previous one's end and holds its physics there until the drive
+begins, so trial starts on the lab clock depend on the experiment alone. After a crash a new runner on the same folder resumes: the interrupted trial is recorded
 as aborted and retried under the next trial id; a ``trials.jsonl`` left behind is rewritten
 from the checkpoint.
 """
@@ -37,6 +39,7 @@ from tensegrity_qd.io.bag_io import repair_interrupted_bag
 from tensegrity_qd.io.folder import ExperimentFolder
 from tensegrity_qd.lab.port import DriveResult, DriveStatus, Lab, LabStopped, Measurement
 
+STREAM_CUT = "mocap bridge:"  # a lab fault naming a mocap stream interruption in the window
 OPEN_LEAD_S = 0.3  # s before the cooldown's end at which the next trial's bag is opened
 #: timing marks of waits (lab time, not software time): left out of the "software ms" log
 WAIT_MARKS = frozenset({"drive done", "cooled", "rested"})
@@ -74,8 +77,9 @@ def classify(
 ) -> TrialOutcome:
     """Trial outcome from the drive, the measurement and the lab's faults in the window.
 
-    Rejected goal or a driver fault: DRIVER_FAULT; canceled: ABORTED; a lab fault in the window:
-    SIM_FAULT (behavior kept); tracking poor: TRACKING_LOST; else OK.
+    Rejected goal or a driver fault: DRIVER_FAULT; canceled: ABORTED; the mocap stream
+    interrupted in the window (a fault starting with ``STREAM_CUT``): TRACKING_LOST naming it; a
+    lab fault in the window: SIM_FAULT (behavior kept); tracking poor: TRACKING_LOST; else OK.
     """
     on, off = drive.motors_on, drive.motors_off
     if drive.status == DriveStatus.REJECTED:
@@ -86,7 +90,10 @@ def classify(
         return TrialOutcome(spec.trial_id, status, status_detail=f"driver: {drive.message}",
                             motors_on=on, motors_off=off)  # fmt: skip
     m = measurement if measurement is not None else Measurement(ok=False, message="no measurement")
-    if faults:
+    cut = [f for f in faults if f.startswith(STREAM_CUT)]
+    if cut:  # the bridge lost the stream in the window (e.g. reconnected): named, not counted
+        status, detail = Status.TRACKING_LOST, cut[0]
+    elif faults:
         status, detail = Status.SIM_FAULT, f"simulated lab: {faults[0]}"
     elif m.ok:
         status, detail = Status.OK, ""
@@ -105,6 +112,11 @@ class ExperimentRunner:
     ``fault_margin`` widens the window in which lab faults fail a trial (before, after; s).
     ``open_lead``: the bag is opened this long (lab s) before the cooldown ends (the OPEN's own
     latency, waiting for the bag's first mocap frame, hides in it).
+    ``lab_schedule`` (deterministic mode, a simulated lab with ``schedule_starts``): the lab
+    starts every drive exactly ``cooldown`` after the previous one's end (the first one
+    ``cooldown`` after the robot is put at its start pose), holding its physics there until the
+    drive begins; the runner sends the OPEN and, without waiting for its answer, the drive, so
+    a trial's start on the lab clock is a function of the experiment alone.
     """
 
     def __init__(
@@ -120,6 +132,7 @@ class ExperimentRunner:
         fault_margin: tuple[float, float] = (0.5, 1.0),
         report: bool = True,
         open_lead: float = OPEN_LEAD_S,
+        lab_schedule: bool = False,
     ) -> None:
         """Open (create or resume) the experiment folder; ConfigurationError names a problem."""
         self.lab = lab
@@ -129,6 +142,8 @@ class ExperimentRunner:
         self.fault_margin = fault_margin
         self.report = report
         self.open_lead = open_lead
+        self.lab_schedule = lab_schedule
+        self.open_answer: Callable[[], float | None] | None = None  # the OPEN sent, unanswered
         self.ready_at: float | None = None  # lab time the cooldown of the last drive ends
         self.folder = ExperimentFolder.open(Path(results_dir), config, experiment_id, extra)
         if self.folder.ignored:
@@ -173,9 +188,17 @@ class ExperimentRunner:
                 f"{'resumed at' if self.resumed else 'starting with'} {len(exp.records)} trials; "
                 f"folder {self.folder.path}"
             )
+            if self.lab_schedule:
+                schedule = getattr(self.lab, "schedule_starts", None)
+                if schedule is None or not schedule(exp.config.cooldown):
+                    self.log.warning("lab_schedule: the lab does not schedule drive starts "
+                                     "(not the simulated lab?); cooldowns on the lab clock")  # fmt: skip
+                    self.lab_schedule = False
             while not stopped():
                 spec = exp.ask()
                 if spec is None:
+                    if self.lab_schedule:
+                        self.lab.schedule_starts(0.0)  # type: ignore[attr-defined]
                     self.rest()  # done: whatever follows finds the robot at rest
                     break
                 self.run_trial(spec)
@@ -262,12 +285,15 @@ class ExperimentRunner:
                 "skip": str(spec.skip), "duration": str(spec.duration),
                 "attempt": str(spec.attempt), "slot": str(spec.slot),
             }  # fmt: skip
-            self.recording_from = self.lab.open_recording(
-                spec, self.folder.bag_path(spec.trial_id), metadata
-            )
-            self.mark("bag open")
+            path = self.folder.bag_path(spec.trial_id)
+            if self.lab_schedule and not spec.skip:  # the lab holds the start: drive at once
+                self.open_answer = self.lab.start_recording(spec, path, metadata)  # type: ignore[attr-defined]
+                self.mark("open sent")
+            else:
+                self.recording_from = self.lab.open_recording(spec, path, metadata)
+                self.mark("bag open")
         try:
-            if not spec.skip:
+            if not spec.skip and not self.lab_schedule:
                 self.rest()
                 self.mark("rested")
             outcome = self.experiment.skipped_outcome(spec) if spec.skip else self.measure(spec)
@@ -283,7 +309,12 @@ class ExperimentRunner:
         Sets :attr:`ready_at`: motors-off (the lab's now after a failed drive) + cooldown.
         """
         self.ready_at = None
-        drive = self.lab.drive(spec)
+        try:
+            drive = self.lab.drive(spec)
+        finally:
+            answer, self.open_answer = self.open_answer, None
+            if answer is not None:
+                self.recording_from = answer()
         self.mark("drive done")
         off = drive.motors_off
         if drive.status != DriveStatus.SUCCEEDED or not math.isfinite(off):

@@ -13,6 +13,7 @@ thread waits, interruptible by shutdown (:class:`LabStopped`).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -31,9 +32,9 @@ from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
 from rclpy.task import Future
-from std_msgs.msg import String
+from std_msgs.msg import Float64, String
 
-from tensegrity_common import helper_node
+from tensegrity_common import LOCKSTEP_QOS, REST_TOPIC, helper_node
 from tensegrity_msgs.action import DriveMotors
 from tensegrity_msgs.msg import MotorState, RigidBodyArray
 from tensegrity_msgs.srv import ComputeBehavior, RecordTrial
@@ -117,9 +118,12 @@ class GraphLab(Node):
         # Health of the parts, for abort causes: last /motors/state, last bridge diagnostics.
         self.motor_state_seen = math.nan  # monotonic time of the last /motors/state
         self.bridge_seen, self.bridge_seen_ros, self.bridge_status = math.nan, math.nan, (0, "")
+        # The bridge's stream interruptions (ROS s from, to; why), to mark the trial one cut.
+        self.bridge_interruptions: dict[int, tuple[float, float, str]] = {}
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, 10)
         self.stop_event = threading.Event()
         self.pending_close: Future | None = None
+        self.rest_pub = self.create_publisher(Float64, REST_TOPIC, LOCKSTEP_QOS)
         self.active_drive: Any = None  # goal handle of the running drive
         self._mocap_raw: bytes | None = None
         self._mocap_lock = threading.Lock()
@@ -159,6 +163,11 @@ class GraphLab(Node):
                 self.bridge_status = (int.from_bytes(status.level, "little")
                                       if isinstance(status.level, bytes) else int(status.level),
                                       status.message)  # fmt: skip
+                values = {kv.key: kv.value for kv in status.values}
+                with contextlib.suppress(KeyError, ValueError):
+                    count = int(values["interruptions"])
+                    start, end, why = values["last_interruption"].split(" ", 2)
+                    self.bridge_interruptions[count] = (float(start), float(end), why)
 
     # -- abort causes ---------------------------------------------------------------------
     def stop_cause(self, what: str) -> str:
@@ -282,16 +291,6 @@ class GraphLab(Node):
         end = self.now() + seconds
         self.until(lambda: self.now() >= end, time.monotonic() + 1e9, "cooldown", poll=0.01)
 
-    def _recorder(self, request: Any, what: str) -> Any:
-        try:
-            response = self.call(lambda: self.recorder.call_async(request), 30.0, what)
-            if not response.success:
-                self.get_logger().error(f"trial_recorder: {response.message}")
-            return response
-        except TimeoutError as exc:  # the executor did not send it; a missing bag must not stop a run
-            self.get_logger().error(str(exc))
-            return None
-
     def flush_recording(self, timeout: float = 30.0) -> None:
         """Wait for the previous trial's bag to be closed (also while stopping)."""
         future, self.pending_close = self.pending_close, None
@@ -309,16 +308,58 @@ class GraphLab(Node):
         self, spec: TrialSpec, path: Path, metadata: dict[str, str]
     ) -> float | None:
         """OPEN the trial's bag (after the previous one is closed); its first frame's stamp."""
+        return self.start_recording(spec, path, metadata)()
+
+    def start_recording(
+        self, spec: TrialSpec, path: Path, metadata: dict[str, str]
+    ) -> Callable[[], float | None]:
+        """Send the OPEN (after the previous bag is closed); the call returned waits for its answer.
+
+        The deterministic schedule drives right after the OPEN is sent: a lab held at the
+        scheduled start streams the bag's first frame only once the drive begins.
+        """
         self.flush_recording()
-        exp_id = self.experiment_id
-        response = self._recorder(RecordTrial.Request(command=RecordTrial.Request.OPEN, experiment_id=exp_id,
-                                           trial_id=spec.trial_id, bag_path=str(path),
-                                           parameters=list(spec.parameters),
-                                           metadata_json=json.dumps(metadata)), "trial_recorder")  # fmt: skip
-        if response is None or not response.success:
-            return None
-        first = bag_io.first_frame_of(response.message)
-        return None if first is None else first * 1e-9
+        request = RecordTrial.Request(command=RecordTrial.Request.OPEN, experiment_id=self.experiment_id,
+                                      trial_id=spec.trial_id, bag_path=str(path),
+                                      parameters=list(spec.parameters),
+                                      metadata_json=json.dumps(metadata))  # fmt: skip
+        executor = self.executor
+        try:
+            future = self._in_executor(executor, lambda: self.recorder.call_async(request)) \
+                if executor is not None else self.recorder.call_async(request)  # fmt: skip
+        except TimeoutError as exc:  # a missing bag must not stop a run
+            self.get_logger().error(str(exc))
+            return lambda: None
+
+        def answer() -> float | None:
+            deadline = time.monotonic() + 30.0
+            while not future.done():
+                if self.stop_event.is_set():
+                    raise LabStopped(self.stop_cause("trial_recorder"))
+                if time.monotonic() > deadline:
+                    part = self.failed_part() or "recorder: no answer within 30 s"
+                    self.get_logger().error(f"{part} (while waiting for the trial_recorder)")
+                    return None
+                time.sleep(0.005)
+            response = future.result()
+            if not response.success:
+                self.get_logger().error(f"trial_recorder: {response.message}")
+                return None
+            first = bag_io.first_frame_of(response.message)
+            return None if first is None else first * 1e-9
+
+        return answer
+
+    def schedule_starts(self, rest: float) -> bool:
+        """Deterministic mode: every drive starts ``rest`` s after the previous one's end.
+
+        The simulated lab holds its physics for it (0: no schedule). False (nothing sent) when no
+        lab listens.
+        """
+        if self.rest_pub.get_subscription_count() == 0:
+            return False
+        self.rest_pub.publish(Float64(data=float(rest)))
+        return True
 
     def close_recording(self, spec: TrialSpec, status: int, reason: str = "") -> None:
         """CLOSE the bag (with the abort cause); it overlaps the cooldown (the next OPEN waits)."""
@@ -383,6 +424,10 @@ class GraphLab(Node):
                            int(b.dropped_frames))  # fmt: skip
 
     def faults(self, start: float, end: float) -> list[str]:
-        """Simulated-lab faults reported in the window."""
-        return [m for t, m in self.sim_faults if start <= t <= end]
+        """Simulated-lab faults reported in the window, and mocap stream interruptions in it."""
+        cut = [f"mocap bridge: {why} (stream interrupted from {a:.2f} s"
+               + (f" to {b:.2f} s)" if math.isfinite(b) else ")")
+               for a, b, why in self.bridge_interruptions.values()
+               if a <= end and (not math.isfinite(b) or b >= start)]  # fmt: skip
+        return cut + [m for t, m in self.sim_faults if start <= t <= end]
 

@@ -68,6 +68,8 @@ class MapElitesNode(GraphLab):
         self.exit_when_done = bool(d("exit_when_done", True).value)
         self.setup_lab(bool(d("record", True).value), float(d("server_timeout", 60.0).value),
                        float(d("drive_timeout_margin", 60.0).value))  # fmt: skip
+        # Deterministic mode against the simulated lab (runner.py): drive starts on its schedule.
+        lab_schedule = bool(d("lab_schedule", False).value)
         yaw_reference = str(d("yaw_reference", "strut_1").value)
         self._check_unknown_parameters()
         try:
@@ -84,7 +86,8 @@ class MapElitesNode(GraphLab):
                  "yaw_reference": yaw_reference,
                  "use_sim_time": bool(self.get_parameter("use_sim_time").value)}  # fmt: skip
         self.runner = ExperimentRunner(self, config, results_dir, experiment_id, self.record,
-                                       extra, self.get_logger(), self.publish_record)  # fmt: skip
+                                       extra, self.get_logger(), self.publish_record,
+                                       lab_schedule=lab_schedule)  # fmt: skip
         self.experiment_id = self.runner.experiment.experiment_id
         latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.trial_pub = self.create_publisher(TrialRecord, "/qd/trial", latched)

@@ -55,12 +55,16 @@ def in_ci() -> bool:
 
 
 def install(source: Path) -> Path:
-    """``install.sh <venv> <dest>`` (idempotent); returns the overlay's ``setup.bash``."""
+    """``install.sh <venv> <dest>`` (idempotent); returns the overlay's ``local_setup.bash``."""
     venv = Path(sys.prefix)
     dest = Path(os.environ.get(DEST_ENV, "") or venv / "ros2cli")
     dest.mkdir(parents=True, exist_ok=True)
     (dest / "COLCON_IGNORE").touch()  # never a package of a colcon build run above it
-    setup = dest / "ros2cli_ws" / "install" / "setup.bash"
+    # local_setup: the overlay alone. Its setup.bash also sources every workspace that was
+    # sourced when install.sh built it: on a machine where several clones share one venv, that
+    # was another clone's install/, which then shadowed this clone's packages (ros2 launch found
+    # that clone's launch files).
+    setup = dest / "ros2cli_ws" / "install" / "local_setup.bash"
     with (dest / ".install.lock").open("w") as lock:  # worktrees sharing one venv
         fcntl.flock(lock, fcntl.LOCK_EX)
         done = subprocess.run(["bash", str(source / "install.sh"), str(venv), str(dest)],

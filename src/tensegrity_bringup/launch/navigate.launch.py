@@ -11,9 +11,11 @@ goals one after the other; ``ros2 action send_goal /navigate ...`` works beside 
 config/sim_lab.yaml. ``lab:=real``: the real lab's nodes (no sim_lab, wall clock) on ``params``
 (default config/lab.yaml: edit a copy), no damage. Every argument, the repertoire and every goal
 are checked with ``navigate``'s own checks before any node starts (a bad one: the reason, nothing
-started). When the last goal has run, ``nav_report`` rebuilds the report from the bags alone
-(``<results>/<run_id>/report``) and the launch ends. Mirrors config/nav_graph.yaml, which the
-``navigate`` command runs where ``launch`` is absent.
+started). When the last goal has run, ``nav_goals`` rebuilds the report from the bags alone
+(``<results>/<run_id>/report``) and the launch ends in ``make navigate``'s order
+(tensegrity_bringup.launch_graph.ordered_end: nav_goals, then every other node with the motors
+confirmed at 0, the lab last); Ctrl-C stops it in the same order (the goal canceled first).
+Mirrors config/nav_graph.yaml, which the ``navigate`` command runs where ``launch`` is absent.
 """
 
 import argparse
@@ -21,22 +23,14 @@ import os
 from datetime import UTC, datetime
 from pathlib import Path
 
-from ament_index_python.packages import get_package_prefix, get_package_share_directory
+from ament_index_python.packages import get_package_share_directory
 from launch import LaunchContext, LaunchDescription
-from launch.actions import (
-    DeclareLaunchArgument,
-    EmitEvent,
-    ExecuteProcess,
-    LogInfo,
-    OpaqueFunction,
-    RegisterEventHandler,
-)
-from launch.event_handlers import OnProcessExit
-from launch.events import Shutdown
+from launch.actions import DeclareLaunchArgument, LogInfo, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from tensegrity_bringup import navigate
+from tensegrity_bringup.launch_graph import LaunchArgumentError, ordered_end
 
 ARGUMENTS = [  # name, default, description (navigate's flag)
     ("repertoire", "", "experiment folder with checkpoint.json (empty: the shipped small one)"),
@@ -67,10 +61,6 @@ LAB_NODES = [
     ("tensegrity_qd", "trial_recorder"),
     ("tensegrity_live", "viz_publisher"),
 ]
-
-
-class LaunchArgumentError(ValueError):
-    """A launch argument that cannot run (nothing was started)."""
 
 
 def _flags(arg: dict[str, str]) -> list[str]:
@@ -144,28 +134,24 @@ def graph(context: LaunchContext) -> list:
         return Node(package=package, executable=executable, output="screen",
                     parameters=[lab_params, *extra, own], **name, **kw)  # fmt: skip
 
-    nodes = [] if real else [node("tensegrity_sim", "sim_lab")]
+    lab = None if real else node("tensegrity_sim", "sim_lab")
+    peers = []
     for package, executable in LAB_NODES:
         env = {} if real or executable != "motor_driver" else {"DBUS_SYSTEM_BUS_ADDRESS": bus}
-        nodes.append(node(package, executable, additional_env=env))
+        peers.append(node(package, executable, additional_env=env))
     if not args.no_live_view:
-        nodes.append(node("tensegrity_live", "live_view"))
-    nodes.append(node("tensegrity_nav", "navigator", nav_yaml))
-    goals = node("tensegrity_nav", "nav_goals")
-    report_exe = os.path.join(get_package_prefix("tensegrity_nav"), "lib", "tensegrity_nav", "nav_report")
-    report = ExecuteProcess(cmd=[report_exe, str(run_dir), "--out", str(run_dir / "report")],
-                            name="nav_report", output="screen")  # fmt: skip
+        peers.append(node("tensegrity_live", "live_view"))
+    navigator = node("tensegrity_nav", "navigator", nav_yaml)
     where = "real lab " + lab_params if real else "simulated lab"
-    if serve_only:
-        return [LogInfo(msg=f"navigate: serving /navigate, run {run_dir} ({where})"), *nodes]
-    return [
-        LogInfo(msg=f"navigate: {len(args.goal_list)} goals, run {run_dir} ({where})"),
-        *nodes,
-        goals,
-        RegisterEventHandler(OnProcessExit(target_action=goals, on_exit=[report])),
-        RegisterEventHandler(OnProcessExit(target_action=report,
-                                           on_exit=[EmitEvent(event=Shutdown(reason="report written"))])),
-    ]  # fmt: skip
+    if serve_only:  # Ctrl-C ends it: the navigator first (it cancels a running drive)
+        first, text = navigator, f"navigate: serving /navigate, run {run_dir} ({where})"
+    else:  # nav_goals ends it (after the report); Ctrl-C stops it first (the goal canceled)
+        overrides["nav_goals"]["ros__parameters"]["report_from"] = str(run_dir)
+        first = node("tensegrity_nav", "nav_goals")
+        peers.append(navigator)
+        text = f"navigate: {len(args.goal_list)} goals, run {run_dir} ({where})"
+    return [LogInfo(msg=text), *([lab] if lab else []), *peers, first,
+            *ordered_end(first, peers, lab)]  # fmt: skip
 
 
 def generate_launch_description() -> LaunchDescription:

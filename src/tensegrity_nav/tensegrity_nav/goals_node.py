@@ -5,7 +5,9 @@ It prints each step and each episode's result as it ends (``make navigate``,
 
 Parameters: ``goals`` (flat [x1, y1, x2, y2, ...], m), ``tolerance``, ``max_steps``; optional
 damage of the simulated robot (``motor_gains``, ``floor_friction``; empty / 0 = unchanged) set on
-``/sim_lab`` before goal number ``damage_before`` (1-based; 0 = never) to show adaptation. Bad
+``/sim_lab`` before goal number ``damage_before`` (1-based; 0 = never) to show adaptation; with
+``report_from`` (a results folder) the report is rebuilt from its bags after the last goal
+(``nav_report``, into ``<report_from>/report``), before the node exits. Bad
 parameters stop the node (exit 2) before the first goal is sent. Exits 0 when every goal has run
 (reached or not); SIGINT/SIGTERM cancel the running goal (the navigator stops the motors) and exit
 130/143.
@@ -47,6 +49,7 @@ class GoalSequence(Node):
         before = int(d("damage_before", 0).value)
         self.sim_lab = str(d("sim_lab_node", "/sim_lab").value)
         self.server_timeout = float(d("server_timeout", 120.0).value)
+        self.report_from = str(d("report_from", "").value)
         if not flat or len(flat) % 2 or not all(math.isfinite(v) for v in flat):
             raise SessionError(f"goals must be a flat list [x1, y1, x2, y2, ...] in m, got {flat}")
         self.goals = [(flat[k], flat[k + 1]) for k in range(0, len(flat), 2)]
@@ -148,7 +151,21 @@ class GoalSequence(Node):
                      f"{r.message} [{r.episode_id}]")  # fmt: skip
         if not self.stopping:
             self.say(f"nav_goals: {reached} of {n} goals reached")
+            if self.report_from:
+                self.report()
         return 0
+
+    def report(self) -> None:
+        """nav_report of ``report_from`` from the bags alone (plots, summary.md/json)."""
+        from pathlib import Path
+
+        from tensegrity_nav.report import summary_table, write_report
+
+        out = Path(self.report_from) / "report"
+        episodes, problems = write_report([Path(self.report_from)], out)
+        self.say(f"report from the bags alone ({out}):\n{summary_table(episodes)}")
+        for problem in problems:
+            self.say(f"unreadable bag: {problem}")
 
     def cancel(self, executor: Any) -> None:
         """Cancel the running goal and wait (briefly) until the navigator says it stopped."""

@@ -24,7 +24,9 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import signal
+import sys
 import threading
 import time
 from datetime import UTC, datetime
@@ -479,7 +481,11 @@ def main(args: list[str] | None = None) -> None:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    thread = threading.Thread(target=server_executor.spin, name="navigate", daemon=True)
+    def serve() -> None:  # spin_once, not spin: the thread ends within 50 ms of the stop
+        while not node.io.stop_event.is_set():
+            server_executor.spin_once(timeout_sec=0.05)
+
+    thread = threading.Thread(target=serve, name="navigate", daemon=True)
     thread.start()
     try:
         while not node.io.stop_event.is_set():
@@ -487,16 +493,22 @@ def main(args: list[str] | None = None) -> None:
     finally:
         node.io.stop_event.set()
         node.io.cancel_active_drive()  # the driver stops the motors of a running step
-        deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline and (thread.is_alive() and node.busy.locked()):
+        deadline = time.monotonic() + 3.0  # a running episode ends (its cancel needs this spin)
+        while time.monotonic() < deadline and node.busy.locked():
             io_executor.spin_once(timeout_sec=0.02)
         for _ in range(10):  # let the cancel request leave before the context goes
             io_executor.spin_once(timeout_sec=0.01)
-        server_executor.shutdown(timeout_sec=2.0)
+        thread.join(timeout=1.0)
+        server_executor.shutdown(timeout_sec=1.0)
         io_executor.shutdown()
         node.io.destroy_node()
         node.destroy_node()
         rclpy.try_shutdown()
+    # Everything is stopped and destroyed; the interpreter's own teardown of the numerical stack
+    # (pyribs/numba, scikit-learn) took 2-3 s here, past launch's 5 s SIGINT grace under load.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 if __name__ == "__main__":

@@ -181,6 +181,14 @@ def test_sigterm_exits_143(tmp_path):
         (["--emitter-options", "{sigma"], "not JSON"),
         (["--emitter-options", '{"sigma": -1}'], "--emitter gaussian: gaussian emitter: sigma"),
         (["--emitter", "iso_line", "--emitter-options", '{"pace": 2}'], "bad options ['pace']"),
+        (["--reeval-k", "0"], "--reeval-k must be >= 1 re-runs per elite"),
+        (["--reeval-budget", "10"], "--reeval-budget 10 needs --reeval-k K"),
+        (["--reeval-k", "3", "--reeval-budget", "2"], "cannot re-run one elite reeval_k = 3"),
+        (["--reeval-k", "2", "--reeval-budget", "20", "--max-trials", "60"],
+         "reeval_budget 20 is larger than what is left of max_trials 60"),
+        (["--archive", "deep_grid", "--emitter", "curiosity"],
+         "archive 'deep_grid' cannot be used with emitter 'curiosity'"),
+        (["--archive", "adaptive", "--archive-options", '{"depth": 3}'], "bad options ['depth']"),
     ],
 )
 def test_bad_flags_are_refused_before_anything_starts(tmp_path, flags, message):

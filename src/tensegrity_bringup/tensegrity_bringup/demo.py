@@ -69,6 +69,17 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def reeval_k(text: str) -> int:
+    """Argparse type of --reeval-k: re-runs per elite, at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"--reeval-k must be >= 1 re-runs per elite, got {text!r}")
+    return value
+
+
 def positive_int(text: str) -> int:
     """Argparse type: a positive integer, with a clear message otherwise."""
     try:
@@ -208,7 +219,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         "sampling, each elite the median of its runs; deep_grid: Deep-Grid)")  # fmt: skip
     p.add_argument("--archive-options", type=json_object, default={},
                    help='JSON options of the archive, e.g. \'{"samples": 3}\' or \'{"depth": 5}\'')  # fmt: skip
-    p.add_argument("--reeval-k", type=positive_int, default=None,
+    p.add_argument("--reeval-k", type=reeval_k, default=None,
                    help="after the search, re-run every final elite K times (the corrected "
                         "archive: Table I's corrected coverage and QD score)")  # fmt: skip
     p.add_argument("--reeval-budget", type=positive_int, default=None,
@@ -403,7 +414,8 @@ def run_demo(
         done = trials_done(exp_dir)
         print(
             f"\ndemo: {exc} received: every node stopped (motors at 0, bag closed); "
-            f"interrupted after {'?' if done is None else done} of {total} trials; "
+            f"interrupted after {'?' if done is None else done} of {total} trials"
+            f"{' + the re-evaluation' if getattr(args, 'reeval_k', None) else ''}; "
             f"resume with --experiment-id {exp_id}",
             file=sys.stderr,
             flush=True,

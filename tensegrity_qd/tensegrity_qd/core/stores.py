@@ -27,7 +27,7 @@ the uninterrupted one.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, Protocol
 
 import numpy as np
@@ -70,7 +70,12 @@ class GridStore:
 
     def __init__(self, spec: GridSpec) -> None:
         """Empty store on ``spec``."""
+        self.validate()
         self._archive = Archive(spec)
+
+    @staticmethod
+    def validate() -> None:
+        """No options."""
 
     @property
     def archive(self) -> Archive:
@@ -94,8 +99,7 @@ class AdaptiveStore:
 
     def __init__(self, spec: GridSpec, samples: int = 3) -> None:
         """Store reporting ``p`` after ``samples`` (>= 2) runs."""
-        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 2:
-            raise ValueError(f"archive 'adaptive': samples must be an integer >= 2, got {samples!r}")
+        self.validate(samples)
         self.spec = spec
         self.samples = samples
         self.runs: dict[Params, list[tuple[Behavior, int]]] = {}
@@ -103,6 +107,12 @@ class AdaptiveStore:
         self._archive = Archive(spec)
         self._probe = Archive(spec)  # bin lookups only
         self.trials = 0
+
+    @staticmethod
+    def validate(samples: int = 3) -> None:
+        """ValueError for a bad ``samples``."""
+        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 2:
+            raise ValueError(f"archive 'adaptive': samples must be an integer >= 2, got {samples!r}")
 
     @property
     def archive(self) -> Archive:
@@ -176,14 +186,19 @@ class DeepGridStore:
 
     def __init__(self, spec: GridSpec, depth: int = 5) -> None:
         """Store with ``depth`` (>= 1) members per bin."""
-        if isinstance(depth, bool) or not isinstance(depth, int) or depth < 1:
-            raise ValueError(f"archive 'deep_grid': depth must be an integer >= 1, got {depth!r}")
+        self.validate(depth)
         self.spec = spec
         self.depth = depth
         self.population: dict[int, list[EliteEntry]] = {}
         self._archive = self._build()
         self._probe = Archive(spec)
         self.trials = 0
+
+    @staticmethod
+    def validate(depth: int = 5) -> None:
+        """ValueError for a bad ``depth``."""
+        if isinstance(depth, bool) or not isinstance(depth, int) or depth < 1:
+            raise ValueError(f"archive 'deep_grid': depth must be an integer >= 1, got {depth!r}")
 
     def _build(self) -> PopulationArchive:
         a = PopulationArchive(self.spec)
@@ -223,7 +238,7 @@ class DeepGridStore:
         return None
 
 
-ARCHIVES: dict[str, Callable[..., Store]] = {
+ARCHIVES: dict[str, type[GridStore] | type[AdaptiveStore] | type[DeepGridStore]] = {
     "grid": GridStore,
     "adaptive": AdaptiveStore,
     "deep_grid": DeepGridStore,
@@ -246,7 +261,10 @@ def check_archive(kind: str, options: Mapping[str, Any], emitter: str | None = N
         raise ValueError(
             f"archive {kind!r} cannot be used with emitter {emitter!r}; it works with {list(allowed)}"
         )
-    make_store(kind, GridSpec(bins=(1, 1, 1)), options)
+    try:
+        ARCHIVES[kind].validate(**dict(options))  # no archive built: fast, before anything moves
+    except TypeError as exc:
+        raise ValueError(f"archive {kind!r}: bad options {sorted(options)}: {exc}") from exc
 
 
 def make_store(kind: str, spec: GridSpec, options: Mapping[str, Any] | None = None) -> Store:

@@ -10,6 +10,8 @@ Prints, side by side in one run:
 - "s5 /6": as the fifth session left it (every 6th frame, the bridge's first-frame anchored
   offset), to show what the 10 Hz stream with exact camera-time stamps and the lab's one-call
   advances bought (the advances cannot be switched off: that column has them too);
+- "fast wall": "fast" with trial starts by the software's timing (``lab_schedule`` off: as
+  before deterministic mode), for its throughput cost;
 - "fast": accelerated (as fast as the graph keeps up) as `demo` runs it now (/clock at most every
   `clock_wall_period` of wall time, FrequencyDivisor:FAST_MOCAP_DIVISOR), and "fast 300Hz" the
   same with all 300 Hz frames: wall time, real-time factor (robot sim time per wall second; goal
@@ -105,11 +107,15 @@ def bag_figures(exp: Path, records: list[dict[str, Any]]) -> dict[str, float]:
 BEFORE_ENV = {"TQD_EXECUTOR": "single"}
 # Before this session's /clock pacing: /clock every clock_period (0.02 sim-s) at any speed.
 S4_PARAMS: dict[str, dict[str, Any]] = {"sim_lab": {"clock_wall_period": 0.0}}
-S5_PARAMS: dict[str, dict[str, Any]] = {"qtm_bridge": {"time_source": "qtm"}}
+S5_PARAMS: dict[str, dict[str, Any]] = {"qtm_bridge": {"time_source": "qtm"},
+                                        "map_elites": {"lab_schedule": False}}  # fmt: skip
+# Trial starts by the software's timing, not the lab's schedule (as before deterministic mode).
+WALL_CLOCK_STARTS: dict[str, dict[str, Any]] = {"map_elites": {"lab_schedule": False}}
 BEFORE_PARAMS: dict[str, dict[str, Any]] = {
     "sim_lab": {"clock_wall_period": 0.0},
     "motor_driver": {"sim_lockstep": False},
     "qtm_bridge": {"time_source": "qtm"},
+    "map_elites": {"lab_schedule": False},
     "trial_recorder": {"max_rates": ["/viz/markers:1000", "/viz/struts:1000",
                                      "/viz/archive_image:1000"]},
 }  # fmt: skip
@@ -203,7 +209,7 @@ def main() -> None:
     parser.add_argument("--demo", action="store_true", help="make demo's 10 + 20 + 20 trials")
     parser.add_argument("--skip-latency", action="store_true", help="no mocap latency run")
     parser.add_argument("--columns", default="before,s4,s5,fast,fast300,rt",
-                        help="comma-separated runs (before,s4,s5,fast,fast300,rt), e.g. "
+                        help="comma-separated runs (before,s4,s5,fast,fastwall,fast300,rt), e.g. "
                              "'--full --columns fast' for the full protocol as demo runs it")  # fmt: skip
     args = parser.parse_args()
     budget = (100, 400) if args.full else (10, 20) if args.demo else (2, 2)
@@ -214,6 +220,8 @@ def main() -> None:
                                           extra={**S4_PARAMS, **S5_PARAMS})),
         "s5": ("s5 /6", lambda domain: run(budget, 0.0, 6, domain, extra=S5_PARAMS)),
         "fast": (fast, lambda domain: run(budget, 0.0, FAST_MOCAP_DIVISOR, domain)),
+        "fastwall": (f"{fast} wall", lambda domain: run(budget, 0.0, FAST_MOCAP_DIVISOR, domain,
+                                                      extra=WALL_CLOCK_STARTS)),
         "fast300": ("fast 300Hz", lambda domain: run(budget, 0.0, 1, domain)),
         "rt": ("real time", lambda domain: run((1, 1), 1.0, 1, domain)),
     }  # fmt: skip

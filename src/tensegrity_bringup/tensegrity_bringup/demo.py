@@ -252,6 +252,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--verbose", action="store_true", help="show every node's log, not only the planner's"
     )
+    p.add_argument("--wall-clock-starts", action="store_true",
+                   help="accelerated runs too: trial starts follow the software's timing (not "
+                        "deterministic; the default at --rtf 1)")  # fmt: skip
     p.add_argument("--no-live-view", action="store_true",
                    help="do not start live_view (the Foxglove WebSocket server)")  # fmt: skip
     p.add_argument("--live-view-port", type=port_number, default=8765,
@@ -356,7 +359,7 @@ def run_demo(
             "results_dir": str(results), "experiment_id": exp_id,
             "emitter": args.emitter, "emitter_options": json.dumps(args.emitter_options),
             # deterministic mode when accelerated; real time stays paced by the wall clock
-            "lab_schedule": args.rtf != 1.0}},
+            "lab_schedule": args.rtf != 1.0 and not args.wall_clock_starts}},
     }  # fmt: skip
     if args.protocol != "repeatability":
         overrides["map_elites"]["ros__parameters"].update(

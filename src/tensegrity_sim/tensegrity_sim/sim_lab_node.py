@@ -203,6 +203,7 @@ class SimLabNode(Node):
         self.held_wall = 0.0  # wall seconds the physics was held by the driver (lockstep)
         # the longest single pause of the physics (wall s) by kind, logged at the end
         self.longest = {"hold": 0.0, "start hold": 0.0, "pacing wait": 0.0}
+        self.pacing_gave_up = 0  # pacing waits ended by a quiet stream, not by the graph
         self.mocap_event = threading.Event()  # set by every /mocap/rigid_bodies message
         if self.max_mocap_lag > 0:
             self.create_subscription(
@@ -347,10 +348,17 @@ class SimLabNode(Node):
         start = time.monotonic()
         while not self.stop_event.is_set():
             self.mocap_event.clear()  # before the check: a message after it wakes the wait
-            if not (
-                sim_time - self.mocap_stamp > self.max_mocap_lag
-                and time.monotonic() - self.mocap_seen < 1.0
-            ):
+            lag = sim_time - self.mocap_stamp
+            if lag <= self.max_mocap_lag:
+                break
+            if time.monotonic() - self.mocap_seen >= 1.0:  # the stream went quiet: run on
+                if time.monotonic() - start > 0.1:
+                    self.pacing_gave_up += 1
+                    self.get_logger().info(
+                        f"pacing: the graph's mocap stream lags {lag:.3f} s at t={sim_time:.3f} s "
+                        f"and no message came for 1 s (waited {time.monotonic() - start:.3f} s): "
+                        "running on"
+                    )
                 break
             self.mocap_event.wait(0.01)
         self.waited += time.monotonic() - start
@@ -658,6 +666,7 @@ class SimLabNode(Node):
                 f"waited {self.waited:.1f} wall s for the graph's mocap stream (max_mocap_lag); "
                 "longest pause (wall s): "
                 + ", ".join(f"{kind} {seconds:.3f}" for kind, seconds in self.longest.items())
+                + f"; {self.pacing_gave_up} pacing wait(s) ended by a quiet stream"
             )
 
 

@@ -1,0 +1,66 @@
+"""Deterministic mode: the same seed gives the same experiment on the accelerated simulated lab.
+
+Two `demo` runs with one seed, started at the same time (each slows the other, so their software
+timing differs), must give identical trial records (parameters, status, behavior to the last bit,
+frames) and the same Table I; trial starts keep the same spacing on the lab clock. Another seed
+gives a different experiment.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+from harness import resolve_executable, ros_environment
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
+
+SMALL = ["--n-shared", "2", "--n-arm", "1", "--duration", "2", "--cooldown", "0.5",
+         "--no-live-view"]  # fmt: skip
+FIELDS = ("trial_id", "slot", "attempt", "phase", "arm", "parameters", "status", "dx", "dy",
+          "dpsi", "frames", "bin", "fitness")  # fmt: skip
+
+
+def start_demo(results: Path, seed: int, exp_id: str) -> subprocess.Popen[bytes]:
+    env = ros_environment(0)
+    env.pop("ROS_DOMAIN_ID")  # demo reserves its own domain, as for a user
+    exe = resolve_executable("tensegrity_bringup", "demo")
+    args = [*SMALL, "--seed", str(seed), "--results", str(results), "--experiment-id", exp_id]
+    log = (results.parent / f"{exp_id}.out").open("wb")
+    return subprocess.Popen([str(exe), *args], stdout=log, stderr=subprocess.STDOUT, env=env,
+                            start_new_session=True)  # fmt: skip
+
+
+def finish(process: subprocess.Popen[bytes], results: Path, exp_id: str) -> list[dict[str, Any]]:
+    try:
+        code = process.wait(420)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, 9)
+            process.wait(10)
+    output = (results.parent / f"{exp_id}.out").read_text(errors="replace")
+    assert code == 0, output[-3000:]
+    lines = (results / exp_id / "trials.jsonl").read_text().splitlines()
+    return [json.loads(line) for line in lines]
+
+
+def test_same_seed_same_experiment_other_seed_another(tmp_path: Path) -> None:
+    results = tmp_path / "results"
+    first, second = start_demo(results, 4, "a"), start_demo(results, 4, "b")
+    a, b = finish(first, results, "a"), finish(second, results, "b")
+    robot = [[r for r in records if r["status"] == 0] for records in (a, b)]  # 1: skipped
+    assert len(a) >= 4 and len(robot[0]) >= 3 and all(r["status"] in (0, 1) for r in a), a
+    assert [{k: r.get(k) for k in FIELDS} for r in a] == [{k: r.get(k) for k in FIELDS} for r in b]
+    on = [[r["motors_on"] - trials[0]["motors_on"] for r in trials] for trials in robot]
+    # every drive starts exactly duration + cooldown after the previous one (skips take no time)
+    assert on[0] == pytest.approx([2.5 * k for k in range(len(on[0]))], abs=1e-6)
+    assert on[1] == pytest.approx(on[0], abs=1e-6)
+    table = [(results / e / "report" / "table1.csv").read_text() for e in ("a", "b")]
+    assert table[0] == table[1]
+
+    other = finish(start_demo(results, 5, "c"), results, "c")
+    assert [(r["parameters"], r["dx"]) for r in other] != [(r["parameters"], r["dx"]) for r in a]

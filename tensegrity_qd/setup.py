@@ -37,6 +37,7 @@ setup(
             "summary = tensegrity_qd.cli.summary:main",
             "repeatability_report = tensegrity_qd.cli.repeatability_report:main",
             "study = tensegrity_qd.cli.study:main",
+            "calibrate = tensegrity_qd.cli.calibrate:main",
         ],
     },
 )

@@ -73,10 +73,12 @@ def test_measured_spreads_recover_the_noise() -> None:
 def test_recommendation_follows_from_the_measured_spreads() -> None:
     rep = analyse(study_records(), GridSpec(), DEFAULT_CANDIDATES, TARGET)
     res = rep.result
-    # the rule: the finest candidate grid whose measured same-bin probability reaches the target
-    assert res.meets_target
-    assert res.recommended_bins == finest_reaching(res.same_bin, TARGET)
+    # the rule: the finest candidate grid whose monotone bound (confidence bound and spread
+    # prediction, over it and every coarser grid) reaches the target; its measured value does too
+    assert res.meets_target and not res.underpowered
+    assert res.recommended_bins == finest_reaching(res.monotone, TARGET)
     assert res.same_bin[(res.recommended_duration, res.recommended_bins)] >= TARGET
+    assert res.monotone[(res.recommended_duration, res.recommended_bins)] >= TARGET
     # ... at the least noisy length (10 s has the smallest spread here)
     quietest = min(rep.lengths, key=lambda s: s.mean_std_dx).duration
     assert res.recommended_duration == quietest == 10.0
@@ -84,8 +86,9 @@ def test_recommendation_follows_from_the_measured_spreads() -> None:
     # (up to where the 20 set means happen to fall relative to the bin edges)
     errors = [abs(rep.predicted[k] - p) for k, p in res.same_bin.items()]
     assert np.mean(errors) < 0.06 and max(errors) < 0.15, errors
-    # ... so the spreads alone give the same recommendation
-    assert finest_reaching(rep.predicted, TARGET) == res.recommended_bins
+    # ... so the spreads alone give the same recommendation, or (bounds) one step coarser
+    alone = finest_reaching(rep.predicted, TARGET)
+    assert alone is not None and cells(alone) >= cells(res.recommended_bins)
     # a coarser nested grid is never less repeatable
     for d in NOISE:
         grids = sorted({b for _, b in res.same_bin}, key=cells)
@@ -98,7 +101,7 @@ def test_recommendation_changes_when_the_spreads_change() -> None:
     noisier = {d: (3 * sd, 3 * sa) for d, (sd, sa) in NOISE.items()}
     coarse = analyse(study_records(noisier), GridSpec(), DEFAULT_CANDIDATES, TARGET).result
     assert cells(coarse.recommended_bins) < cells(base.recommended_bins)
-    assert coarse.recommended_bins == finest_reaching(coarse.same_bin, TARGET)
+    assert coarse.recommended_bins == finest_reaching(coarse.monotone, TARGET)
     # a quieter short trial wins the length
     quiet5 = {**NOISE, 5.0: (0.002, math.radians(1.0))}
     fine = analyse(study_records(quiet5), GridSpec(), DEFAULT_CANDIDATES, TARGET).result

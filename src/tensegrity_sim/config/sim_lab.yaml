@@ -2,7 +2,8 @@ sim_lab:
   ros__parameters:
     real_time_factor: 1.0         # 0 = as fast as the graph keeps up
     seed: 0
-    noise: default                # default | none
+    noise: default                # default (the robot's own noise model) | none
+    robot: v1                     # simulated robot: v1 | paper2020 | path to a robot .json
     tracking_noise_m: 0.0
     bodies: [strut_1, strut_2, strut_3]
     qtm_host: 127.0.0.1

@@ -162,6 +162,15 @@ class PhysicsConfig:
     max_speed: float = 30.0  # m/s; any strut faster than this is an explosion
     max_height: float = 2.0  # m; any strut higher than this (or below -0.1 m) is an explosion
     body_names: tuple[str, str, str] = ("strut_1", "strut_2", "strut_3")
+    # What a real robot has and the first simulated one (robot "v1") lacked; the defaults leave
+    # v1 bit-identical. ``speed_curve``: exponent of the command-to-frequency curve above the
+    # dead zone (1 = linear; > 1: a PWM-driven coin motor gains speed slowly at first);
+    # ``motor_gains``: each motor's own frequency factor (real motors and their mounts differ);
+    # ``supply_sag``: fraction of its frequency a running motor loses per other running motor
+    # (one small battery feeds all three, its voltage sags under load).
+    speed_curve: float = 1.0
+    motor_gains: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    supply_sag: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0 < self.model.timestep <= 0.01:
@@ -178,6 +187,15 @@ class PhysicsConfig:
             raise ValueError(msg)
         if len(self.body_names) != 3:
             msg = f"body_names must name 3 bodies, got {self.body_names!r}"
+            raise ValueError(msg)
+        if not (math.isfinite(self.speed_curve) and 0.2 <= self.speed_curve <= 5.0):
+            msg = f"speed_curve must be an exponent in 0.2..5, got {self.speed_curve!r}"
+            raise ValueError(msg)
+        if len(self.motor_gains) != 3 or not all(0.2 <= g <= 1.5 for g in self.motor_gains):
+            msg = f"motor_gains must be 3 factors in 0.2..1.5, got {self.motor_gains!r}"
+            raise ValueError(msg)
+        if not 0.0 <= self.supply_sag <= 0.4:
+            msg = f"supply_sag must be a fraction in 0..0.4, got {self.supply_sag!r}"
             raise ValueError(msg)
 
     @property
@@ -214,6 +232,8 @@ def speed_to_hz(speed: int, config: PhysicsConfig) -> float:
     if config.dead_zone >= 255:
         return config.max_hz
     frac = (speed - config.dead_zone) / (255 - config.dead_zone)
+    if config.speed_curve != 1.0:
+        frac = frac**config.speed_curve
     return config.min_hz + (config.max_hz - config.min_hz) * frac
 
 
@@ -435,9 +455,15 @@ class TensegrityPhysics:
 
     def _apply_ctrl(self) -> None:
         """Rotor speed targets from the commands, the motors' spread and their damage."""
-        senses = self._config.model.spin_senses
+        cfg = self._config
+        senses = cfg.model.spin_senses
+        running = sum(1 for v in self._speeds if speed_to_hz(v, cfg) > 0)
         for k in range(3):
-            hz = speed_to_hz(self._speeds[k], self._config) * self._speed_factor[k]
+            hz = speed_to_hz(self._speeds[k], cfg) * self._speed_factor[k]
+            if cfg.motor_gains[k] != 1.0:
+                hz *= cfg.motor_gains[k]
+            if cfg.supply_sag > 0.0 and hz > 0.0:
+                hz *= 1.0 - cfg.supply_sag * (running - 1)
             gain = self._damage.motor_gains[k]
             if gain < 1.0:
                 hz *= gain

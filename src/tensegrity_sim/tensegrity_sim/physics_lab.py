@@ -16,6 +16,7 @@ from pathlib import Path
 from tensegrity_qd.core import TrialSpec
 from tensegrity_qd.lab import DriveResult, DriveStatus, Measurement
 from tensegrity_sim.physics import NoiseModel, PhysicsConfig, TensegrityPhysics, evaluate
+from tensegrity_sim.robots import DEFAULT_ROBOT, load_robot
 
 FRAME_RATE = 300.0  # Hz of the simulated QTM stream: the frame count a real trial would have
 
@@ -25,8 +26,9 @@ class PhysicsLab:
     """The simulated robot without ROS: drive = one physics trial, clock = simulated seconds."""
 
     seed: int = 0
-    noise: NoiseModel | None = None
-    config: PhysicsConfig | None = None
+    noise: NoiseModel | None = None  # None: the robot's own noise model
+    config: PhysicsConfig | None = None  # None: the robot's
+    robot: str = DEFAULT_ROBOT  # a name of tensegrity_sim.robots or a robot .json
     physics: TensegrityPhysics | None = None
     clock: float = 0.0
     opened: list[int] = field(default_factory=list)
@@ -52,8 +54,13 @@ class PhysicsLab:
     def drive(self, spec: TrialSpec) -> DriveResult:
         """Run one physics trial of ``spec``; the clock advances by its duration."""
         on = self.clock
+        noise, config = self.noise, self.config
+        if self.physics is None and (noise is None or config is None):
+            robot = load_robot(self.robot)
+            noise = robot.noise if noise is None else noise
+            config = robot.config if config is None else config
         out = evaluate(spec.parameters, spec.duration, seed=self.seed + spec.trial_id,
-                       noise=self.noise, config=self.config, physics=self.physics)  # fmt: skip
+                       noise=noise, config=config, physics=self.physics)  # fmt: skip
         self.clock += spec.duration
         frames = round(spec.duration * FRAME_RATE) + 1
         m = Measurement(ok=out.ok, dx=out.dx, dy=out.dy, dpsi=out.dpsi,

@@ -15,6 +15,7 @@ start and at runtime.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import struct
@@ -52,11 +53,11 @@ from tensegrity_sim.dbus_bus import DbusDaemon
 from tensegrity_sim.physics import (
     Damage,
     NoiseModel,
-    PhysicsConfig,
     PhysicsFault,
     TensegrityPhysics,
 )
 from tensegrity_sim.qtm_server import QtmServer
+from tensegrity_sim.robots import DEFAULT_ROBOT, load_robot
 
 LAB_SAMPLE_PERIOD = 1.0  # s: longest single MuJoCo call of an advance (physics.step chunks)
 
@@ -111,6 +112,7 @@ class SimLabNode(Node):
         self.rtf: float = float(d("real_time_factor", 1.0).value)
         seed = int(d("seed", 0).value)
         noise_name = str(d("noise", "default").value)
+        robot_name = str(d("robot", DEFAULT_ROBOT).value)  # tensegrity_sim.robots: name or .json
         tracking_noise = float(d("tracking_noise_m", 0.0).value)
         self.body_names: list[str] = list(d("bodies", ["strut_1", "strut_2", "strut_3"]).value)
         qtm_host = str(d("qtm_host", "127.0.0.1").value)
@@ -165,10 +167,11 @@ class SimLabNode(Node):
             )
         if len(ble_names) != 3 or len(ble_addresses) != 3:
             raise ValueError("ble_names and ble_addresses need exactly 3 entries (3 motor struts)")
+        robot = load_robot(robot_name)  # ValueError names an unknown robot or a bad file
         if noise_name == "none":
             noise = NoiseModel.none()
-        elif noise_name == "default":
-            noise = NoiseModel(tracking_noise_m=tracking_noise)
+        elif noise_name == "default":  # the robot's own noise model
+            noise = dataclasses.replace(robot.noise, tracking_noise_m=tracking_noise)
         else:
             raise ValueError(f"noise must be 'default' or 'none', got {noise_name!r}")
 
@@ -179,7 +182,7 @@ class SimLabNode(Node):
         # The lab steps only up to a frame someone looks at and checks for faults after every such
         # advance; it needs no yaw samples in between (the graph unwraps yaw from the mocap
         # stream), so each advance is one MuJoCo call: fewer GIL round trips on the serial path.
-        config = PhysicsConfig(body_names=names, sample_period=LAB_SAMPLE_PERIOD)
+        config = robot.physics_config(body_names=names, sample_period=LAB_SAMPLE_PERIOD)
         self.physics = TensegrityPhysics(config, noise, seed, self.damage)
         self.seed = seed
         self.reset_seed = seed
@@ -261,7 +264,8 @@ class SimLabNode(Node):
                 f"sim_lab ready: QTM RT on {qtm_host}:{self.qtm.port} "
                 f"({self.frequency:.0f} Hz sim), BLE struts {ble_names} on "
                 f"DBUS_SYSTEM_BUS_ADDRESS={self.bus_address}, "
-                f"real_time_factor={self.rtf or 'max'}, noise={noise_name}, seed={seed}"
+                f"real_time_factor={self.rtf or 'max'}, robot={robot.name}, noise={noise_name}, "
+                f"seed={seed}"
             )
         except BaseException:
             self.stop_event.set()

@@ -14,8 +14,10 @@ and writes to EXPERIMENT_DIR/repeatability (or --out):
 * ``repeatability.png``: spreads versus trial length, and same-bin probability versus bin size.
 
 The recommendation is :func:`tensegrity_qd.analysis.repeatability.study`'s rule: the finest candidate
-grid whose measured same-bin probability reaches ``target`` at some length, with the length
-where it is most repeatable (ties: the shorter trial).
+grid whose *monotone* same-bin value (the lower confidence bound of the measured probability
+and the prediction from the spreads, the smaller of the two, over this grid and every coarser
+one) reaches ``target`` at some length, with the length where it is highest (ties: the
+shorter trial); a study smaller than the paper's (5 sets x 10 repeats per length) is flagged.
 
 *Predicted* probability: for Gaussian repeat noise of std ``s`` per axis and a bin of width
 ``w`` at a random offset, two repeats share the bin along that axis with probability
@@ -37,7 +39,14 @@ from typing import Any
 
 import numpy as np
 
-from tensegrity_qd.analysis.repeatability import RepeatOutcome, SpreadRow, StudyResult, study
+from tensegrity_qd.analysis.repeatability import (
+    PAPER_MIN_REPEATS,
+    PAPER_MIN_SETS,
+    RepeatOutcome,
+    SpreadRow,
+    StudyResult,
+    study,
+)
 from tensegrity_qd.core import (
     PHASE_REPEAT,
     STATUS_OK,
@@ -129,23 +138,6 @@ def repeat_outcomes(
     return outs, len(outs), other
 
 
-def pair_same_bin_1d(std: float, width: float) -> float:
-    """P(two repeats share a bin of ``width`` at a random offset), Gaussian noise ``std``."""
-    if width <= 0:
-        raise ValueError(f"bin width must be positive, got {width}")
-    if std <= 0:
-        return 1.0
-    a = width / (2.0 * std)
-    return math.erf(a) - (1.0 - math.exp(-a * a)) / (a * math.sqrt(math.pi))
-
-
-def predicted_same_bin(row: SpreadRow, bins: Bins, base: GridSpec) -> float:
-    """Predicted same-bin probability of one set from its spreads (see the module docstring)."""
-    widths = [(hi - lo) / n for lo, hi, n in zip(base.lower, base.upper, bins, strict=True)]
-    stds = (row.std_dx, row.std_dy, row.std_dpsi)
-    return float(np.prod([pair_same_bin_1d(s, w) for s, w in zip(stds, widths, strict=True)]))
-
-
 def analyse(
     records: Iterable[RecordLike],
     base: GridSpec = GridSpec(),  # noqa: B008 - frozen dataclass
@@ -187,10 +179,7 @@ def analyse(
                 mean_distance=float(np.mean([math.hypot(r.mean_dx, r.mean_dy) for r in rows])),
             )
         )
-    predicted = {
-        (d, b): float(np.mean([predicted_same_bin(r, b, base) for r in by_length[d]]))
-        for (d, b) in result.same_bin
-    }
+    predicted = dict(result.predicted)
     still = sum(
         1 for o in kept if abs(o.dx) < STILL_M and abs(o.dy) < STILL_M and abs(o.dpsi) < STILL_RAD
     )
@@ -217,12 +206,25 @@ def recommendation_text(rep: StudyReport) -> str:
         return (
             f"Recommended: {_grid_label(b, rep.base)} bins with {d:g} s trials: the finest "
             f"candidate grid whose same-bin probability reaches the target {res.target:.2f} "
-            f"(measured {p:.2f}, predicted from the spreads {rep.predicted[(d, b)]:.2f})."
-        )
+            f"with {res.confidence:.0%} confidence, it and every coarser grid (measured {p:.2f}, "
+            f"lower bound {res.lower_bound[(d, b)]:.2f}, predicted from the spreads "
+            f"{rep.predicted[(d, b)]:.2f}, monotone {res.monotone[(d, b)]:.2f})."
+        ) + _power_note(res)
     return (
         f"Recommended: {_grid_label(b, rep.base)} bins with {d:g} s trials, but NO candidate "
-        f"reaches the target {res.target:.2f} (best measured {p:.2f}): add coarser candidates "
-        "or reduce the noise."
+        f"reaches the target {res.target:.2f} with {res.confidence:.0%} confidence (its "
+        f"measured {p:.2f}, monotone {res.monotone[(d, b)]:.2f}): add coarser candidates, more "
+        "repeats, or reduce the noise."
+    ) + _power_note(res)
+
+
+def _power_note(res: StudyResult) -> str:
+    if not res.underpowered:
+        return ""
+    return (
+        f" Underpowered: {min(res.sets.values())} set(s) x {res.min_repeats} repeat(s) per "
+        f"length, fewer than the paper's {PAPER_MIN_SETS} x {PAPER_MIN_REPEATS}: the "
+        "recommendation rests on wide bounds."
     )
 
 
@@ -279,14 +281,17 @@ def study_report_markdown(rep: StudyReport) -> str:
     durations = [s.duration for s in rep.lengths]
     lines += [
         "",
-        "## Probability that a repeat lands in the same bin (measured / predicted)",
+        "## Probability that a repeat lands in the same bin "
+        "(measured / lower bound / predicted / monotone, the value the rule uses)",
         "",
         "| grid (bin size) | " + " | ".join(f"{d:g} s" for d in durations) + " |",
         "|---|" + "---:|" * len(durations),
     ]
     for b in _sorted_grids(rep):
         cells = " | ".join(
-            f"{res.same_bin[(d, b)]:.2f} / {rep.predicted[(d, b)]:.2f}" for d in durations
+            f"{res.same_bin[(d, b)]:.2f} / {res.lower_bound[(d, b)]:.2f} / "
+            f"{rep.predicted[(d, b)]:.2f} / {res.monotone[(d, b)]:.2f}"
+            for d in durations
         )
         lines.append(f"| {_grid_label(b, rep.base)} | {cells} |")
     lines += ["", recommendation_text(rep)]
@@ -312,7 +317,8 @@ def write_same_bin_csv(rep: StudyReport, path: Path) -> Path:
     with path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["bins_x", "bins_y", "bins_psi", "width_x_m", "width_y_m", "width_psi_rad",
-                    "duration_s", "same_bin_measured", "same_bin_predicted", "recommended"])  # fmt: skip
+                    "duration_s", "same_bin_measured", "same_bin_predicted", "recommended",
+                    "same_bin_lower_bound", "same_bin_monotone"])  # fmt: skip
         for b in _sorted_grids(rep):
             widths = [(hi - lo) / n for lo, hi, n in zip(rep.base.lower, rep.base.upper, b,
                                                          strict=True)]  # fmt: skip
@@ -321,7 +327,8 @@ def write_same_bin_csv(rep: StudyReport, path: Path) -> Path:
                 chosen = b == res.recommended_bins and d == res.recommended_duration
                 w.writerow([*b, *(f"{v:.6f}" for v in widths), f"{d:g}",
                             f"{res.same_bin[(d, b)]:.4f}", f"{rep.predicted[(d, b)]:.4f}",
-                            int(chosen)])  # fmt: skip
+                            int(chosen), f"{res.lower_bound[(d, b)]:.4f}",
+                            f"{res.monotone[(d, b)]:.4f}"])  # fmt: skip
     return path
 
 
@@ -343,6 +350,10 @@ def recommendation_dict(rep: StudyReport) -> dict[str, Any]:
         "duration": res.recommended_duration,
         "same_bin_probability": res.same_bin[(res.recommended_duration, b)],
         "predicted_same_bin_probability": rep.predicted[(res.recommended_duration, b)],
+        "lower_bound": res.lower_bound[(res.recommended_duration, b)],
+        "monotone_bound": res.monotone[(res.recommended_duration, b)],
+        "confidence": res.confidence,
+        "underpowered": res.underpowered,
         "target": res.target,
         "meets_target": res.meets_target,
         "text": recommendation_text(rep),

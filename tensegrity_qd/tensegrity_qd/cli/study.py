@@ -85,22 +85,30 @@ def analytic_behavior(p: Sequence[int], noise_seed: int, noise: float = 0.01) ->
     return (float(dx), float(dy), float(math.atan2(math.sin(dpsi), math.cos(dpsi))))
 
 
-def physics_behavior(p: Sequence[int], noise_seed: int, duration: float) -> tuple[float, float, float] | None:  # fmt: skip
-    """One trial of the simulated robot (MuJoCo, default noise); None when the physics faults."""
+_ROBOTS: dict[str, Any] = {}  # per-process cache of loaded robots
+
+
+def physics_behavior(p: Sequence[int], noise_seed: int, duration: float, robot: str = "v1") -> tuple[float, float, float] | None:  # fmt: skip
+    """One trial of the simulated robot ``robot`` (MuJoCo, its default noise); None on a fault."""
     try:
         from tensegrity_sim.physics import evaluate
+        from tensegrity_sim.robots import load_robot
     except ImportError as exc:  # pragma: no cover - depends on the workspace
         raise RuntimeError("study --world physics needs the tensegrity_sim package") from exc
-    out = evaluate(tuple(int(v) for v in p), duration=duration, seed=int(noise_seed))
+    r = _ROBOTS.get(robot)
+    if r is None:
+        r = _ROBOTS[robot] = load_robot(robot)
+    out = evaluate(tuple(int(v) for v in p), duration=duration, seed=int(noise_seed),
+                   noise=r.noise, config=r.config)  # fmt: skip
     return (out.dx, out.dy, out.dpsi) if out.ok else None
 
 
-def behavior_of(world: str, duration: float) -> Callable[[Sequence[int], int], tuple[float, float, float] | None]:  # fmt: skip
+def behavior_of(world: str, duration: float, robot: str = "v1") -> Callable[[Sequence[int], int], tuple[float, float, float] | None]:  # fmt: skip
     """The p -> b function of a world."""
     if world == "analytic":
         return analytic_behavior
     if world == "physics":
-        return lambda p, s: physics_behavior(p, s, duration)
+        return lambda p, s: physics_behavior(p, s, duration, robot)
     raise ValueError(f"unknown world {world!r}; expected 'physics' or 'analytic'")
 
 
@@ -113,18 +121,21 @@ class StudySettings:
     duration: float = 10.0
     threshold: int = 100
     grid: GridSpec = field(default_factory=GridSpec)
+    robot: str = "v1"  # the simulated robot (tensegrity_sim.robots), physics world only
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready."""
+        """JSON-ready (``robot`` only when not v1: older study folders stay valid)."""
         d = asdict(self)
         d["grid"] = self.grid.to_dict()
+        if self.robot == "v1":
+            del d["robot"]
         return d
 
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any]) -> StudySettings:
         """Inverse of ``to_dict``."""
         return cls(str(d["world"]), float(d["duration"]), int(d["threshold"]),
-                   GridSpec.from_mapping(d["grid"]))  # fmt: skip
+                   GridSpec.from_mapping(d["grid"]), str(d.get("robot", "v1")))  # fmt: skip
 
 
 def parse_protocol(text: str) -> tuple[str, int, int]:
@@ -183,7 +194,7 @@ def _random_trials(
 ) -> list[Trial]:
     """Trials k = 0..n-1 of uniform random p (rng [*rng_key, k], noise seed noise_base + k)."""
     settings = StudySettings.from_mapping(settings_d)
-    behave = behavior_of(settings.world, settings.duration)
+    behave = behavior_of(settings.world, settings.duration, settings.robot)
     return [
         _run_trial(
             _random_p(np.random.default_rng([*rng_key, k])), noise_base + k, settings, behave, 0.0
@@ -267,7 +278,7 @@ def job_arm(
     if path.exists():
         return str(path)
     settings = StudySettings.from_mapping(settings_d)
-    behave = behavior_of(settings.world, settings.duration)
+    behave = behavior_of(settings.world, settings.duration, settings.robot)
     shared = _read_json(Path(out) / "shared" / protocol / f"seed{seed}.json")["trials"]
     store = arm_store(emitter, settings.grid)
     name = arm_kind(emitter)[0]
@@ -350,7 +361,7 @@ def job_repro(
     path = Path(out) / "repro" / protocol / emitter / f"{name}.json"
     if path.exists():
         return str(path)
-    behave = behavior_of(settings.world, settings.duration)
+    behave = behavior_of(settings.world, settings.duration, settings.robot)
     archive = final_archive(shared, arm, settings.grid, emitter)
     elites = archive.elites()
     chosen = list(range(len(elites)))
@@ -707,7 +718,9 @@ def write_report(out: Path, settings: StudySettings, dest: Path | None = None) -
             "QD score", "ask s/trial", "skipped", "reproducible bins (k re-runs)",
             "corrected bins", "corrected QD score", "% of elites reproducing"]  # fmt: skip
     lines = [
-        f"# Emitter study ({settings.world} world, {settings.duration:g} s trials, "
+        f"# Emitter study ({settings.world} world"
+        + (f", robot {settings.robot}" if settings.world == "physics" else "")
+        + f", {settings.duration:g} s trials, "
         f"threshold {settings.threshold})",
         "",
         f"Reachable bins (estimate): **{facts['reachable_bins']}** = union of "
@@ -871,6 +884,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--dask", metavar="ADDRESS", default=None,
                    help="run the jobs on this dask.distributed scheduler instead")  # fmt: skip
     p.add_argument("--world", choices=("physics", "analytic"), default="physics")
+    p.add_argument("--robot", default="v1",
+                   help="simulated robot of the physics world: a name (tensegrity_sim.robots) or a .json file")  # fmt: skip
     p.add_argument("--duration", type=float, default=10.0, help="trial length (s)")
     p.add_argument("--threshold", type=int, default=100, help="skip when f1+f2+f3 < threshold")
     p.add_argument("--report-only", action="store_true", help="rebuild the report, run nothing")
@@ -902,7 +917,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(f"--threshold must be 0..765, got {args.threshold}")
         if args.workers is not None and args.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {args.workers}")
-        settings = StudySettings(args.world, args.duration, args.threshold)
+        if args.world == "physics":
+            from tensegrity_sim.robots import load_robot
+
+            load_robot(args.robot)  # an unknown robot is refused before anything runs
+        settings = StudySettings(args.world, args.duration, args.threshold, robot=args.robot)
         plan = StudyPlan(protocols, tuple(args.emitter), tuple(args.seeds), args.union_trials,
                          args.repro_k, args.repro_seeds, args.repro_sample)  # fmt: skip
         if not args.report_only:

@@ -115,7 +115,7 @@ def test_study_runs_the_simulated_robot(tmp_path: Path) -> None:
 
 def test_noise_aware_arms_and_corrected_metrics_per_seed(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
     out = tmp_path / "s"
-    args = [str(out), "--world", "analytic", "--protocol", "t:10+20", "--seeds", "0", "1",
+    args = [str(out), "--world", "analytic:0.02", "--protocol", "t:10+20", "--seeds", "0", "1",
             "--union-trials", "0", "--repro-k", "3", "--repro-seeds", "2", "--workers", "2",
             "--emitter", "random", "gaussian@adaptive", "gaussian@deep_grid"]  # fmt: skip
     assert main(args) == 0
@@ -143,4 +143,7 @@ def test_noise_aware_arms_and_corrected_metrics_per_seed(tmp_path: Path, capsys:
                      ("gaussian@deep", "unknown archive 'deep'")):  # fmt: skip
         assert main([str(tmp_path / "bad"), "--world", "analytic", "--emitter", arm]) == 2
         assert why in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "bad"), "--world", "analytic:lots"])
+    assert "--world must be physics, analytic or analytic:SD" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()

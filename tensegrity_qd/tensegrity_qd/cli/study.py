@@ -107,6 +107,9 @@ def behavior_of(world: str, duration: float, robot: str = "v1") -> Callable[[Seq
     """The p -> b function of a world."""
     if world == "analytic":
         return analytic_behavior
+    if world.startswith("analytic:"):  # the stand-in with another noise level (m; dPsi x 10 rad)
+        noise = float(world.partition(":")[2])
+        return lambda p, s: analytic_behavior(p, s, noise)
     if world == "physics":
         return lambda p, s: physics_behavior(p, s, duration, robot)
     raise ValueError(f"unknown world {world!r}; expected 'physics' or 'analytic'")
@@ -864,6 +867,20 @@ def _figures(out: Path, settings: StudySettings, facts: Mapping[str, Any], dest:
 
 
 # ---------------------------------------------------------------------------------------- CLI
+def world_name(text: str) -> str:
+    """Argparse type of --world."""
+    if text in ("physics", "analytic"):
+        return text
+    name, _, sd = text.partition(":")
+    try:
+        ok = name == "analytic" and math.isfinite(float(sd)) and float(sd) >= 0
+    except ValueError:
+        ok = False
+    if not ok:
+        raise argparse.ArgumentTypeError(f"--world must be physics, analytic or analytic:SD, got {text!r}")
+    return text
+
+
 def parser() -> argparse.ArgumentParser:
     """Flags of `study`."""
     p = argparse.ArgumentParser(prog="study", description=__doc__.split("\n\n")[0] if __doc__ else None)  # fmt: skip
@@ -883,7 +900,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="local processes (default: cores)")
     p.add_argument("--dask", metavar="ADDRESS", default=None,
                    help="run the jobs on this dask.distributed scheduler instead")  # fmt: skip
-    p.add_argument("--world", choices=("physics", "analytic"), default="physics")
+    p.add_argument("--world", type=world_name, default="physics",
+                   help="physics (the simulated robot), analytic (a cheap noisy stand-in), or "
+                        "analytic:SD (the stand-in with noise SD m on dX, dY, 10 x SD rad on dPsi)")  # fmt: skip
     p.add_argument("--robot", default="v1",
                    help="simulated robot of the physics world: a name (tensegrity_sim.robots) or a .json file")  # fmt: skip
     p.add_argument("--duration", type=float, default=10.0, help="trial length (s)")

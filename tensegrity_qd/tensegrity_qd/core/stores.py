@@ -223,11 +223,16 @@ class DeepGridStore:
         entry = EliteEntry(flat, bi, p, float(dx), float(dy), float(dpsi), f, int(trial_id), oob)
         members = self.population.setdefault(flat, [])
         before = self._archive.elite(flat)
+        evicted = None
         if len(members) < self.depth:
             members.append(entry)
         else:
-            members[int(np.random.default_rng([int(trial_id), 0xDEE9]).integers(self.depth))] = entry
-        self._archive = self._build()
+            slot = int(np.random.default_rng([int(trial_id), 0xDEE9]).integers(self.depth))
+            evicted, members[slot] = members[slot], entry
+        if before is not None and evicted is not None and evicted.trial_id == before.trial_id:
+            self._archive = self._build()  # the top left the bin: the next best is its elite
+        else:  # the top stays, or the newcomer beats it (the archive replaces a less fit elite)
+            self._archive.add(p, float(dx), float(dy), float(dpsi), int(trial_id))
         self._archive.trials = self.trials
         after = self._archive.elite(flat)
         new = after is not None and after.trial_id == trial_id

@@ -46,7 +46,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -953,8 +953,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if not args.report_only:
                 raise ValueError("--bins re-bins a finished study's report: use it with --report-only")
             g = settings.grid
-            settings = StudySettings(settings.world, settings.duration, settings.threshold,
-                                     GridSpec(tuple(args.bins), g.lower, g.upper, g.fitness_mode, g.fitness_norm))  # fmt: skip
+            settings = replace(settings, grid=GridSpec(tuple(args.bins), g.lower, g.upper, g.fitness_mode, g.fitness_norm))  # fmt: skip
             dest = args.out / f"grid_{'x'.join(map(str, args.bins))}"
         print(write_report(args.out, settings, dest))
     except (ValueError, ImportError, FileNotFoundError) as exc:

@@ -286,6 +286,10 @@ def main() -> None:
     parser.add_argument("--make-fixture", type=Path, help="write the small fixture and exit")
     parser.add_argument("--extended", action="store_true",
                         help="targets 0.3-1.0 m (to the arena edge) and the planner-before row")  # fmt: skip
+    parser.add_argument("--fixture", action="store_true",
+                        help="the fixture repertoire (100 trials) instead of the paper run's")  # fmt: skip
+    parser.add_argument("--intact-only", action="store_true",
+                        help="only the intact rows (with --extended: the planner before, too)")  # fmt: skip
     parser.add_argument("--corrected", type=int, default=0, metavar="K",
                         help="add the damaged robot without adaptation on the corrected "
                              "repertoire (K re-runs per elite)")  # fmt: skip
@@ -296,7 +300,7 @@ def main() -> None:
         return
     args.out.mkdir(parents=True, exist_ok=True)
     fixture = ROOT / "tests" / "nav" / "fixtures" / "repertoire"
-    rep = load_repertoire(fixture) if args.quick else cached_repertoire(args.out)
+    rep = load_repertoire(fixture) if args.quick or args.fixture else cached_repertoire(args.out)
     distances = (0.3, 1.0) if args.extended else (0.4, 0.8)
     targets = make_targets(5 if args.quick else args.targets, args.seed, distances)
     gains = tuple(float(v) for v in args.damage.split(","))
@@ -307,11 +311,12 @@ def main() -> None:
           f"budget {MAX_STEPS} steps of {rep.duration:g} s")  # fmt: skip
     if args.corrected < 0:
         parser.error(f"--corrected must be >= 1 re-runs per elite, got {args.corrected}")
-    rows = [
-        run_row("intact", rep, targets, Damage(), adapt=True),
-        run_row("damaged, no adaptation", rep, targets, damage, adapt=False),
-        run_row("damaged, GP adaptation", rep, targets, damage, adapt=True),
-    ]
+    rows = [run_row("intact", rep, targets, Damage(), adapt=True)]
+    if not args.intact_only:
+        rows += [
+            run_row("damaged, no adaptation", rep, targets, damage, adapt=False),
+            run_row("damaged, GP adaptation", rep, targets, damage, adapt=True),
+        ]
     if args.extended:
         rows.append(run_row("intact, whole margin (before)", rep, targets, Damage(), adapt=True,
                             planner=PlannerSettings(edge_from_target=False)))  # fmt: skip
@@ -332,9 +337,10 @@ def main() -> None:
             f"{np.mean(r.lower_bounds):>12.2f} {np.nanmean(r.errors):>11.3f} "
             f"{np.nanmedian(r.errors):>13.3f} {r.wall:>8.0f}  {goals[r.name]}"
         )
-    gain = rows[2].reached - rows[1].reached
-    print(f"adaptation gain on the damaged robot: {gain:+d} of {n} targets "
-          f"({100 * gain / n:+.0f} points)")  # fmt: skip
+    if not args.intact_only:
+        gain = rows[2].reached - rows[1].reached
+        print(f"adaptation gain on the damaged robot: {gain:+d} of {n} targets "
+              f"({100 * gain / n:+.0f} points)")  # fmt: skip
     if graph is not None:
         status, steps, error = graph
         print(f"through the graph (fixture repertoire, target 0): status "

@@ -129,6 +129,10 @@ def test_navigate_reaches_its_goal_and_reports_while_the_live_view_shows_it(
     for step in episode.steps:
         recorded += [m for _, _, m in iter_with_mcap(Path(step.bag), [NAV_TOPIC])]
     assert recorded, "no /viz/navigation in the step bags"
+    from tensegrity_qd.io import read_trial_bag
+
+    for step in episode.steps:  # the lab assistant never had to carry the robot back
+        assert read_trial_bag(Path(step.bag)).metadata["human_interventions"] == "0"
     namespaces = {m.ns for array in recorded for m in array.markers}
     assert {"nav_target", "nav_plan", "nav_predicted", "nav_recorded", "nav_measured",
             "nav_path"} <= namespaces  # fmt: skip

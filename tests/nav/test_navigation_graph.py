@@ -213,3 +213,32 @@ def test_bad_repertoire_stops_the_navigator_before_anything(
     assert navigator.process.returncode == 2
     assert message in navigator.log()
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_an_assistant_reset_is_counted_as_a_human_intervention(
+    graph: Graph, tmp_path: Path, rclpy_context: Any
+) -> None:
+    """The simulated lab's assistant carries the robot back (a person would): counted in the bags."""
+    from tensegrity_qd.io import read_trial_bag
+
+    results = tmp_path / "results"
+    params, bus = write_params(tmp_path, results, cooldown=2.5, max_steps=2)
+    spec = yaml.safe_load(params.read_text())
+    spec["sim_lab"]["ros__parameters"]["arena_radius"] = 0.12  # the first step leaves it
+    params.write_text(yaml.safe_dump(spec))
+    start_lab(graph, params, bus)
+    navigator = start_navigator(graph, params)
+    assert navigator.wait_for_log("navigator ready", timeout=60), navigator.log()[-3000:]
+    client = Client(rclpy_context)
+    try:
+        assert client.nav.wait_for_server(timeout_sec=30)
+        res = client.result(client.send(0.3, 0.1, tolerance=0.02), 600)
+    finally:
+        client.close()
+    assert res.steps == 2, res.message
+    counts = [read_trial_bag(results / res.episode_id / f"step_{k:03d}").metadata
+              ["human_interventions"] for k in range(2)]  # fmt: skip
+    assert counts == ["0", "1"], counts  # the reset after step 0, before step 1's bag opened
+    assert "human intervention 1: lab assistant: robot at" in navigator.log()

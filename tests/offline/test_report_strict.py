@@ -46,6 +46,22 @@ def test_a_complete_experiment_passes_and_notes_the_retried_trial(
         assert "complete (18 of 18 budget slots)" in text
         assert "trial 2 (slot 2): tracking lost: quality 0.320" in text
         assert "retried as trial 3" in text
+        # synthetic bags carry no intervention count: said so, not reported as 0
+        assert "Human interventions: not recorded" in text
+
+
+def test_human_interventions_are_summed_over_planner_sessions() -> None:
+    from tensegrity_qd.analysis.audit import human_interventions, interventions_note
+
+    def meta(*counts: int | None) -> list[dict[str, str]]:
+        return [{} if c is None else {"human_interventions": str(c)} for c in counts]
+
+    assert human_interventions(meta(0, 0, 1, 1, 3)) == 3
+    assert human_interventions(meta(0, 2, 0, 1)) == 3  # resumed: the new session counts from 0
+    assert human_interventions(meta(None, 0, 0)) == 0
+    assert human_interventions(meta(None, None)) is None
+    assert "Human interventions: 3 (the robot carried back" in interventions_note(3)
+    assert "not recorded" in interventions_note(None)
 
 
 def test_lost_and_unreadable_bags_fail_the_strict_report_with_their_causes(

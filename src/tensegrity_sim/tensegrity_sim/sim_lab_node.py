@@ -59,6 +59,7 @@ from tensegrity_sim.physics import (
 from tensegrity_sim.qtm_server import QtmServer
 from tensegrity_sim.robots import DEFAULT_ROBOT, load_robot
 
+INTERVENTIONS_TOPIC = "/lab/interventions"  # std_msgs/String, one per lab-assistant reset
 LAB_SAMPLE_PERIOD = 1.0  # s: longest single MuJoCo call of an advance (physics.step chunks)
 
 
@@ -198,6 +199,10 @@ class SimLabNode(Node):
             PoseStamped, "/sim/robot_pose", qos_profile_sensor_data
         )
         self.fault_pub = self.create_publisher(String, "/sim/faults", QoSProfile(depth=10))
+        # Each time the lab assistant carries the robot back into the arena: in a real lab a person
+        # does it, so the planner counts it as a human intervention (trial metadata, Table I).
+        self.interventions = 0
+        self.intervention_pub = self.create_publisher(String, INTERVENTIONS_TOPIC, 10)
         # Pacing to the graph: the mocap stream's newest stamp (raw CDR, no deserialisation).
         self.max_mocap_lag = float(d("max_mocap_lag", 0.25).value)
         self.mocap_stamp = math.nan
@@ -566,10 +571,13 @@ class SimLabNode(Node):
             if check_arena:
                 centroid, _ = physics.robot_pose()
                 if math.hypot(centroid[0], centroid[1]) > self.arena_radius:
-                    self.get_logger().info(
-                        f"robot at ({centroid[0]:.2f}, {centroid[1]:.2f}) m left the arena: reset"
-                    )
+                    self.interventions += 1
+                    text = (f"lab assistant: robot at ({centroid[0]:.2f}, {centroid[1]:.2f}) m left "
+                            f"the arena: carried back to the start (human intervention "
+                            f"{self.interventions})")  # fmt: skip
+                    self.get_logger().info(text)
                     self.reset_robot()
+                    self.intervention_pub.publish(String(data=text))
             now = time.monotonic()
             if now - last_flush >= self.batch_wall_period:
                 qtm.flush()

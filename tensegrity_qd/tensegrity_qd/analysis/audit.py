@@ -151,3 +151,36 @@ def audit_trials(
         if bag_trial_id(name) not in records:
             unusable.append(UnusableTrial(name, f"bag unreadable: {problem}", data_lost=True))
     return Audit(unusable, slots_done, total_slots)
+
+
+INTERVENTIONS_KEY = "human_interventions"  # trial metadata (tensegrity_qd.nodes.graph_lab)
+
+
+def human_interventions(metadata: Iterable[Mapping[str, str]]) -> int | None:
+    """Human interventions over trials' metadata in trial order (None: none recorded).
+
+    Each trial's metadata holds the count since its planner started (the simulated lab's
+    assistant carrying the robot back into the arena); a count below the previous one is a new
+    planner session (a resumed experiment), whose own count adds on.
+    """
+    total, previous, seen = 0, 0, False
+    for meta in metadata:
+        text = meta.get(INTERVENTIONS_KEY)
+        if text is None:
+            continue
+        try:
+            count = int(text)
+        except ValueError:
+            continue
+        seen = True
+        total += count - previous if count >= previous else count
+        previous = count
+    return total if seen else None
+
+
+def interventions_note(count: int | None) -> str:
+    """Table I's note line about human interventions."""
+    if count is None:
+        return "- Human interventions: not recorded (bags from before they were counted).\n"
+    return (f"- Human interventions: {count} (the robot carried back into the arena by the lab "
+            "assistant, as the lab reported them up to the last trial's start).\n")  # fmt: skip

@@ -145,7 +145,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     out = args.out or args.experiment / "report"
     paths = write_report(records, out, spec, protocol, archive=kind, archive_options=options)
     audit = audit_experiment(args.experiment, bag_records, problems)
-    notes = audit.notes()
+    from tensegrity_qd.analysis.audit import human_interventions, interventions_note
+
+    notes = audit.notes() + interventions_note(
+        human_interventions(b.metadata for b in sorted(bags, key=lambda b: b.trial_id))
+    )
     with paths.table_md.open("a", encoding="utf-8") as table:  # the notes belong to Table I
         table.write("\n" + notes)
     print(table_markdown(table_one(records, spec, protocol, kind, options)))

@@ -46,6 +46,8 @@ from tensegrity_qd.lab.port import COMPONENTS, PLANNER_INTERRUPTED
 PART_SILENT_S = 3.0  # a part whose status topic is silent this long counts as failed
 DRIVER_SILENT_S = 5.0  # a drive is given up when /motors/state is silent this long
 STOP_REPORT_ENV = "TQD_STOP_REPORT"  # file in which the supervisor names the node that exited
+INTERVENTIONS_TOPIC = "/lab/interventions"  # the simulated lab's assistant resets (sim_lab)
+INTERVENTIONS_KEY = "human_interventions"  # bag metadata: interventions since the client started
 
 
 class MocapPose(NamedTuple):
@@ -113,6 +115,10 @@ class GraphLab(Node):
         self.recorder = self.create_client(RecordTrial, "/recorder/trial", callback_group=group)
         self.sim_faults: list[tuple[float, str]] = []
         self.create_subscription(String, "/sim/faults", self.on_sim_fault, 10)
+        # A person (the simulated lab's assistant) carried the robot back: human interventions
+        # since this client started, in every trial's metadata (the report counts them).
+        self.interventions: list[str] = []
+        self.create_subscription(String, INTERVENTIONS_TOPIC, self.on_intervention, 10)
         self.ready = {"motors": False, "mocap": False}
         self.create_subscription(MotorState, "/motors/state", self.on_motor_state, 10)
         # Health of the parts, for abort causes: last /motors/state, last bridge diagnostics.
@@ -204,6 +210,11 @@ class GraphLab(Node):
     def on_mocap(self, msg: RigidBodyArray) -> None:
         """Pre-flight: mocap frames with every body tracked arrive."""
         self.ready["mocap"] = bool(msg.bodies) and all(b.tracked for b in msg.bodies)
+
+    def on_intervention(self, msg: String) -> None:
+        """Count a human intervention (the lab assistant's reset of the robot)."""
+        self.interventions.append(msg.data)
+        self.get_logger().warning(f"human intervention {len(self.interventions)}: {msg.data}")
 
     def on_sim_fault(self, msg: String) -> None:
         """Remember simulated-lab faults (ROS-clock time) to fail the trial they hit."""
@@ -322,7 +333,8 @@ class GraphLab(Node):
         request = RecordTrial.Request(command=RecordTrial.Request.OPEN, experiment_id=self.experiment_id,
                                       trial_id=spec.trial_id, bag_path=str(path),
                                       parameters=list(spec.parameters),
-                                      metadata_json=json.dumps(metadata))  # fmt: skip
+                                      metadata_json=json.dumps({**metadata, INTERVENTIONS_KEY:
+                                                                str(len(self.interventions))}))  # fmt: skip
         executor = self.executor
         try:
             future = self._in_executor(executor, lambda: self.recorder.call_async(request)) \

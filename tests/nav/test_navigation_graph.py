@@ -23,7 +23,8 @@ def write_params(tmp_path: Path, results: Path, **navigator: Any) -> tuple[Path,
     bus = tmp_path / "bus"
     overrides = {
         "sim_lab": {"ros__parameters": {
-            "real_time_factor": 4.0, "qtm_port": port, "dbus_socket": str(bus), "seed": 5}},
+            "real_time_factor": 4.0, "qtm_port": port, "dbus_socket": str(bus), "seed": 5,
+            "robot": "v1"}},  # the fixture's robot (pinned: the default may be recalibrated)
         "qtm_bridge": {"ros__parameters": {"port": port}},
         "trial_recorder": {"ros__parameters": {"planner_node": "/navigator"}},
         "navigator": {"ros__parameters": {

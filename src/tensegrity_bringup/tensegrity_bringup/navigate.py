@@ -101,6 +101,9 @@ def parse_args(argv: Sequence[str] | None, exit_on_error: bool = True) -> argpar
                    help="apply the damage before goal K (default: the middle goal)")  # fmt: skip
     p.add_argument("--no-adapt", action="store_true", help="navigate without the GP correction")
     p.add_argument("--seed", type=seed_value, default=0, help="simulator and random-goal seed")
+    p.add_argument("--robot", default="",
+                   help="simulated robot (tensegrity_sim.robots name or .json; default: "
+                        "sim_lab.yaml's)")  # fmt: skip
     p.add_argument("--rtf", type=non_negative("--rtf"), default=0.0,
                    help="sim real-time factor (0 = as fast as the graph keeps up)")  # fmt: skip
     p.add_argument("--mocap-divisor", type=positive_int, default=None,
@@ -144,6 +147,13 @@ def check_session(args: argparse.Namespace) -> None:
     except RepertoireError as exc:
         raise ValueError(f"--repertoire {folder}: {exc}") from None
     args.repertoire = Path(folder).resolve()
+    if args.robot:
+        from tensegrity_sim.robots import load_robot
+
+        try:
+            load_robot(args.robot)
+        except (ValueError, OSError) as exc:
+            raise ValueError(f"--robot {args.robot}: {exc}") from None
     nav = Navigator(repertoire, adapt=not args.no_adapt)  # the navigator's default arena
     if args.random_goals:
         args.goal_list = random_goals(args.random_goals, args.seed, nav)
@@ -187,7 +197,8 @@ def graph_parameters(args: argparse.Namespace, run_dir: Path, port: int) -> dict
     spec = args.damage_spec
     return {
         "sim_lab": {"ros__parameters": {
-            "real_time_factor": args.rtf, "seed": args.seed, "qtm_port": port}},
+            "real_time_factor": args.rtf, "seed": args.seed, "qtm_port": port,
+            **({"robot": args.robot} if getattr(args, "robot", "") else {})}},
         "qtm_bridge": {"ros__parameters": {
             "port": port, "stream_rate": mocap_stream_rate(args.rtf, args.mocap_divisor)}},
         "trial_recorder": {"ros__parameters": {"planner_node": "/navigator"}},

@@ -48,6 +48,7 @@ from tensegrity_driver.strut_protocol import (
 
 LOG = logging.getLogger("tensegrity_driver.ble_link")
 TELEMETRY_GRACE_S = 0.5  # s a telemetry report may lag a new command before it contradicts it
+SERVICE_UNKNOWN = "org.freedesktop.DBus.Error.ServiceUnknown"  # no such name on the bus
 BUS_WAIT_LOG_PERIOD_S = 10.0  # s between two "waiting for the D-Bus system bus" lines
 DEFAULT_SYSTEM_BUS = "unix:path=/var/run/dbus/system_bus_socket"
 VERIFY_TIMEOUT_S = 0.5  # s the end-of-drive check waits for a strut's telemetry read
@@ -550,6 +551,15 @@ class MotorBus:
         assert self._wake is not None
         self._wake.set()
 
+    def _waiting(self, links: list[_Link], what: str, detail: str) -> None:
+        """Not a scan failure: the bus or BlueZ is not up yet; said now and then (a WARNING)."""
+        for link in links:
+            link.last_error = f"{what} ({detail})"
+        now = time.monotonic()
+        if now - self._bus_wait_logged >= BUS_WAIT_LOG_PERIOD_S:
+            self._bus_wait_logged = now
+            LOG.warning("%s (%s); retrying", what, detail)
+
     async def _scan(self, links: list[_Link]) -> None:
         """One scan for all missing struts; sets link.device for those found unambiguously.
 
@@ -598,14 +608,15 @@ class MotorBus:
             # simulated lab is still starting. Not a scan failure: say so, now and then.
             self._bus_missing = True
             what = f"waiting for the D-Bus system bus at {system_bus_address()}"
-            for link in links:
-                link.last_error = f"{what} ({exc.strerror or type(exc).__name__})"
-            now = time.monotonic()
-            if now - self._bus_wait_logged >= BUS_WAIT_LOG_PERIOD_S:
-                self._bus_wait_logged = now
-                LOG.warning("%s (%s); retrying", what, exc.strerror or type(exc).__name__)
+            self._waiting(links, what, exc.strerror or type(exc).__name__)
             return
         except Exception as exc:
+            if getattr(exc, "dbus_error", "") == SERVICE_UNKNOWN:
+                # The bus is up but BlueZ (org.bluez) is not on it yet: bluetoothd starting, or
+                # the simulated lab registering its struts (launch starts every node at once).
+                what = f"waiting for BlueZ (org.bluez) on the D-Bus system bus at {system_bus_address()}"
+                self._waiting(links, what, "ServiceUnknown")
+                return
             for link in links:
                 link.last_error = f"scan failed: {exc!r}"
             LOG.error("scan failed: %r", exc)

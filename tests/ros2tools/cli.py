@@ -22,7 +22,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -106,7 +106,8 @@ class Ros2:
         """``ros2 args...`` to completion (stdout and stderr kept); TimeoutError names it."""
         argv = ["ros2", *args]
         with subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                              env=self.env(domain, env), start_new_session=True) as p:  # fmt: skip
+                              env=self.env(domain, env), start_new_session=True,
+                              preexec_fn=default_sigint) as p:  # noqa: PLW1509  # fmt: skip
             try:
                 out, err = p.communicate(timeout=timeout)
             except subprocess.TimeoutExpired:
@@ -123,12 +124,35 @@ class Ros2:
                                       f"{done.stdout[-3000:]}\n{done.stderr[-3000:]}")  # fmt: skip
         return done.stdout
 
+    def until(self, domain: int, *args: str, ready: Callable[[str], bool] = bool,
+              timeout: float = 180.0) -> str:  # fmt: skip
+        """``ros2 args...`` again until it exits 0 with ``ready(stdout)``; that stdout.
+
+        Without the daemon every verb discovers the graph anew within ``--spin-time``: under
+        load a node may not show in one try ("Unable to find node", a node still starting).
+        """
+        deadline = time.monotonic() + timeout
+        last = ""
+        while True:
+            try:
+                done = self.run(domain, *args, timeout=max(30.0, timeout / 3))
+            except TimeoutError as exc:  # e.g. `topic echo --once` before the first message
+                last = str(exc)
+            else:
+                if done.returncode == 0 and ready(done.stdout):
+                    return done.stdout
+                last = f"exit {done.returncode}:\n{done.stdout[-3000:]}\n{done.stderr[-2000:]}"
+            if time.monotonic() > deadline:
+                raise AssertionError(f"`ros2 {' '.join(args)}` not ready in {timeout:g} s: {last}")
+            time.sleep(1.0)
+
     def start(self, domain: int, log: Path, *args: str,
               env: Mapping[str, str] | None = None) -> Launched:  # fmt: skip
         """``ros2 args...`` in the background, its own process group, output to ``log``."""
         handle = log.open("w")
         process = subprocess.Popen(["ros2", *args], stdout=handle, stderr=subprocess.STDOUT,
-                                   env=self.env(domain, env), start_new_session=True)  # fmt: skip
+                                   env=self.env(domain, env), start_new_session=True,
+                                   preexec_fn=default_sigint)  # noqa: PLW1509  # fmt: skip
         return Launched(process, log, handle)
 
     def stop_daemon(self, domain: int) -> None:
@@ -147,7 +171,8 @@ class Launched:
 
     def log(self) -> str:
         """Everything it printed so far."""
-        self.handle.flush()
+        if not self.handle.closed:
+            self.handle.flush()
         return self.log_path.read_text(errors="replace")
 
     def alive(self) -> bool:
@@ -181,12 +206,24 @@ class Launched:
         finally:
             self.close()
 
+    def interrupt_group(self) -> None:
+        """SIGINT to its whole process group, as Ctrl-C in a terminal (``ros2 run`` forwards
+        nothing: its child gets the terminal's SIGINT itself)."""
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.process.pid, signal.SIGINT)
+
     def close(self) -> None:
         """Kill whatever is left of its process group."""
         kill_group(self.process)
         with contextlib.suppress(subprocess.TimeoutExpired):
             self.process.wait(timeout=10)
         self.handle.close()
+
+
+def default_sigint() -> None:
+    """Preexec: SIGINT back to its default (a test run from a background job inherits SIG_IGN,
+    and then `ros2 launch` and the nodes ignore the SIGINT a test sends)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def kill_group(process: subprocess.Popen[str] | subprocess.Popen[bytes]) -> None:

@@ -89,13 +89,14 @@ def test_node_list_is_the_graph_yaml(sim: SimLaunch) -> None:
 
 
 def echo_once(sim: SimLaunch, topic: str) -> dict:
-    done = sim.ros2.run(sim.domain, "topic", "echo", "--once", "--no-daemon", topic,
-                        timeout=START_TIMEOUT)  # fmt: skip
-    assert done.returncode == 0, f"echo {topic}: {done.stdout[-2000:]}{done.stderr[-2000:]}"
-    text = done.stdout.split("\n---")[0]
-    msg = yaml.safe_load(text)
-    assert isinstance(msg, dict), f"echo {topic} printed no message: {done.stdout[-2000:]}"
-    return msg
+    """`ros2 topic echo --once TOPIC`, decoded (again when discovery was too slow under load)."""
+
+    def decoded(out: str) -> bool:
+        return isinstance(yaml.safe_load(out.split("\n---", maxsplit=1)[0] or "null"), dict)
+
+    out = sim.ros2.until(sim.domain, "topic", "echo", "--once", "--no-daemon", topic,
+                         ready=decoded, timeout=START_TIMEOUT)  # fmt: skip
+    return dict(yaml.safe_load(out.split("\n---", maxsplit=1)[0]))
 
 
 def test_topic_echo_decodes_trial_state_and_status(sim: SimLaunch) -> None:
@@ -127,9 +128,9 @@ def test_topic_hz_reports_the_configured_rate(sim: SimLaunch) -> None:
 
 
 def test_service_call_query_archive(sim: SimLaunch) -> None:
-    out = sim.ros2.ok(sim.domain, "service", "call", "/qd/query",
-                      "tensegrity_msgs/srv/QueryArchive", "{query: 1, dx: 0.0, dy: 0.0, dpsi: 0.0}",
-                      timeout=START_TIMEOUT)  # fmt: skip
+    out = sim.ros2.until(sim.domain, "service", "call", "/qd/query",
+                         "tensegrity_msgs/srv/QueryArchive", "{query: 1, dx: 0.0, dy: 0.0, dpsi: 0.0}",
+                         ready=lambda out: "found=True" in out, timeout=START_TIMEOUT)  # fmt: skip
     assert "found=True" in out, out
 
 
@@ -160,3 +161,28 @@ def test_bags_and_report_are_complete(sim: SimLaunch) -> None:
     assert bags == [f"trial_{int(r['trial_id']):05d}" for r in records]
     out = sim.ros2.ok(sim.domain, "run", "tensegrity_qd", "report", str(exp), timeout=300)
     assert (exp / "report" / "table1.md").is_file(), out
+
+
+def test_replay_launch_into_a_live_descriptor(sim: SimLaunch) -> None:
+    exp = sim.results / EXPERIMENT
+    record = next(r for r in map(json.loads, (exp / "trials.jsonl").read_text().splitlines())
+                  if r["status"] == 0)  # fmt: skip
+    bag = exp / "bags" / f"trial_{int(record['trial_id']):05d}"
+    replay = sim.ros2.start(sim.domain, sim.launch.log_path.with_name("replay.log"), "launch",
+                            "tensegrity_bringup", "replay.launch.py", f"bags:={bag}", "hold:=true")  # fmt: skip
+    try:
+        assert replay.wait_for("replay done", START_TIMEOUT), replay.log()[-4000:]
+        (on_s, on_ns), (off_s, off_ns) = (divmod(round(record[k] * 1e9), 10**9)
+                                          for k in ("motors_on", "motors_off"))  # fmt: skip
+        request = (f"{{start: {{sec: {on_s}, nanosec: {on_ns}}}, "
+                   f"end: {{sec: {off_s}, nanosec: {off_ns}}}}}")  # fmt: skip
+        out = sim.ros2.ok(sim.domain, "service", "call", "/behavior/compute",
+                          "tensegrity_msgs/srv/ComputeBehavior", request, timeout=90)  # fmt: skip
+        assert "success=True" in out, out
+        dx = float(re.search(r"dx=([-0-9.e]+)", out).group(1))  # type: ignore[union-attr]
+        dy = float(re.search(r"dy=([-0-9.e]+)", out).group(1))  # type: ignore[union-attr]
+        assert abs(dx - record["dx"]) < 1e-3 and abs(dy - record["dy"]) < 1e-3, (out, record)
+    finally:
+        code = replay.interrupt(60)
+    log = replay.log()
+    assert code == 0 and error_lines(log) == [], log[-4000:]

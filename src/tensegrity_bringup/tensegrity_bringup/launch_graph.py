@@ -6,7 +6,8 @@ gives a launch the order ``demo`` keeps (``graph.GraphRunner.stop``): when the p
 (or any node dies) the planner is stopped first (it cancels a drive and records the trial as
 aborted), then every other node (the driver confirms each motor at 0, the recorder closes its
 bag), then the lab, and only then does the launch end. A planner or node that failed makes
-``ros2 launch`` exit non-zero after that same orderly stop.
+``ros2 launch`` exit non-zero after that same orderly stop. On SIGINT to ``ros2 launch`` (Ctrl-C)
+launch itself signals every process at once; each node then makes itself safe on its own.
 
 Only this module imports ``launch`` (it has no wheel; the launch files run on full installs and
 in the tests that install the real command line from ``../shared/ros2cli``).
@@ -14,7 +15,6 @@ in the tests that install the real command line from ``../shared/ros2cli``).
 
 from __future__ import annotations
 
-import signal
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -24,7 +24,7 @@ from launch.action import Action
 from launch.actions import EmitEvent, LogInfo, OpaqueFunction, RegisterEventHandler
 from launch.event_handlers import OnProcessExit, OnProcessStart, OnShutdown
 from launch.events import Shutdown, matches_action
-from launch.events.process import ProcessExited, ProcessStarted, ShutdownProcess, SignalProcess
+from launch.events.process import ProcessExited, ProcessStarted, ShutdownProcess
 
 
 class GraphFailed(RuntimeError):
@@ -41,7 +41,6 @@ class _End:
     names: dict[int, str] = field(default_factory=dict)
     running: set[int] = field(default_factory=set)
     phase: str = "run"
-    interrupted_by_signal: bool = False
     failures: list[str] = field(default_factory=list)
 
     def _name(self, action: Action) -> str:
@@ -69,30 +68,27 @@ class _End:
             self.failures.append(f"{name} exited with code {code} while the graph ran")
             return [LogInfo(msg=f"{name} exited: stopping the graph, the planner first"),
                     *self._stop([self.planner]), *self._step()]  # fmt: skip
+        if self.phase == "interrupted":
+            return []
         if code != 0 and self.phase != "done":
             self.failures.append(f"{name} exited with code {code} when stopped")
         return self._step()
 
     def interrupted(self, event: Shutdown, _context: LaunchContext) -> list[Action]:
-        """SIGINT/SIGTERM to `ros2 launch`: the same order (the planner records the abort)."""
-        if self.phase != "run" or not event.due_to_sigint:
-            return []
-        self.phase, self.interrupted_by_signal = "planner", True
-        return [LogInfo(msg="interrupted: stopping the graph, the planner first"),
-                *self._stop([self.planner]), *self._step()]  # fmt: skip
+        """SIGINT/SIGTERM to `ros2 launch`: launch itself signals every process at once.
+
+        Nothing is added then (a second SIGINT kills a node that is still stopping): each node
+        makes itself safe on its own SIGINT (the planner cancels its drive and records the
+        trial aborted, the driver stops every motor), as on Ctrl-C in a terminal.
+        """
+        if self.phase == "run":
+            self.phase = "interrupted"
+        return []
 
     def _stop(self, actions: Sequence[Action]) -> list[Action]:
-        """SIGINT (then SIGTERM, SIGKILL after each node's timeouts) to the running ones.
-
-        After a launch-wide Shutdown (SIGINT to `ros2 launch`) a ShutdownProcess is a no-op (its
-        escalation timers already run): SIGINT is sent directly then.
-        """
-        def event(a: Action) -> Any:
-            if self.interrupted_by_signal:
-                return SignalProcess(signal_number=signal.SIGINT, process_matcher=matches_action(a))
-            return ShutdownProcess(process_matcher=matches_action(a))
-
-        return [EmitEvent(event=event(a)) for a in actions if self._runs(a)]
+        """SIGINT, then SIGTERM and SIGKILL after each node's timeouts, to the running ones."""
+        return [EmitEvent(event=ShutdownProcess(process_matcher=matches_action(a)))
+                for a in actions if self._runs(a)]  # fmt: skip
 
     def _step(self) -> list[Action]:
         if self.phase == "planner" and not self._runs(self.planner):

@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile
 
 from tensegrity_msgs.msg import ArchiveStatus, TrialRecord
@@ -58,7 +57,10 @@ class MapElitesNode(GraphLab):
         values = {k: d(k, v).value for k, v in _protocol_parameters().items()}
         values["durations"] = list(d("durations", [5.0, 10.0, 15.0],
                                      ParameterDescriptor(dynamic_typing=True)).value)  # fmt: skip
-        values["parameter_sets"] = d("parameter_sets", Parameter.Type.INTEGER_ARRAY).value
+        # '' (not an unset typed parameter: rclpy's get_parameters answers nothing at all for a
+        # node holding one, so `ros2 param dump /map_elites` printed {}); a flat int list sets it
+        sets = d("parameter_sets", "", ParameterDescriptor(dynamic_typing=True)).value
+        values["parameter_sets"] = None if sets in ("", None) else list(sets)
         options = str(d("emitter_options", "").value)
         archive_options = str(d("archive_options", "").value)
         bins, lower = list(d("grid_bins", list(grid.bins)).value), d("grid_lower", list(grid.lower))

@@ -698,21 +698,35 @@ def validate(out: Path, robot: str, seeds: Sequence[int], workers: int | None, d
     plan = StudyPlan((("paper", 100, 400),), (RANDOM, "gaussian"), tuple(seeds), 0, 0)
     if run:
         run_study(out, settings, plan, workers=workers, dask=dask, log=log)
+    from tensegrity_qd.cli.study import _arm_trials
+
     per_seed: dict[int, dict[str, float]] = {}
+    lengths: dict[int, int] = {}
     for s in seeds:
         try:
             shared = _read_json(out / "shared" / "paper" / f"seed{s}.json")["trials"]
-            rnd = _read_json(out / "arms" / "paper" / RANDOM / f"seed{s}.json")["trials"]
-            mut = _read_json(out / "arms" / "paper" / "gaussian" / f"seed{s}.json")["trials"]
+            rnd = _arm_trials(out, "paper", RANDOM, s)  # an unfinished arm: its checkpoint
+            mut = _arm_trials(out, "paper", "gaussian", s)
         except FileNotFoundError:
             continue
-        per_seed[s] = table_of_seed(shared, rnd, mut)
+        n = min(len(rnd), len(mut))  # both arms compared at the length both reached
+        if n == 0:
+            continue
+        per_seed[s] = table_of_seed(shared, rnd[:n], mut[:n])
+        lengths[s] = n
+    partial = {s: n for s, n in lengths.items() if n < 400}
     lines = [f"# Validation of robot `{robot}`: the paper's protocol, {len(per_seed)} seed(s) {sorted(per_seed)}", "",
+             *([f"UNFINISHED seeds (phase-2 trials per arm so far; both arms cut to the same length, "
+                f"the 400-trial figures are NOT reached): {partial}", ""] if partial else []),
              "ROS-free (`study`: shared phase 1, then 400 random vs 400 MAP-Elites gaussian mutation trials, "
              "10 s, threshold 100). [fitted]: figures the calibration was fitted to (on other seeds); "
              "the rest were not fitted.", "",
              "| figure | paper | simulated: mean | sd | min..max |", "|---|---:|---:|---:|---:|"]  # fmt: skip
-    for k, label in VALIDATION_LABELS.items():
+    n2 = min(lengths.values()) if lengths else 400
+    for k, full in VALIDATION_LABELS.items():
+        label = full
+        if n2 < 400:  # an unfinished validation: say how far the arms got
+            label = full.replace("(400)", f"({n2} of 400 so far)").replace("500 total", f"{100 + n2} total")
         v = [d[k] for d in per_seed.values() if not math.isnan(d[k])]
         digits = 2 if ("fit" in k or k == "ratio") else 0
         paper = PAPER_TABLE[k]
@@ -723,7 +737,8 @@ def validate(out: Path, robot: str, seeds: Sequence[int], workers: int | None, d
         else:
             lines.append(f"| {label} | {paper:.{digits}f} | — | — | — |")
     md = "\n".join(lines) + "\n"
-    return md, {"robot": robot, "per_seed": {str(k): v for k, v in per_seed.items()}, "paper": PAPER_TABLE}
+    return md, {"robot": robot, "per_seed": {str(k): v for k, v in per_seed.items()},
+                "phase2_trials": {str(k): v for k, v in lengths.items()}, "paper": PAPER_TABLE}
 
 
 # ---------------------------------------------------------------------------------------- CLI

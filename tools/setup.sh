@@ -163,7 +163,7 @@ PY
 
 src_hash="$( { find tensegrity_msgs tensegrity_qd tensegrity_driver mocap_bridge src colcon.meta \
     -type f \( -name '*.py' -o -name '*.msg' -o -name '*.srv' -o -name '*.action' -o -name '*.txt' \
-    -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' -o -name '*.meta' -o -name '*.xacro' \
+    -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' -o -name '*.meta' -o -name '*.xacro' -o -name '*.json' \
     -o -path '*/resource/*' \) -not -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum;
     echo "$want"; } | sha256sum | cut -d' ' -f1)"
 build_stamp="$ROOT/install/.tqd-build"

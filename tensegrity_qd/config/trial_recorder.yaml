@@ -22,6 +22,7 @@ trial_recorder:
       - /viz/markers:visualization_msgs/msg/MarkerArray
       - /viz/struts:geometry_msgs/msg/PoseArray
       - /viz/archive_image:sensor_msgs/msg/CompressedImage
+      - /viz/navigation:visualization_msgs/msg/MarkerArray  # the navigator (tensegrity_nav)
     # Subscribed best-effort (sensor-data style; matches reliable and best-effort publishers).
     # Every other topic is subscribed reliable (needs a reliable publisher).
     best_effort_topics:

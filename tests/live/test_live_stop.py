@@ -36,11 +36,17 @@ def test_live_node_stops_on_signal(graph: Graph, executable: str, sig: signal.Si
     took = time.monotonic() - sent
     # 0: stopped by its handler; -sig: the signal landed while Python was still importing,
     # before main() installed the handler (nothing had started yet): the default action.
-    allowed = {0, -sig} if moment == "startup" else {0}
-    assert node.process.returncode in allowed, f"rc {node.process.returncode}\n{node.log()}"
+    # A SIGINT inside a C extension's module init (rclpy's pybind11 module) surfaces as that
+    # import's "ImportError: initialization failed", raised from the KeyboardInterrupt: exit 1.
     log = node.log()
+    in_c_import = "ImportError: initialization failed" in log and "KeyboardInterrupt" in log
+    allowed = {0, -sig} if moment == "startup" else {0}
+    if moment == "startup" and in_c_import:
+        allowed = {1}
+    assert node.process.returncode in allowed, f"rc {node.process.returncode}\n{log}"
     if moment == "startup" and "Traceback" in log:  # Python's own report of a SIGINT mid-import
-        assert log.rstrip().endswith("KeyboardInterrupt") and "node_main" not in log, log
+        assert log.rstrip().endswith("KeyboardInterrupt") or in_c_import, log
+        assert "node_main" not in log, log  # it never reached the node's main: nothing started
     else:
         assert "Traceback" not in log, log
     print(f"{executable} {sig.name} at {moment}: exited in {took:.2f} s")

@@ -83,9 +83,11 @@ def test_repeatability_study_through_the_graph(graph: Graph, tmp_path: Path) -> 
     from_bags = analyse(TrialRecordData.from_mapping(r.to_dict()) for r in records)
     assert tuple(rec["bins"]) == from_bags.result.recommended_bins
     assert rec["duration"] == from_bags.result.recommended_duration
-    # the recommendation follows from the measured same-bin table
+    # the recommendation follows from the same-bin table's monotone confidence bound (the
+    # rule: the finest grid whose bound reaches the target; else none reaches it)
     same = read_csv(out / "same_bin.csv")
-    reach = [r for r in same if float(r["same_bin_measured"]) >= rec["target"]]
+    reach = [r for r in same if float(r["same_bin_monotone"]) >= rec["target"]]
+    assert rec["underpowered"]  # 2 sets x 2 repeats: fewer than the paper's 5 x 10
     if rec["meets_target"]:
         finest = max(int(r["bins_x"]) * int(r["bins_y"]) * int(r["bins_psi"]) for r in reach)
         assert rec["bins"][0] * rec["bins"][1] * rec["bins"][2] == finest

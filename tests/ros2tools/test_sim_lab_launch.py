@@ -49,7 +49,9 @@ def sim(ros2: Ros2, module_domain: int, module_tmp: Path) -> Iterator[SimLaunch]
     results = module_tmp / "results"
     launch = ros2.start(module_domain, module_tmp / "launch.log", "launch", "tensegrity_bringup",
                         "sim_lab.launch.py", f"n_shared:={N_SHARED}", f"n_arm:={N_ARM}",
-                        "duration:=3", "cooldown:=0.5", "seed:=1", f"results:={results}",
+                        # real time: flat out on a quiet machine the 9 trials took 4 s of wall
+                        # time and the experiment ended before `ros2 topic echo` saw a record
+                        "rtf:=1", "duration:=3", "cooldown:=0.5", "seed:=1", f"results:={results}",
                         f"experiment_id:={EXPERIMENT}", f"qtm_port:={free_port()}",
                         f"live_view_port:={free_port()}", f"mocap_divisor:={MOCAP_DIVISOR}")  # fmt: skip
     try:
@@ -112,7 +114,7 @@ def test_topic_echo_decodes_trial_state_and_status(sim: SimLaunch) -> None:
 
 
 def test_topic_hz_reports_the_configured_rate(sim: SimLaunch) -> None:
-    # on sim time (-s): the lab runs flat out, the stream is 300 Hz / divisor of sim time
+    # on sim time (-s): the stream is 300 Hz / divisor of sim time
     hz = sim.ros2.start(sim.domain, sim.launch.log_path.with_name("hz.log"), "topic", "hz",
                         "-s", "--window", "50", "/mocap/rigid_bodies")  # fmt: skip
     try:

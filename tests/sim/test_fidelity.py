@@ -33,7 +33,7 @@ FAST_RATE = f"FrequencyDivisor:{FAST_MOCAP_DIVISOR}"  # the accelerated graph's 
 
 pytestmark = pytest.mark.integration
 
-SETS = [(200, 120, 60), (80, 230, 150)]
+SETS = [(240, 180, 130), (80, 230, 150)]  # both move the default robot > 5 cm in 10 s
 
 
 def start_pair(graph: Graph, label: str, port: int, stream_rate: str) -> None:
@@ -230,9 +230,11 @@ def physics_behavior(on: float, speeds: list[int], start: float, end: float, rat
     import numpy as np
 
     from tensegrity_qd.core.descriptor import Frames, compute_behavior
-    from tensegrity_sim.physics import NoiseModel, PhysicsConfig, TensegrityPhysics
+    from tensegrity_sim.physics import NoiseModel, TensegrityPhysics
+    from tensegrity_sim.robots import load_robot
 
-    physics = TensegrityPhysics(PhysicsConfig(body_names=("strut_1", "strut_2", "strut_3")),
+    robot = load_robot()  # the lab's robot: sim_lab's default
+    physics = TensegrityPhysics(robot.physics_config(body_names=("strut_1", "strut_2", "strut_3")),
                                 NoiseModel.none(), 3)  # fmt: skip
     physics.step(on)
     physics.set_speeds(speeds)
@@ -267,7 +269,7 @@ def test_fast_mode_measures_what_real_time_measures(graph: Graph, rclpy_context:
     a start 1/300 s later moves a 4 s trial by 14 mm and 8 deg here, so two runs agree only when
     they start on the same physics step.)
     """
-    speeds = [200, 120, 60]
+    speeds = [240, 180, 130]  # 57 mm in 4 s on the default robot (60 stalls: its dead zone is 119)
     for fast, rate in ((False, 300.0), (True, 300.0 / FAST_MOCAP_DIVISOR)):
         matched = False
         for _ in range(3):  # a driver fault is retried, as the planner does

@@ -17,6 +17,7 @@ from tensegrity_sim.physics import (
 )
 from tensegrity_sim.robots import (
     BUILTIN,
+    DEFAULT_ROBOT,
     PARAMETERS,
     Robot,
     build,
@@ -45,6 +46,24 @@ def test_shipped_robots_load_and_differ_from_v1() -> None:
         r = load_robot(name)
         assert r.name == name and r.parameters() != load_robot(BUILTIN).parameters()
         assert r.fit.get("targets"), f"robot {name} has no record of what it was fitted to"
+
+
+def test_the_default_robot_is_the_calibrated_one_everywhere() -> None:
+    """paper2020 is the default of the physics, sim_lab's shipped YAML files and study; v1 by name."""
+    import yaml
+
+    from tensegrity_qd.cli import study
+
+    assert DEFAULT_ROBOT == "paper2020" and load_robot().name == DEFAULT_ROBOT
+    assert load_robot(BUILTIN).name == BUILTIN  # still selectable by name
+    assert study.DEFAULT_ROBOT == DEFAULT_ROBOT == study.StudySettings().robot
+    assert study.parser().parse_args(["out"]).robot == DEFAULT_ROBOT
+    root = Path(__file__).resolve().parents[2] / "src"
+    for yml in (root / "tensegrity_sim/config/sim_lab.yaml", root / "tensegrity_bringup/config/sim_lab.yaml"):
+        assert yaml.safe_load(yml.read_text())["sim_lab"]["ros__parameters"]["robot"] == DEFAULT_ROBOT, yml
+    # a study folder written before robots had names was run on v1, and resumes as v1
+    legacy = study.StudySettings(robot=BUILTIN)
+    assert "robot" not in legacy.to_dict() and study.StudySettings.from_mapping(legacy.to_dict()) == legacy
 
 
 def test_robot_files_are_validated(tmp_path: Path) -> None:

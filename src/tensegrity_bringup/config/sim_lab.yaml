@@ -6,7 +6,7 @@ sim_lab:
     real_time_factor: 10.0
     seed: 0
     noise: default
-    robot: v1
+    robot: paper2020  # the calibrated default (tensegrity_sim.robots); v1: the first robot
     qtm_port: 22223
     qtm_frequency: 300.0
     clock_period: 0.02

@@ -3,7 +3,7 @@ sim_lab:
     real_time_factor: 1.0         # 0 = as fast as the graph keeps up
     seed: 0
     noise: default                # default (the robot's own noise model) | none
-    robot: v1                     # simulated robot: v1 | paper2020 | path to a robot .json
+    robot: paper2020              # simulated robot: paper2020 (default) | v1 | path to a robot .json
     tracking_noise_m: 0.0
     bodies: [strut_1, strut_2, strut_3]
     qtm_host: 127.0.0.1

@@ -33,8 +33,9 @@ from tensegrity_sim.physics import NoiseModel, PhysicsConfig
 FORMAT = "tensegrity_sim.robot/1"
 ROBOT_DIR = Path(__file__).resolve().parent / "robots"
 BUILTIN = "v1"
-#: The robot every command and test uses unless told otherwise.
-DEFAULT_ROBOT = BUILTIN
+#: The robot every command and test uses unless told otherwise: ``v1`` calibrated to the paper's
+#: random-trial figures (issue 22; ``robots/paper2020.json``). ``v1`` stays selectable by name.
+DEFAULT_ROBOT = "paper2020"
 
 
 @dataclass(frozen=True)

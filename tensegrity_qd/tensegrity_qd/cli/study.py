@@ -86,9 +86,14 @@ def analytic_behavior(p: Sequence[int], noise_seed: int, noise: float = 0.01) ->
 
 
 _ROBOTS: dict[str, Any] = {}  # per-process cache of loaded robots
+#: the physics world's robot unless told otherwise (= tensegrity_sim.robots.DEFAULT_ROBOT, which
+#: a test checks; named here so this module imports without tensegrity_sim)
+DEFAULT_ROBOT = "paper2020"
+#: the robot of a study folder that names none (written before robots had names)
+LEGACY_ROBOT = "v1"
 
 
-def physics_behavior(p: Sequence[int], noise_seed: int, duration: float, robot: str = "v1") -> tuple[float, float, float] | None:  # fmt: skip
+def physics_behavior(p: Sequence[int], noise_seed: int, duration: float, robot: str = DEFAULT_ROBOT) -> tuple[float, float, float] | None:  # fmt: skip
     """One trial of the simulated robot ``robot`` (MuJoCo, its default noise); None on a fault."""
     try:
         from tensegrity_sim.physics import evaluate
@@ -103,7 +108,7 @@ def physics_behavior(p: Sequence[int], noise_seed: int, duration: float, robot: 
     return (out.dx, out.dy, out.dpsi) if out.ok else None
 
 
-def behavior_of(world: str, duration: float, robot: str = "v1") -> Callable[[Sequence[int], int], tuple[float, float, float] | None]:  # fmt: skip
+def behavior_of(world: str, duration: float, robot: str = DEFAULT_ROBOT) -> Callable[[Sequence[int], int], tuple[float, float, float] | None]:  # fmt: skip
     """The p -> b function of a world."""
     if world == "analytic":
         return analytic_behavior
@@ -124,13 +129,13 @@ class StudySettings:
     duration: float = 10.0
     threshold: int = 100
     grid: GridSpec = field(default_factory=GridSpec)
-    robot: str = "v1"  # the simulated robot (tensegrity_sim.robots), physics world only
+    robot: str = DEFAULT_ROBOT  # the simulated robot (tensegrity_sim.robots), physics world only
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready (``robot`` only when not v1: older study folders stay valid)."""
         d = asdict(self)
         d["grid"] = self.grid.to_dict()
-        if self.robot == "v1":
+        if self.robot == LEGACY_ROBOT:
             del d["robot"]
         return d
 
@@ -138,7 +143,7 @@ class StudySettings:
     def from_mapping(cls, d: Mapping[str, Any]) -> StudySettings:
         """Inverse of ``to_dict``."""
         return cls(str(d["world"]), float(d["duration"]), int(d["threshold"]),
-                   GridSpec.from_mapping(d["grid"]), str(d.get("robot", "v1")))  # fmt: skip
+                   GridSpec.from_mapping(d["grid"]), str(d.get("robot", LEGACY_ROBOT)))  # fmt: skip
 
 
 def parse_protocol(text: str) -> tuple[str, int, int]:
@@ -903,8 +908,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--world", type=world_name, default="physics",
                    help="physics (the simulated robot), analytic (a cheap noisy stand-in), or "
                         "analytic:SD (the stand-in with noise SD m on dX, dY, 10 x SD rad on dPsi)")  # fmt: skip
-    p.add_argument("--robot", default="v1",
-                   help="simulated robot of the physics world: a name (tensegrity_sim.robots) or a .json file")  # fmt: skip
+    p.add_argument("--robot", default=DEFAULT_ROBOT,
+                   help="simulated robot of the physics world: a name (tensegrity_sim.robots) or a "
+                        f".json file (default {DEFAULT_ROBOT})")  # fmt: skip
     p.add_argument("--duration", type=float, default=10.0, help="trial length (s)")
     p.add_argument("--threshold", type=int, default=100, help="skip when f1+f2+f3 < threshold")
     p.add_argument("--report-only", action="store_true", help="rebuild the report, run nothing")
@@ -940,7 +946,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             from tensegrity_sim.robots import load_robot
 
             load_robot(args.robot)  # an unknown robot is refused before anything runs
-        settings = StudySettings(args.world, args.duration, args.threshold, robot=args.robot)
+        # the analytic worlds have no robot: stored as older folders store it, so they resume
+        robot = args.robot if args.world == "physics" else LEGACY_ROBOT
+        settings = StudySettings(args.world, args.duration, args.threshold, robot=robot)
         plan = StudyPlan(protocols, tuple(args.emitter), tuple(args.seeds), args.union_trials,
                          args.repro_k, args.repro_seeds, args.repro_sample)  # fmt: skip
         if not args.report_only:

@@ -18,7 +18,7 @@ ROS-free on the physics (tensegrity_nav.physics_robot, reset-free within an epis
 row persists across its episodes, as it would on a robot that stays damaged). The repertoire is
 the ``map_elites`` arm of the paper's full protocol (100 shared + 400 + 400 trials) run on the
 simulated robot by tensegrity_qd's scheduler; it is generated once and cached under ``--out``
-(``paper_repertoire/checkpoint.json``). ``--graph`` adds one episode through the whole ROS graph
+(``paper_repertoire_<robot>/checkpoint.json``; ``--robot``, default the default robot). ``--graph`` adds one episode through the whole ROS graph
 (the fixture repertoire, the same target and start as the ROS-free row it is compared with).
 
     python tests/benchmarks/bench_navigation.py [--targets 20] [--damage 1,0,1] [--friction 1.0]
@@ -49,15 +49,15 @@ from tensegrity_nav.planning import Arena, PlannerSettings, steps_lower_bound  #
 from tensegrity_nav.repertoire import Repertoire, RepertoireError, load_repertoire  # noqa: E402
 from tensegrity_sim.physics import (  # noqa: E402
     Damage,
-    NoiseModel,
-    PhysicsConfig,
     TensegrityPhysics,
     evaluate,
 )
+from tensegrity_sim.robots import DEFAULT_ROBOT, Robot, load_robot  # noqa: E402
 
 TOLERANCE = 0.10
 MAX_STEPS = 12
 COOLDOWN = 1.0
+ROBOT: Robot = load_robot(DEFAULT_ROBOT)  # the simulated robot of every row (--robot)
 
 
 def build_repertoire(
@@ -78,7 +78,7 @@ def build_repertoire(
     from tensegrity_qd.io import save_experiment
 
     folder.mkdir(parents=True, exist_ok=True)
-    physics = TensegrityPhysics(PhysicsConfig(), NoiseModel(), seed)
+    physics = TensegrityPhysics(ROBOT.config, ROBOT.noise, seed)
     config = ExperimentConfig(protocol="paper", n_shared=n_shared, n_arm=n_arm, seed=seed)
     exp = Experiment(config, "nav_paper")
     start = time.monotonic()
@@ -101,8 +101,8 @@ def build_repertoire(
 
 
 def cached_repertoire(out: Path) -> Repertoire:
-    """The full-protocol repertoire, built once into ``out/paper_repertoire``."""
-    folder = out / "paper_repertoire"
+    """The full-protocol repertoire of the robot, built once into ``out/paper_repertoire_<robot>``."""
+    folder = out / f"paper_repertoire_{ROBOT.name}"
     try:
         rep = load_repertoire(folder, "map_elites")
         from tensegrity_qd.io import load_experiment
@@ -127,9 +127,9 @@ def corrected_repertoire(rep: Repertoire, k: int, out: Path) -> Repertoire:
     from tensegrity_qd.core import Archive, GridSpec
     from tensegrity_qd.core.corrected import correct, median_behavior
 
-    cache = out / f"corrected_k{k}_{len(rep)}.json"
+    cache = out / f"corrected_{ROBOT.name}_k{k}_{len(rep)}.json"
     runs: dict[str, list[list[float] | None]] = json.loads(cache.read_text()) if cache.exists() else {}
-    physics = TensegrityPhysics(PhysicsConfig(), NoiseModel(), 0)
+    physics = TensegrityPhysics(ROBOT.config, ROBOT.noise, 0)
     start = time.monotonic()
     for i, p in enumerate(rep.parameters):
         key = ",".join(str(int(v)) for v in p)
@@ -205,7 +205,7 @@ class Row:
 def run_row(name: str, rep: Repertoire, targets: list[Target], damage: Damage, adapt: bool,
             planner: PlannerSettings | None = None) -> Row:  # fmt: skip
     """Every target in order on one robot; the navigator (and its GP) persists."""
-    physics = TensegrityPhysics(PhysicsConfig(), NoiseModel(), 0, damage)
+    physics = TensegrityPhysics(ROBOT.config, ROBOT.noise, 0, damage)
     nav = Navigator(rep, adapt=adapt, planner=planner)
     reached, steps, errors, bounds = 0, [], [], []
     start = time.monotonic()
@@ -284,6 +284,8 @@ def main() -> None:
     parser.add_argument("--graph", action="store_true", help="add one through-the-graph episode")
     parser.add_argument("--quick", action="store_true", help="fixture repertoire, 5 targets")
     parser.add_argument("--make-fixture", type=Path, help="write the small fixture and exit")
+    parser.add_argument("--robot", default=DEFAULT_ROBOT,
+                        help=f"simulated robot (tensegrity_sim.robots; default {DEFAULT_ROBOT})")  # fmt: skip
     parser.add_argument("--extended", action="store_true",
                         help="targets 0.3-1.0 m (to the arena edge) and the planner-before row")  # fmt: skip
     parser.add_argument("--fixture", action="store_true",
@@ -294,6 +296,8 @@ def main() -> None:
                         help="add the damaged robot without adaptation on the corrected "
                              "repertoire (K re-runs per elite)")  # fmt: skip
     args = parser.parse_args()
+    global ROBOT
+    ROBOT = load_robot(args.robot)
     if args.make_fixture is not None:  # the paper run's state after 99 of its shared trials
         build_repertoire(args.make_fixture, 100, 400, max_trials=99)
         print(f"fixture written to {args.make_fixture}/checkpoint.json")
@@ -305,7 +309,8 @@ def main() -> None:
     targets = make_targets(5 if args.quick else args.targets, args.seed, distances)
     gains = tuple(float(v) for v in args.damage.split(","))
     damage = Damage(gains, args.friction)  # type: ignore[arg-type]
-    print(f"repertoire: {len(rep)} elites ({rep.source}), longest step {rep.max_step:.3f} m")
+    print(f"robot {ROBOT.name}; repertoire: {len(rep)} elites ({rep.source}), "
+          f"longest step {rep.max_step:.3f} m")
     print(f"damage: {damage.describe()}; {len(targets)} targets {distances[0]}-{distances[1]} m; "
           f"tolerance {TOLERANCE} m; "
           f"budget {MAX_STEPS} steps of {rep.duration:g} s")  # fmt: skip

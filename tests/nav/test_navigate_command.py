@@ -2,7 +2,7 @@
 watched by the reference Foxglove client, Ctrl-C.
 
 The run uses the shipped default repertoire (the 100-trial fixture, tests/nav/fixtures) on the
-simulated robot it was recorded on (``--robot v1``, pinned: the default robot may be recalibrated);
+simulated robot it was recorded on (``--robot paper2020``, pinned: the default robot may change);
 one goal keeps it short.
 """
 
@@ -108,7 +108,7 @@ def test_navigate_reaches_its_goal_and_reports_while_the_live_view_shows_it(
     results = tmp_path / "results"
     client = JsClient(f"ws://127.0.0.1:{port}", [NAV_TOPIC, "/qd/trial"], tmp_path / "c.jsonl")
     nav = Navigate(["--goals", "0.3,0.1", "--results", str(results), "--run-id", "t",
-                    "--live-view-port", str(port), "--seed", "0", "--robot", "v1"])  # fmt: skip
+                    "--live-view-port", str(port), "--seed", "0", "--robot", "paper2020"])  # fmt: skip
     try:
         code = nav.wait(420)
     finally:
@@ -157,7 +157,7 @@ def test_navigate_reaches_its_goal_and_reports_while_the_live_view_shows_it(
 def test_ctrl_c_stops_the_motors_keeps_the_episode_and_exits_130(tmp_path: Path) -> None:
     results = tmp_path / "results"
     nav = Navigate(["--goals", "0.5,-0.3", "--tolerance", "0.05", "--results", str(results),
-                    "--run-id", "i", "--no-live-view", "--robot", "v1"])  # fmt: skip
+                    "--run-id", "i", "--no-live-view", "--robot", "paper2020"])  # fmt: skip
     try:
         assert wait_until(lambda: "goal 1 step 1: elite" in nav.text(), 300), nav.text()[-3000:]
         children = {c.pid for c in psutil.Process(nav.process.pid).children(recursive=True)}

@@ -24,7 +24,7 @@ def write_params(tmp_path: Path, results: Path, **navigator: Any) -> tuple[Path,
     overrides = {
         "sim_lab": {"ros__parameters": {
             "real_time_factor": 4.0, "qtm_port": port, "dbus_socket": str(bus), "seed": 5,
-            "robot": "v1"}},  # the fixture's robot (pinned: the default may be recalibrated)
+            "robot": "paper2020"}},  # the fixture's robot (pinned: the default may change)
         "qtm_bridge": {"ros__parameters": {"port": port}},
         "trial_recorder": {"ros__parameters": {"planner_node": "/navigator"}},
         "navigator": {"ros__parameters": {

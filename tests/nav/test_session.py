@@ -30,6 +30,24 @@ def test_the_shipped_default_repertoire_is_the_test_fixture() -> None:
     assert (SHIPPED / "checkpoint.json").read_bytes() == (FIXTURE / "checkpoint.json").read_bytes()
 
 
+def test_the_fixture_repertoire_is_the_default_robots() -> None:
+    """Its trials re-run on the default robot give the recorded behaviors (bench_navigation.py
+    --make-fixture: trial k is evaluate(p, 10 s, seed=k) on the robot's own noise)."""
+    import json
+
+    from tensegrity_sim.physics import TensegrityPhysics, evaluate
+    from tensegrity_sim.robots import DEFAULT_ROBOT, load_robot
+
+    robot = load_robot(DEFAULT_ROBOT)
+    physics = TensegrityPhysics(robot.config, robot.noise, 0)
+    records = json.loads((FIXTURE / "checkpoint.json").read_text())["records"]
+    ok = [r for r in records if r["status"] == 0][:3]
+    assert len(ok) == 3
+    for r in ok:
+        o = evaluate(tuple(r["parameters"]), r["duration"], seed=r["trial_id"], physics=physics)
+        assert (o.dx, o.dy, o.dpsi) == pytest.approx((r["dx"], r["dy"], r["dpsi"]), abs=1e-9), r
+
+
 def test_goals_parse_and_bad_ones_name_the_problem() -> None:
     assert parse_goal("0.3,-0.2") == (0.3, -0.2)
     for text, why in [("0.3", "expected x,y"), ("a,b", "numbers expected"),

@@ -23,3 +23,4 @@ qtm_bridge:
     diagnostics_period: 1.0      # s
     startup_grace: 15.0          # s: "QTM not listening" is INFO this long after start, then ERROR
     float32_precision: true      # poses rounded to the float32 precision QTM sends (bags compress 2x)
+    stats_file: ""               # at exit: JSON figures of the stream (every frame gap on wall + ROS clock, stalls)

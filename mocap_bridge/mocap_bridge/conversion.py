@@ -564,6 +564,52 @@ class FrameGapTracker:
         self.last_frame = None
 
 
+@dataclass
+class StreamGaps:
+    """Every gap between two consecutive frames of a session, on the wall clock and on ``clock``.
+
+    The stall watch (:class:`mocap_bridge.qtm_client.QtmStreamClient`) takes a silence for a
+    stall only when it lasts over ``stall_timeout`` on both clocks (a held simulated lab stops its
+    clock with its frames), up to ``max_held_silence`` wall s; ``silence`` is that same figure
+    for each gap, so ``max_silence`` below the stall timeout is the measured margin.
+    """
+
+    max_held_silence: float = 30.0
+    gaps: int = 0
+    max_wall: float = 0.0
+    max_clock: float = 0.0
+    max_silence: float = 0.0
+    wall_over_half: int = 0  # gaps > 0.5 s of wall time
+    wall_over_one: int = 0  # gaps > 1 s of wall time (the default stall timeout)
+    _last: tuple[float, float] | None = None
+
+    def update(self, wall: float, clock: float) -> float:
+        """A frame arrived at ``wall`` / ``clock`` seconds; the silence of the gap before it."""
+        last, self._last = self._last, (wall, clock)
+        if last is None:
+            return 0.0
+        gap_wall, gap_clock = wall - last[0], max(0.0, clock - last[1])
+        silence = gap_wall if gap_wall > self.max_held_silence else min(gap_wall, gap_clock)
+        self.gaps += 1
+        self.max_wall = max(self.max_wall, gap_wall)
+        self.max_clock = max(self.max_clock, gap_clock)
+        self.max_silence = max(self.max_silence, silence)
+        self.wall_over_half += gap_wall > 0.5
+        self.wall_over_one += gap_wall > 1.0
+        return silence
+
+    def new_session(self) -> None:
+        """A new session: its first frame follows no gap (a reconnect is not a frame gap)."""
+        self._last = None
+
+    def as_dict(self) -> dict[str, float]:
+        """JSON figures (s)."""
+        return {"gaps": self.gaps, "max_wall_s": round(self.max_wall, 4),
+                "max_clock_s": round(self.max_clock, 4),
+                "max_stall_silence_s": round(self.max_silence, 4),
+                "wall_over_0.5_s": self.wall_over_half, "wall_over_1_s": self.wall_over_one}  # fmt: skip
+
+
 class LatencyWindow:
     """Last N latency samples (seconds) with percentiles.
 

@@ -17,9 +17,11 @@ after the bridge): it is logged at INFO for `startup_grace` seconds, then as an 
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -109,6 +111,7 @@ class QtmBridgeNode(Node):
         if p["startup_grace"] < 0:
             raise BridgeConfigError("startup_grace must be >= 0 s")
         self._startup_grace: float = p["startup_grace"]
+        self._stats_file: str = p["stats_file"]
         self._started = time.monotonic()
         self._streamed = False
         self._qos = qos
@@ -196,6 +199,7 @@ class QtmBridgeNode(Node):
             "diagnostics_period": 1.0,
             "startup_grace": 15.0,
             "float32_precision": True,
+            "stats_file": "",  # JSON figures of the stream (frame gaps, stalls) at exit
         }
         values = {
             name: self.declare_parameter(name, value).value for name, value in defaults.items()
@@ -357,6 +361,9 @@ class QtmBridgeNode(Node):
             ("frame_number_restarts", str(restarts)),
             ("sessions", str(client.sessions)),
             ("longest_frame_gap_s", f"{client.longest_gap:.3f}"),
+            ("max_frame_gap_clock_s", f"{client.gaps.max_clock:.3f}"),  # on the ROS clock
+            ("max_stall_silence_s", f"{client.gaps.max_silence:.3f}"),  # what the stall watch saw
+            ("stalls", str(client.stalls)),
             ("interruptions", str(self._interruptions)),
             ("last_interruption", "" if self._interruption is None else
              "{:.6f} {:.6f} {}".format(*self._interruption)),  # ROS s from, to (nan: still), why
@@ -384,12 +391,25 @@ class QtmBridgeNode(Node):
     def destroy_node(self) -> None:
         """Stop the QTM client before the publishers go away."""
         self._client.stop()
+        client = self._client
         with contextlib.suppress(Exception):  # diagnostics only
             self.get_logger().info(
-                f"stream: {self._client.frames} frames in {self._client.sessions} session(s), "
-                f"longest gap between frames {self._client.longest_gap:.3f} s (wall), "
+                f"stream: {client.frames} frames in {client.sessions} session(s), longest gap "
+                f"between frames {client.gaps.max_wall:.3f} s wall, {client.gaps.max_clock:.3f} s "
+                f"ROS clock, {client.gaps.max_silence:.3f} s on both (stall timeout "
+                f"{self._config.stall_timeout:g} s); {client.stalls} stall(s), "
                 f"{self._interruptions} interruption(s)"
             )
+        if self._stats_file:
+            stats = {"frames": client.frames, "sessions": client.sessions,
+                     "stalls": client.stalls, "interruptions": self._interruptions,
+                     "stall_timeout_s": self._config.stall_timeout,
+                     "frames_dropped": self._gaps.dropped, **client.gaps.as_dict()}  # fmt: skip
+            try:
+                Path(self._stats_file).parent.mkdir(parents=True, exist_ok=True)
+                Path(self._stats_file).write_text(json.dumps(stats, indent=1))
+            except OSError as exc:
+                self.get_logger().error(f"cannot write {self._stats_file}: {exc}")
         super().destroy_node()
 
 

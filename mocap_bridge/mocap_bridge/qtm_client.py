@@ -31,6 +31,7 @@ from mocap_bridge.conversion import (
     BridgeConfigError,
     ProtocolError,
     QtmParameters,
+    StreamGaps,
     check_packet_layout,
     decode_component,
     normalize_component,
@@ -208,6 +209,9 @@ class QtmStreamClient:
         self._stop: asyncio.Event | None = None
         self._last_frame_monotonic = 0.0
         self.longest_gap = 0.0  # wall seconds between two frames of one session, the longest
+        # every gap between frames of a session, on the wall and on `clock` (the stall figures)
+        self.gaps = StreamGaps(max_held_silence=self.config.max_held_silence)
+        self.stalls = 0  # sessions ended as "stream stalled"
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -369,9 +373,12 @@ class QtmStreamClient:
             now = time.monotonic()
             if first.done():  # the longest wall gap between two frames of a session
                 self.longest_gap = max(self.longest_gap, now - self._last_frame_monotonic)
+            else:
+                self.gaps.new_session()
             self._last_frame_monotonic = now
             if self._clock is not None:
                 self._last_frame_clock = self._clock()
+            self.gaps.update(now, self._last_frame_clock if self._clock is not None else now)
             self.frames += 1
             if not first.done():
                 first.set_result(None)
@@ -447,6 +454,7 @@ class QtmStreamClient:
                     )
                 silence = self._silence()
                 if silence > cfg.stall_timeout:
+                    self.stalls += 1
                     raise _SessionEndError(
                         State.DISCONNECTED,
                         f"no frame from QTM for {silence:.1f} s (stream stalled); reconnecting",

@@ -3,14 +3,18 @@
 Two `demo` runs with one seed, started at the same time (each slows the other, so their software
 timing differs), must give identical trial records (parameters, status, behavior to the last bit,
 frames) and the same Table I; trial starts keep the same spacing on the lab clock. Another seed
-gives a different experiment.
+gives a different experiment. An accelerated demo interrupted (SIGINT) mid-run and resumed
+(`--experiment-id`) gives every slot the very trial of an uninterrupted run: the simulated lab
+continues from its snapshot of the last drive's end (sim_state/).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
+import time
 from pathlib import Path
 from typing import Any
 
@@ -25,12 +29,14 @@ FIELDS = ("trial_id", "slot", "attempt", "phase", "arm", "parameters", "status",
           "dpsi", "frames", "bin", "fitness")  # fmt: skip
 
 
-def start_demo(results: Path, seed: int, exp_id: str) -> subprocess.Popen[bytes]:
+def start_demo(
+    results: Path, seed: int, exp_id: str, small: list[str] = SMALL
+) -> subprocess.Popen[bytes]:
     env = ros_environment(0)
     env.pop("ROS_DOMAIN_ID")  # demo reserves its own domain, as for a user
     exe = resolve_executable("tensegrity_bringup", "demo")
-    args = [*SMALL, "--seed", str(seed), "--results", str(results), "--experiment-id", exp_id]
-    log = (results.parent / f"{exp_id}.out").open("wb")
+    args = [*small, "--seed", str(seed), "--results", str(results), "--experiment-id", exp_id]
+    log = (results.parent / f"{exp_id}.out").open("ab")
     return subprocess.Popen([str(exe), *args], stdout=log, stderr=subprocess.STDOUT, env=env,
                             start_new_session=True)  # fmt: skip
 
@@ -64,3 +70,48 @@ def test_same_seed_same_experiment_other_seed_another(tmp_path: Path) -> None:
 
     other = finish(start_demo(results, 5, "c"), results, "c")
     assert [(r["parameters"], r["dx"]) for r in other] != [(r["parameters"], r["dx"]) for r in a]
+
+
+RESUME = ["--n-shared", "3", "--n-arm", "3", "--duration", "2", "--cooldown", "0.5",
+          "--no-live-view"]  # fmt: skip
+SLOT_FIELDS = ("slot", "phase", "arm", "parameters", "status", "dx", "dy", "dpsi", "frames",
+               "bin", "fitness")  # fmt: skip
+
+
+def by_slot(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The final record of every slot (a resume records the interrupted trial as aborted)."""
+    final = {r["slot"]: r for r in records if r["status"] != 4}
+    return [{k: final[slot].get(k) for k in SLOT_FIELDS} for slot in sorted(final)]
+
+
+def test_resumed_run_equals_uninterrupted(tmp_path: Path) -> None:
+    results = tmp_path / "results"
+    whole = start_demo(results, 7, "whole", RESUME)
+    cut = start_demo(results, 7, "cut", RESUME)
+    trials = results / "cut" / "trials.jsonl"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and cut.poll() is None:  # a few trials in, then Ctrl-C
+        if trials.exists() and sum(1 for r in trials.read_text().splitlines()
+                                   if json.loads(r)["status"] == 0) >= 2:  # fmt: skip
+            break
+        time.sleep(0.05)
+    assert cut.poll() is None, "the demo ended before it could be interrupted"
+    cut.send_signal(signal.SIGINT)
+    assert cut.wait(120) == 130
+    before = [json.loads(line) for line in trials.read_text().splitlines()]
+    assert 2 <= len(before) < 9, before
+    snapshots = sorted((results / "cut" / "sim_state").glob("end_*.json"))
+    assert snapshots, "no lab snapshot written"
+    resumed = finish(start_demo(results, 7, "cut", RESUME), results, "cut")
+    output = (results.parent / "cut.out").read_text(errors="replace")
+    assert "continuing from the lab's snapshot" in (results / "cut" / "logs" / "sim_lab.log"
+                                                    ).read_text(), output[-3000:]  # fmt: skip
+    uninterrupted = finish(whole, results, "whole")
+    assert len(by_slot(uninterrupted)) == 9
+    assert by_slot(resumed) == by_slot(uninterrupted)
+    # the lab clock went on: the resumed trials start after the interrupted run's
+    on = [r["motors_on"] for r in resumed if r["status"] == 0]
+    assert on == sorted(on)
+    runs = [json.loads(line) for line in (results / "cut" / "runs.jsonl").read_text().splitlines()]
+    assert [r["exit"] for r in runs] == [130, 0]
+    assert runs[1]["stream"]["stalls"] == 0 and runs[1]["stream"]["frames"] > 0

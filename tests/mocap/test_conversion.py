@@ -14,6 +14,7 @@ from mocap_bridge.conversion import (
     FrameGapTracker,
     LatencyWindow,
     ProtocolError,
+    StreamGaps,
     TimestampMapper,
     TrackingStats,
     check_packet_layout,
@@ -310,3 +311,23 @@ def test_float32_pose_keeps_what_qtm_sent() -> None:
     assert all(math.isnan(v) for v in lost_p + lost_q)
     huge = float32_pose((1e300, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
     assert huge[0][0] == 1e300  # beyond float32: left as it is
+
+
+def test_stream_gaps_measure_what_the_stall_watch_sees() -> None:
+    gaps = StreamGaps(max_held_silence=30.0)
+    assert gaps.update(100.0, 5.0) == 0.0  # a session's first frame follows no gap
+    assert gaps.update(100.1, 5.1) == pytest.approx(0.1)
+    # a held lab: 2 s of wall time, its clock stood still -> no silence the watch counts
+    assert gaps.update(102.1, 5.1) == 0.0
+    # a lab that ran on without frames: silent on both clocks for 1.5 s
+    assert gaps.update(103.6, 6.6) == pytest.approx(1.5)
+    # held longer than max_held_silence: a silence after all
+    assert gaps.update(140.0, 6.6) == pytest.approx(36.4)
+    gaps.new_session()
+    assert gaps.update(200.0, 50.0) == 0.0  # a reconnect is not a frame gap
+    figures = gaps.as_dict()
+    assert figures["gaps"] == 4
+    assert figures["max_wall_s"] == pytest.approx(36.4)
+    assert figures["max_clock_s"] == pytest.approx(1.5)
+    assert figures["max_stall_silence_s"] == pytest.approx(36.4)
+    assert (figures["wall_over_0.5_s"], figures["wall_over_1_s"]) == (3, 3)

@@ -230,3 +230,35 @@ def test_noise_model_validation() -> None:
         PhysicsConfig(body_names=("a", "b"))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="unknown body"):
         TensegrityPhysics(PhysicsConfig(body_names=("strut_1", "strut_2", "nope")))
+
+
+def test_state_round_trip_continues_bit_for_bit() -> None:
+    """get_state -> JSON -> set_state on another instance: the same future, to the bit."""
+    import json
+
+    noise = NoiseModel(tracking_noise_m=0.001)
+    a = TensegrityPhysics(noise=noise, seed=3)
+    a.set_speeds((200, 150, 120))
+    a.step(1.0)
+    a.step(1 / 300)  # mid-pattern, poses as the last step left them
+    state = json.loads(json.dumps(a.get_state()))
+    b = TensegrityPhysics(noise=noise, seed=99)
+    b.set_state(state)
+
+    def future(p: TensegrityPhysics) -> list[object]:
+        out: list[object] = [[x.position.tolist() for x in p.tracked_bodies()]]
+        p.set_speeds((0, 0, 0))
+        for k in range(200):
+            p.step(1 / 300)
+            if k % 7 == 0:
+                out.append([x.position.tolist() for x in p.tracked_bodies()])
+        p.set_speeds((100, 250, 90))
+        p.step(1.0)
+        out += [[x.rotation.tolist() for x in p.tracked_bodies()], p.unwrapped_yaw, p.time]
+        p.reset()  # the seed generator continued too
+        out.append(p.robot_pose()[0].tolist())
+        return out
+
+    assert future(a) == future(b)
+    with pytest.raises(ValueError, match="another noise"):
+        TensegrityPhysics(seed=1).set_state(state)

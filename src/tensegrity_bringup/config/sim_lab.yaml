@@ -16,6 +16,9 @@ sim_lab:
     ground_truth_divisor: 150
     arena_radius: 1.0
     max_mocap_lag: 0.25
+    # the pacing subscription to /mocap/rigid_bodies: reliable like the sim graph's bridge (a
+    # lost newest sample would hold the physics until the stream counts as quiet, 1 s wall)
+    pacing_qos: reliable
 motor_driver:
   ros__parameters:
     use_sim_time: true

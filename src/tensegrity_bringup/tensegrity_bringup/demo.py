@@ -20,6 +20,7 @@ import os
 import re
 import socket
 import sys
+import time
 from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
@@ -309,6 +310,82 @@ def trials_done(exp_dir: Path) -> int | None:
         return None
 
 
+SIM_STATE = "sim_state"  # the simulated lab's snapshots at each drive's end (resume; sim only)
+RUNS = "runs.jsonl"  # one line of instrument figures per run of the demo on the folder
+# trial statuses whose drive reached its end (the lab snapshot of that end exists)
+DRIVE_ENDED = (0, 2, 5)  # OK, TRACKING_LOST, SIM_FAULT
+
+
+def last_drive_end(exp_dir: Path) -> float | None:
+    """Motors-off (lab s) of the last drive the checkpoint records as having reached its end."""
+    checkpoint = exp_dir / "checkpoint.json"
+    if not checkpoint.exists():
+        return None
+    try:
+        from tensegrity_qd.io import load_scheduler
+
+        records = load_scheduler(checkpoint).records
+    except Exception:
+        return None
+    for r in reversed(records):
+        if int(r.status) in DRIVE_ENDED and math.isfinite(r.motors_off):
+            return float(r.motors_off)
+    return None
+
+
+def read_records(exp_dir: Path) -> list[dict[str, Any]]:
+    """The trial records of trials.jsonl ([] when none)."""
+    path = exp_dir / "trials.jsonl"
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def run_figures(exp_dir: Path, first_trial: int, wall: float, code: int | str) -> dict[str, Any]:
+    """Instrument figures of this run: wall time, trials, lost to tracking, frame gaps, pauses.
+
+    From trials.jsonl and the stats files the bridge and the lab write at exit; appended to
+    ``runs.jsonl`` and returned.
+    """
+    records = [r for r in read_records(exp_dir) if int(r.get("trial_id", -1)) >= first_trial]
+    figures: dict[str, Any] = {
+        "finished_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"), "exit": code,
+        "wall_s": round(wall, 1), "trials": len(records),
+        "robot_trials": sum(1 for r in records if r.get("status") != 1),
+        "lost_to_tracking": sum(1 for r in records if r.get("status") == 2),
+        "aborted": sum(1 for r in records if r.get("status") == 4),
+    }  # fmt: skip
+    for name, key in (("qtm_bridge", "stream"), ("sim_lab", "lab")):
+        try:
+            figures[key] = json.loads((exp_dir / "logs" / f"{name}_stats.json").read_text())
+        except (OSError, ValueError):
+            figures[key] = None
+    with (exp_dir / RUNS).open("a") as out:
+        out.write(json.dumps(figures) + "\n")
+    return figures
+
+
+def figures_text(f: dict[str, Any]) -> str:
+    """The figures of :func:`run_figures` as one paragraph for the console."""
+    text = (f"demo: this run: {f['wall_s']:.1f} s wall, {f['trials']} trials ({f['robot_trials']} "
+            f"on the robot), {f['lost_to_tracking']} lost to tracking")  # fmt: skip
+    s = f.get("stream")
+    if s:
+        text += (f"; mocap {s['frames']} frames, longest gap between two {s['max_wall_s']:.3f} s "
+                 f"wall / {s['max_clock_s']:.3f} s ROS clock, {s['max_stall_silence_s']:.3f} s on "
+                 f"both (a stall: > {s['stall_timeout_s']:g} s on both), {s['stalls']} "
+                 f"stall(s), {s['wall_over_1_s']} gap(s) > 1 s wall")  # fmt: skip
+    lab = f.get("lab")
+    if lab:
+        p = lab["pauses"]
+        text += (f"; physics held: {p['hold']['count']} lockstep holds (longest "
+                 f"{p['hold']['longest_s']:.3f} s), {p['start hold']['count']} at scheduled starts "
+                 f"(longest {p['start hold']['longest_s']:.3f} s), {p['pacing wait']['count']} "
+                 f"pacing waits (longest {p['pacing wait']['longest_s']:.3f} s, "
+                 f"{lab['pacing_gave_up']} ended by a quiet stream)")  # fmt: skip
+    return text + f" ({RUNS})"
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Run the demo; exit code 0 when the experiment completed and its strict report passed.
 
@@ -347,11 +424,20 @@ def run_demo(
     env = dds_environment(os.environ)  # every ROS socket on 127.0.0.1
     env["ROS_DOMAIN_ID"] = str(domain)
     port = free_port()
+    deterministic = args.rtf != 1.0 and not args.wall_clock_starts
+    logs = exp_dir / "logs"
+    lab: dict[str, Any] = {"real_time_factor": args.rtf, "seed": args.seed, "qtm_port": port,
+                           "stats_file": str(logs / "sim_lab_stats.json")}  # fmt: skip
+    resume_after = last_drive_end(exp_dir)
+    if deterministic:  # snapshots at every drive's end; a resume continues from the last one
+        lab["state_dir"] = str(exp_dir / SIM_STATE)
+        if resume_after is not None:
+            lab["resume_after"] = resume_after
     overrides = {
-        "sim_lab": {"ros__parameters": {
-            "real_time_factor": args.rtf, "seed": args.seed, "qtm_port": port}},
+        "sim_lab": {"ros__parameters": lab},
         "qtm_bridge": {"ros__parameters": {
-            "port": port, "stream_rate": mocap_stream_rate(args.rtf, args.mocap_divisor)}},
+            "port": port, "stream_rate": mocap_stream_rate(args.rtf, args.mocap_divisor),
+            "stats_file": str(logs / "qtm_bridge_stats.json")}},
         "live_view": {"ros__parameters": {"port": args.live_view_port}},
         "map_elites": {"ros__parameters": {
             "protocol": args.protocol, "n_shared": n_shared, "n_arm": n_arm,
@@ -359,7 +445,7 @@ def run_demo(
             "results_dir": str(results), "experiment_id": exp_id,
             "emitter": args.emitter, "emitter_options": json.dumps(args.emitter_options),
             # deterministic mode when accelerated; real time stays paced by the wall clock
-            "lab_schedule": args.rtf != 1.0 and not args.wall_clock_starts}},
+            "lab_schedule": deterministic}},
     }  # fmt: skip
     if args.protocol != "repeatability":
         overrides["map_elites"]["ros__parameters"].update(
@@ -391,6 +477,14 @@ def run_demo(
         f"QTM port {port}); node logs in {exp_dir / 'logs'}",
         flush=True,
     )
+    if resume_after is not None:
+        print("demo: resuming; the simulated lab continues "
+              + (f"from its snapshot at the end of the drive at t={resume_after:.3f} s "
+                 "(the trials from here are those of an uninterrupted run)" if deterministic
+                 else "afresh (wall-clock starts: not exact)"), flush=True)  # fmt: skip
+    first_trial = len(read_records(exp_dir))
+    started = time.monotonic()
+    code: int | str = "?"
     try:
         nodes, variables = load_graph(share_file("tensegrity_bringup", "config", "sim_graph.yaml"))
         if args.no_live_view:
@@ -414,6 +508,9 @@ def run_demo(
             )
             code = run_graph(runner)
     except Interrupted as exc:
+        code = exc.exit_code
+        print(figures_text(run_figures(exp_dir, first_trial, time.monotonic() - started, code)),
+              file=sys.stderr, flush=True)  # fmt: skip
         done = trials_done(exp_dir)
         print(
             f"\ndemo: {exc} received: every node stopped (motors at 0, bag closed); "
@@ -427,6 +524,8 @@ def run_demo(
     except GraphError as exc:
         print(f"demo: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
+    print(figures_text(run_figures(exp_dir, first_trial, time.monotonic() - started, code)),
+          flush=True)  # fmt: skip
     if code != 0:
         print(f"demo: the experiment stopped with code {code}; logs in {exp_dir / 'logs'}",
               file=sys.stderr)  # fmt: skip

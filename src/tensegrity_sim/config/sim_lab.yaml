@@ -14,6 +14,12 @@ sim_lab:
     arena_radius: 1.0             # m; the robot is put back when it stops outside
     settle_delay: 1.0
     max_mocap_lag: 0.25           # sim s the mocap stream may lag before the physics waits (0 = off)
+    pacing_qos: sensor_data       # that subscription's QoS: sensor_data | reliable (bridge reliable)
+    # Deterministic resume (demo sets them; sim only, README "Deterministic mode"):
+    state_dir: ""                 # snapshot of the lab at every drive's end here ("" = none)
+    resume_after: -1.0            # >= 0: continue from the snapshot of the drive that ended then
+    state_keep: 10                # snapshots kept (newest; 0 = all)
+    stats_file: ""                # at exit: JSON figures of every pause of the physics
     dbus_socket: ""               # "" = /tmp/tensegrity_qd_sim/domain<ROS_DOMAIN_ID>/system_bus_socket
     ble_encoding: ascii
     ble_terminator: ""

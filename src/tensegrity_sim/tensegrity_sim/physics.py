@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -429,6 +430,70 @@ class TensegrityPhysics:
             self._friction_noise = np.clip(fric, 0.3, 3.0)
         if noise.motor_speed_spread > 0:
             self._speed_factor = np.clip(speed, 0.5, 1.5)
+
+    # ------------------------------------------------------------------ state
+    def get_state(self) -> dict[str, Any]:
+        """Everything the next steps depend on, as JSON values (:meth:`set_state` is bit-exact).
+
+        MuJoCo's integration state (time, qpos, qvel, act, warm start, ctrl, ...), the poses the
+        last step left in ``xpos``/``xmat`` (what :meth:`tracked_bodies` reads before the next
+        step), the commands and this trial's noise draws, the step counters, the unwrapped yaw,
+        both generators' states and the damage; with the config and noise model it belongs to.
+        """
+        m, d = self.model, self.data
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        state = np.empty(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, state, spec)
+        return {
+            "config": repr(self._config), "noise": repr(self._noise),
+            "mj_integration": state.tolist(), "xpos": d.xpos.ravel().tolist(),
+            "xmat": d.xmat.ravel().tolist(), "speeds": list(self._speeds),
+            "speed_factor": self._speed_factor.tolist(),
+            "friction_noise": self._friction_noise.tolist(), "nsteps": self._nsteps,
+            "target_time": self._target_time, "yaw_unwrapped": self._yaw_unwrapped,
+            "last_yaw": self._last_yaw, "seed_rng": self._seed_rng.bit_generator.state,
+            "track_rng": self._track_rng.bit_generator.state,
+            "damage": {"motor_gains": list(self._damage.motor_gains),
+                       "floor_friction": self._damage.floor_friction},
+        }  # fmt: skip
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Continue from a :meth:`get_state` of a physics with the same config and noise model.
+
+        ValueError names a state of another robot, noise model or MuJoCo layout.
+        """
+        for key, mine in (("config", repr(self._config)), ("noise", repr(self._noise))):
+            if state.get(key) != mine:
+                msg = f"the state is of another {key}: {state.get(key)!r}, this physics has {mine!r}"
+                raise ValueError(msg)
+        m, d = self.model, self.data
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        values = np.asarray(state["mj_integration"], dtype=np.float64)
+        xpos = np.asarray(state["xpos"], dtype=np.float64)
+        xmat = np.asarray(state["xmat"], dtype=np.float64)
+        if values.size != mujoco.mj_stateSize(m, spec) or xpos.size != d.xpos.size or (
+            xmat.size != d.xmat.size
+        ):
+            msg = "the state does not fit this MuJoCo model (another build of the robot?)"
+            raise ValueError(msg)
+        mujoco.mj_resetData(m, d)
+        mujoco.mj_setState(m, d, values, spec)
+        mujoco.mj_forward(m, d)
+        d.xpos[:] = xpos.reshape(d.xpos.shape)  # as the last step left them, not recomputed
+        d.xmat[:] = xmat.reshape(d.xmat.shape)
+        speeds = [int(v) for v in state["speeds"]]
+        self._speeds = (speeds[0], speeds[1], speeds[2])
+        self._speed_factor = np.asarray(state["speed_factor"], dtype=np.float64)
+        self._friction_noise = np.asarray(state["friction_noise"], dtype=np.float64)
+        self._nsteps = int(state["nsteps"])
+        self._target_time = float(state["target_time"])
+        self._yaw_unwrapped = float(state["yaw_unwrapped"])
+        self._last_yaw = float(state["last_yaw"])
+        self._seed_rng.bit_generator.state = state["seed_rng"]
+        self._track_rng.bit_generator.state = state["track_rng"]
+        damage = state["damage"]
+        self._damage = Damage(tuple(damage["motor_gains"]), damage["floor_friction"])  # type: ignore[arg-type]
+        self._apply_friction()  # ctrl is part of the MuJoCo state
 
     # ------------------------------------------------------------------ control
     def set_speeds(self, speeds: Sequence[int] | np.ndarray) -> None:

@@ -269,6 +269,26 @@ class QtmServer:
         """Frame number of the last frame published (0 before the first)."""
         return self._frame_number
 
+    @property
+    def divisors(self) -> tuple[int, ...]:
+        """Frame divisors of the clients streaming now (1: every frame)."""
+        return self._divisors
+
+    def set_frame_number(self, frame: int) -> None:
+        """Continue frame numbers from ``frame`` (a lab resumed from its snapshot)."""
+        with self._lock:
+            self._frame_number = int(frame)
+
+    def rng_state(self) -> dict[str, object]:
+        """State of the frame-drop generator (for a lab snapshot)."""
+        with self._lock:
+            return dict(self._rng.bit_generator.state)
+
+    def set_rng_state(self, state: dict[str, object]) -> None:
+        """Continue the frame-drop generator from :meth:`rng_state`."""
+        with self._lock:
+            self._rng.bit_generator.state = state
+
     # ------------------------------------------------------------------ faults
     def set_occluded(self, names: Iterable[str]) -> None:
         """Report these bodies as lost (all NaN) until changed."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import math
 import os
 import struct
@@ -33,7 +34,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64, String
 
@@ -48,6 +49,7 @@ from tensegrity_common import (
     spin_until_stopped,
 )
 from tensegrity_msgs.msg import RigidBody, RigidBodyArray
+from tensegrity_sim import lab_state
 from tensegrity_sim.ble_struts import BleStrutLab, StrutSpec
 from tensegrity_sim.dbus_bus import DbusDaemon
 from tensegrity_sim.physics import (
@@ -61,6 +63,32 @@ from tensegrity_sim.robots import DEFAULT_ROBOT, load_robot
 
 INTERVENTIONS_TOPIC = "/lab/interventions"  # std_msgs/String, one per lab-assistant reset
 LAB_SAMPLE_PERIOD = 1.0  # s: longest single MuJoCo call of an advance (physics.step chunks)
+CLOCK_REPEAT = 0.1  # wall s: a held lab repeats its /clock (best effort in every node) this often
+
+
+class PauseStats:
+    """Wall seconds of every pause of the physics of one kind: count, total, longest, long ones."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.total = 0.0
+        self.longest = 0.0
+        self.over_half = 0  # pauses > 0.5 s
+        self.over_one = 0  # pauses > 1 s (the bridge's stall timeout on the wall clock)
+
+    def add(self, seconds: float) -> None:
+        """One pause."""
+        self.count += 1
+        self.total += seconds
+        self.longest = max(self.longest, seconds)
+        self.over_half += seconds > 0.5
+        self.over_one += seconds > 1.0
+
+    def as_dict(self) -> dict[str, float]:
+        """JSON figures."""
+        return {"count": self.count, "total_s": round(self.total, 4),
+                "longest_s": round(self.longest, 4), "over_0.5_s": self.over_half,
+                "over_1_s": self.over_one}  # fmt: skip
 
 
 class StartupInterrupted(Exception):
@@ -150,6 +178,14 @@ class SimLabNode(Node):
         d("qtm_restart", False)
         d("motor_gains", [1.0, 1.0, 1.0])
         d("floor_friction", 1.0)
+        # Deterministic resume (lab_state.py): snapshots at every drive's end into `state_dir`
+        # ('' = none); `resume_after` >= 0: continue from the one of the drive that ended then.
+        state_dir = str(d("state_dir", "").value)
+        self.state_dir = Path(state_dir) if state_dir else None
+        resume_after = float(d("resume_after", -1.0).value)
+        self.state_keep = int(d("state_keep", 10).value)
+        self.stats_file = str(d("stats_file", "").value)  # JSON figures of every pause, at exit
+        pacing_qos = str(d("pacing_qos", "sensor_data").value)
 
         if self.rtf < 0:
             raise ValueError(
@@ -162,6 +198,8 @@ class SimLabNode(Node):
             )
         if 0 < self.rtf <= 1.0:
             self.clock_wall_period = 0.0  # real time (or slower): every clock_period
+        if pacing_qos not in ("sensor_data", "reliable"):
+            raise ValueError(f"pacing_qos must be 'sensor_data' or 'reliable', got {pacing_qos!r}")
         if len(self.body_names) != 3:
             raise ValueError(
                 f"bodies needs exactly 3 names (the motor struts), got {self.body_names}"
@@ -187,6 +225,11 @@ class SimLabNode(Node):
         self.physics = TensegrityPhysics(config, noise, seed, self.damage)
         self.seed = seed
         self.reset_seed = seed
+        self.resume: lab_state.LabSnapshot | None = None
+        # a resumed lab continues its clock after every snapshot so far (times never repeat)
+        self.first_frame = max(lab_state.frames(self.state_dir), default=0) if self.state_dir else 0
+        if resume_after >= 0:
+            self.resume = self.find_snapshot(resume_after)
         self.lock = threading.Lock()
         self.commanded = [0, 0, 0]
         self.stop_event = threading.Event()
@@ -207,17 +250,21 @@ class SimLabNode(Node):
         self.max_mocap_lag = float(d("max_mocap_lag", 0.25).value)
         self.mocap_stamp = math.nan
         self.mocap_seen = 0.0  # monotonic time of the last /mocap/rigid_bodies message
-        self.waited = 0.0  # wall seconds the lab waited for the graph
-        self.held_wall = 0.0  # wall seconds the physics was held by the driver (lockstep)
-        # the longest single pause of the physics (wall s) by kind, logged at the end
-        self.longest = {"hold": 0.0, "start hold": 0.0, "pacing wait": 0.0}
+        # every pause of the physics (wall s) by kind: logged and written at the end
+        self.pauses = {"hold": PauseStats(), "start hold": PauseStats(),
+                       "pacing wait": PauseStats()}  # fmt: skip
         self.pacing_gave_up = 0  # pacing waits ended by a quiet stream, not by the graph
+        self.clock_repeats = 0  # /clock repeated during a long hold
+        self.snapshots = 0
         self.mocap_event = threading.Event()  # set by every /mocap/rigid_bodies message
         if self.max_mocap_lag > 0:
+            # reliable on the sim graph (its bridge is): a lost sample (the newest stamp before
+            # the lab waits) would hold the lab until the stream counts as quiet (1 s wall)
+            pacing = (QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+                      if pacing_qos == "reliable" else qos_profile_sensor_data)  # fmt: skip
             self.create_subscription(
-                RigidBodyArray, "/mocap/rigid_bodies", self.on_mocap, qos_profile_sensor_data,
-                raw=True,
-            )  # fmt: skip
+                RigidBodyArray, "/mocap/rigid_bodies", self.on_mocap, pacing, raw=True
+            )
         # Lockstep with the motor driver (its `sim_lockstep`, tensegrity_driver/sim_lockstep.py):
         # the physics holds where the driver asks (at motors-on before the start is written, at
         # motors-off until the stop is), so a drive is as long in the physics as stamped however
@@ -233,7 +280,6 @@ class SimLabNode(Node):
         # there until the drive begins (at most `rest_timeout` wall s, then it runs on).
         self.rest_timeout = float(d("rest_timeout", 20.0).value)
         self.rest_request: float | None = None  # a new schedule the physics thread has not seen
-        self.rest_held_wall = 0.0  # wall seconds the physics waited at a scheduled start
         self.create_subscription(Float64, REST_TOPIC, self.on_rest, LOCKSTEP_QOS)
 
         struts = [
@@ -244,6 +290,7 @@ class SimLabNode(Node):
         ]
         self.strut_names = ble_names
         self.qtm = QtmServer(self.body_names, qtm_host, qtm_port, self.frequency, seed)
+        self.qtm.set_frame_number(self.first_frame)
         self.dbus = DbusDaemon(Path(socket_path))
         started: list[Any] = []
         try:  # nothing the lab started may outlive it, even if a signal lands mid start-up
@@ -309,33 +356,48 @@ class SimLabNode(Node):
         False).
         """
         self.publish_clock(sim_time)
-        start = time.monotonic()
+        start = clock_sent = time.monotonic()
+        began = True
         while not self.stop_event.is_set():
             self.hold_changed.clear()
             if self.hold_until is not None or self.rest_request is not None:
                 break
-            if time.monotonic() - start > self.rest_timeout:
+            now = time.monotonic()
+            if now - start > self.rest_timeout:
                 self.get_logger().warning(
                     f"no drive began at the scheduled start t={sim_time + 1 / self.frequency:.3f} s "
                     f"within {self.rest_timeout:g} s: running on"
                 )
-                self.rest_held_wall += time.monotonic() - start
-                return False
+                began = False
+                break
+            clock_sent = self.repeat_clock(sim_time, clock_sent, now)
             self.hold_changed.wait(0.05)
-        self.rest_held_wall += time.monotonic() - start
-        self.longest["start hold"] = max(self.longest["start hold"], time.monotonic() - start)
-        return True
+        self.pauses["start hold"].add(time.monotonic() - start)
+        return began
+
+    def repeat_clock(self, sim_time: float, sent: float, now: float) -> float:
+        """While held: /clock again every CLOCK_REPEAT wall s.
+
+        Every node's /clock subscription is best effort, depth 1: a lost held time must not
+        leave the driver waiting.
+        """
+        if now - sent < CLOCK_REPEAT:
+            return sent
+        self.publish_clock(sim_time)
+        self.clock_repeats += 1
+        return now
 
     def hold(self, sim_time: float) -> None:
         """Hold the physics at `sim_time` (on /clock and confirmed) while the driver's hold lasts."""
         self.publish_clock(sim_time)
         self.held_pub.publish(Clock(clock=seconds_to_msg(sim_time)))
-        start = time.monotonic()
+        start = clock_sent = time.monotonic()
         while not self.stop_event.is_set():
             self.hold_changed.clear()
             until = self.hold_until
             if until is None or until > sim_time + 1e-9:
                 break
+            clock_sent = self.repeat_clock(sim_time, clock_sent, time.monotonic())
             if time.monotonic() - start > self.lockstep_timeout:
                 self.get_logger().warning(
                     f"the motor driver did not release its hold at t={sim_time:.3f} s within "
@@ -344,8 +406,7 @@ class SimLabNode(Node):
                 self.hold_until = None
                 break
             self.hold_changed.wait(0.05)
-        self.held_wall += time.monotonic() - start
-        self.longest["hold"] = max(self.longest["hold"], time.monotonic() - start)
+        self.pauses["hold"].add(time.monotonic() - start)
 
     def wait_for_graph(self, sim_time: float) -> None:
         """Hold the physics while the mocap stream in the graph lags more than `max_mocap_lag`.
@@ -370,8 +431,9 @@ class SimLabNode(Node):
                     )
                 break
             self.mocap_event.wait(0.01)
-        self.waited += time.monotonic() - start
-        self.longest["pacing wait"] = max(self.longest["pacing wait"], time.monotonic() - start)
+        waited = time.monotonic() - start
+        if waited > 0.0005:  # a wait, not a check that found the graph caught up
+            self.pauses["pacing wait"].add(waited)
 
     # -- BLE and faults ----------------------------------------------------------------------
     def on_speed(self, strut_index: int, speed: int) -> None:
@@ -461,17 +523,22 @@ class SimLabNode(Node):
         physics = self.physics
         dt = physics.timestep
         frame_period = 1.0 / self.frequency
-        frame = 0
+        frame = self.first_frame  # 0, or after the snapshots of a resumed experiment
         owed = 0  # physics steps not taken yet
-        sim_time = 0.0  # lab clock (s); physics time restarts at each reset
-        next_clock = 0.0
+        sim_time = frame * frame_period  # lab clock (s); physics time restarts at each reset
+        next_clock = sim_time
         next_clock_wall = 0.0
-        quiet_since: float | None = 0.0
-        wall_start = time.monotonic()
+        quiet_since: int | None = frame  # frame since which the motors are off
+        settle_frames = self.settle_delay * self.frequency
+        wall_start = time.monotonic() - (sim_time / self.rtf if self.rtf > 0 else 0.0)
         last_flush = wall_start
         applied = (0, 0, 0)
         qtm = self.qtm
-        self.publish_clock(0.0)
+        self.publish_clock(sim_time)
+        # A schedule starts on a frame where the physics' steps per frame begin their pattern
+        # (and, below, where every stream has a frame): two runs then step alike.
+        step_period = lab_state.phase_period(self.frequency, dt, ())
+        snapshot_end: float | None = None  # a drive ended then: snapshot at the next loop top
         # A hold at a time already passed (the driver's hold *now*, before a drive) lands on
         # the next frame every mocap stream carries, so a drive starts, and (its length a whole
         # number of streamed frames) ends, on a frame the graph sees, at any stream divisor.
@@ -486,13 +553,34 @@ class SimLabNode(Node):
         drive_active = False  # a driver hold "now" began a drive that has not released yet
         rest_frames = 0
         while not self.stop_event.is_set():
+            if snapshot_end is not None:  # the lab as it continues after a drive's end
+                self.save_snapshot(lab_state.LabSnapshot(
+                    end_time=snapshot_end, frame=frame, frequency=self.frequency,
+                    phase_period=lab_state.phase_period(self.frequency, dt, qtm.divisors),
+                    owed=owed, applied=list(applied),
+                    quiet_frames=None if quiet_since is None else frame - quiet_since, rest=rest,
+                    start_in=None if start_frame is None else start_frame - frame,
+                    seed=self.seed, reset_seed=self.reset_seed, interventions=self.interventions,
+                    qtm_rng=qtm.rng_state(), physics=physics.get_state()))  # fmt: skip
+                snapshot_end = None
             request = self.rest_request
             if request is not None:
                 self.rest_request = None
                 rest, start_frame, reset_pending = max(0.0, request), None, request > 0
                 rest_frames = round(rest * self.frequency)
-            if reset_pending and on_stream:
-                owed, quiet_since, reset_pending = 0, sim_time, False
+            resume = self.resume
+            if reset_pending and resume is not None and abs(resume.rest - rest) > 1e-9:
+                self.get_logger().warning(
+                    f"resume: the snapshot's rest {resume.rest:g} s is not the schedule's "
+                    f"{rest:g} s: the robot starts afresh instead"
+                )
+                resume = self.resume = None
+            if reset_pending and resume is not None:
+                if frame % resume.phase_period == resume.phase:  # where the snapshot was taken
+                    reset_pending, self.resume = False, None
+                    owed, applied, quiet_since, start_frame = self.restore(resume, frame)
+            elif reset_pending and on_stream and frame % step_period == 0:
+                owed, quiet_since, reset_pending = 0, frame, False
                 self.start_schedule(sim_time)
                 start_frame = frame + rest_frames
             until = self.hold_until
@@ -518,6 +606,8 @@ class SimLabNode(Node):
                     if drive_active and self.hold_until is None:  # released at the drive's end
                         drive_active = False
                         start_frame = frame + rest_frames if rest else None
+                        if not hold_now and rest and self.state_dir is not None:
+                            snapshot_end = sim_time  # a drive that reached its end
             elif (
                 start_frame is not None
                 and frame + 1 >= start_frame
@@ -546,10 +636,10 @@ class SimLabNode(Node):
             if any(applied):
                 quiet_since = None
             elif quiet_since is None:
-                quiet_since = sim_time
-            elif sim_time - quiet_since > self.settle_delay:
+                quiet_since = frame
+            elif frame - quiet_since > settle_frames:  # in frames: exact at any lab time
                 check_arena = True
-                quiet_since = sim_time
+                quiet_since = frame
             if streamed or truth or check_arena:
                 owed = self.advance(owed, sim_time)
             if streamed:
@@ -604,6 +694,71 @@ class SimLabNode(Node):
                 self.fault(f"physics fault at t={sim_time:.3f} s: {exc}; robot reset")
                 self.reset_robot()
         return 0
+
+    def find_snapshot(self, end_time: float) -> lab_state.LabSnapshot | None:
+        """The snapshot of the drive that ended at ``end_time`` (None, warned, if unusable)."""
+        why = ""
+        try:
+            if self.state_dir is None:
+                raise FileNotFoundError("no state_dir")
+            snapshot = lab_state.find(self.state_dir, end_time)
+            for key, mine in (("config", repr(self.physics.config)),
+                              ("noise", repr(self.physics.noise))):  # fmt: skip
+                if snapshot.physics.get(key) != mine:
+                    raise ValueError(f"the snapshot is of another robot {key}")
+        except (FileNotFoundError, ValueError) as exc:
+            why = str(exc)
+        if why:
+            self.get_logger().warning(
+                f"resume: {why}; the simulated lab starts afresh (robot at its start pose): the "
+                "trials from here are not those of an uninterrupted run"
+            )
+            return None
+        self.get_logger().info(
+            f"resume: continuing from the lab's snapshot of the drive that ended at "
+            f"t={snapshot.end_time:.3f} s (frame {snapshot.frame}) when the schedule begins; "
+            f"lab clock from t={self.first_frame / self.frequency:.3f} s"
+        )
+        return snapshot
+
+    def save_snapshot(self, snapshot: lab_state.LabSnapshot) -> None:
+        """Write the snapshot into state_dir (an error is logged once, the lab runs on)."""
+        assert self.state_dir is not None
+        try:
+            lab_state.save(self.state_dir, snapshot, self.state_keep)
+            self.snapshots += 1
+        except OSError as exc:
+            if self.snapshots >= 0:
+                self.get_logger().error(f"cannot write the lab snapshot: {exc}")
+            self.snapshots = -1_000_000_000  # logged once; the count shows it failed
+
+    def restore(
+        self, snapshot: lab_state.LabSnapshot, frame: int
+    ) -> tuple[int, tuple[int, int, int], int | None, int | None]:
+        """Continue from ``snapshot`` at ``frame`` (of its phase).
+
+        Returns the loop's owed steps, applied commands, quiet-since frame and next start.
+        """
+        self.physics.set_state(snapshot.physics)
+        with self.lock:
+            self.damage = self.physics.damage
+        self.qtm.set_rng_state(snapshot.qtm_rng)
+        self.seed, self.reset_seed = snapshot.seed, snapshot.reset_seed
+        self.interventions = snapshot.interventions
+        a = snapshot.applied
+        start = "when it comes" if snapshot.start_in is None else (
+            f"at t={(frame + snapshot.start_in) / self.frequency:.3f} s"
+        )
+        self.get_logger().info(
+            f"resume: the robot as at the end of the drive at t={snapshot.end_time:.3f} s, from "
+            f"t={frame / self.frequency:.3f} s; the next drive starts {start}"
+        )
+        return (
+            snapshot.owed,
+            (int(a[0]), int(a[1]), int(a[2])),
+            None if snapshot.quiet_frames is None else frame - int(snapshot.quiet_frames),
+            None if snapshot.start_in is None else frame + snapshot.start_in,
+        )
 
     def start_schedule(self, sim_time: float) -> None:
         """A new schedule: the robot back at its start pose (seed), as at the lab's start."""
@@ -672,14 +827,31 @@ class SimLabNode(Node):
             except Exception as exc:  # keep stopping the rest
                 self.get_logger().error(f"stopping {stop}: {exc}")
         with contextlib.suppress(Exception):  # diagnostics only, after everything stopped
+            p = self.pauses
             self.get_logger().info(
-                f"physics thread: held {self.held_wall:.1f} wall s by the driver's lockstep, "
-                f"{self.rest_held_wall:.1f} wall s at scheduled drive starts, "
-                f"waited {self.waited:.1f} wall s for the graph's mocap stream (max_mocap_lag); "
-                "longest pause (wall s): "
-                + ", ".join(f"{kind} {seconds:.3f}" for kind, seconds in self.longest.items())
-                + f"; {self.pacing_gave_up} pacing wait(s) ended by a quiet stream"
+                f"physics thread: held {p['hold'].total:.1f} wall s by the driver's lockstep, "
+                f"{p['start hold'].total:.1f} wall s at scheduled drive starts, "
+                f"waited {p['pacing wait'].total:.1f} wall s for the graph's mocap stream "
+                "(max_mocap_lag); longest pause (wall s): "
+                + ", ".join(f"{kind} {v.longest:.3f}" for kind, v in p.items())
+                + f"; {self.pacing_gave_up} pacing wait(s) ended by a quiet stream; "
+                f"{self.snapshots} lab snapshot(s)"
             )
+        if self.stats_file:
+            try:
+                Path(self.stats_file).parent.mkdir(parents=True, exist_ok=True)
+                Path(self.stats_file).write_text(json.dumps(self.stats(), indent=1))
+            except OSError as exc:
+                self.get_logger().error(f"cannot write {self.stats_file}: {exc}")
+
+    def stats(self) -> dict[str, Any]:
+        """The pauses of the physics (wall s) by kind, and the lab's counters."""
+        return {
+            "pauses": {kind: v.as_dict() for kind, v in self.pauses.items()},
+            "pacing_gave_up": self.pacing_gave_up, "clock_repeats": self.clock_repeats,
+            "snapshots": self.snapshots, "interventions": self.interventions,
+            "qtm_frames_published": self.qtm.frames_published,
+        }  # fmt: skip
 
 
 def main(args: list[str] | None = None) -> None:

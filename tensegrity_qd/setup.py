@@ -38,6 +38,7 @@ setup(
             "repeatability_report = tensegrity_qd.cli.repeatability_report:main",
             "study = tensegrity_qd.cli.study:main",
             "calibrate = tensegrity_qd.cli.calibrate:main",
+            "fleet = tensegrity_qd.cli.fleet:main",
         ],
     },
 )

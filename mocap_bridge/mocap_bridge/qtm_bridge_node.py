@@ -138,7 +138,7 @@ class QtmBridgeNode(Node):
         self._array_pub = self.create_publisher(RigidBodyArray, "mocap/rigid_bodies", qos)
         self._pose_pubs: dict[str, Any] = {}
         self._pose_encoder = PoseStampedEncoder(self._frame_id)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
 
         self._lock = threading.Lock()
         self._mapper = TimestampMapper(max_drift_ns=int(p["max_clock_drift"] * 1e9))

@@ -136,11 +136,11 @@ class MotorDriverNode(Node):
         self.lockstep = (
             SimLockstep(self, lockstep_timeout) if bool(p("sim_lockstep", False).value) else None
         )
-        self.state_pub = self.create_publisher(MotorState, "/motors/state", reliable)
+        self.state_pub = self.create_publisher(MotorState, "motors/state", reliable)
         self.telemetry_pub = self.create_publisher(
-            StrutTelemetry, "/motors/telemetry", qos_profile_sensor_data
+            StrutTelemetry, "motors/telemetry", qos_profile_sensor_data
         )
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", reliable)
 
         # The BLE links and their keep-alives run in a process of their own by default, its loop
         # at a real-time priority (bus_process.py: in this process they shared the GIL with the
@@ -170,16 +170,16 @@ class MotorDriverNode(Node):
         self.action = ActionServer(
             self,
             DriveMotors,
-            "/motors/drive",
+            "motors/drive",
             execute_callback=self._execute,
             goal_callback=lambda _goal: GoalResponse.ACCEPT,
             cancel_callback=self._on_cancel,
             callback_group=group,
         )
         self.create_subscription(
-            MotorCommand, "/motors/command", self._on_command, reliable, callback_group=group
+            MotorCommand, "motors/command", self._on_command, reliable, callback_group=group
         )
-        self.create_service(Trigger, "/motors/stop", self._on_stop, callback_group=group)
+        self.create_service(Trigger, "motors/stop", self._on_stop, callback_group=group)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         timers = MutuallyExclusiveCallbackGroup()
         self.create_timer(1.0 / state_rate, self._publish_state, timers, clock=wall)

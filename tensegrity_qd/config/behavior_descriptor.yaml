@@ -11,4 +11,4 @@ behavior_descriptor:
     drain_limit: 500              # frames taken per executor wake-up
     wait_timeout: 5.0             # wall seconds to wait for the stream to pass the window end
     queue_depth: 2000
-    rigid_bodies_topic: /mocap/rigid_bodies
+    rigid_bodies_topic: mocap/rigid_bodies

@@ -1,23 +1,25 @@
 # trial_recorder: one rosbag2 directory (MCAP storage) per trial, written from raw CDR.
 trial_recorder:
   ros__parameters:
-    # Recorded topics as "topic:pkg/msg/Type". /clock is deliberately not recorded: the log time
-    # of a stamped message is its header stamp (else its receive time on the ROS clock), and
-    # replay publishes /clock from it.
+    # Recorded topics as "topic:pkg/msg/Type". A relative topic is the robot's: it resolves in the
+    # recorder's namespace (/robot_1/motors/state) and is named as with none (/motors/state) in
+    # the bag; an absolute one (/qd/trial) is the experiment's. /clock is deliberately not
+    # recorded: the log time of a stamped message is its header stamp (else its receive time on
+    # the ROS clock), and replay publishes /clock from it.
     topics:
-      - /mocap/rigid_bodies:tensegrity_msgs/msg/RigidBodyArray
-      - /mocap/strut_1/pose:geometry_msgs/msg/PoseStamped
-      - /mocap/strut_2/pose:geometry_msgs/msg/PoseStamped
-      - /mocap/strut_3/pose:geometry_msgs/msg/PoseStamped
-      - /sim/rigid_bodies:tensegrity_msgs/msg/RigidBodyArray
-      - /sim/robot_pose:geometry_msgs/msg/PoseStamped
-      - /motors/command:tensegrity_msgs/msg/MotorCommand
-      - /motors/state:tensegrity_msgs/msg/MotorState
-      - /motors/telemetry:tensegrity_msgs/msg/StrutTelemetry
+      - mocap/rigid_bodies:tensegrity_msgs/msg/RigidBodyArray
+      - mocap/strut_1/pose:geometry_msgs/msg/PoseStamped
+      - mocap/strut_2/pose:geometry_msgs/msg/PoseStamped
+      - mocap/strut_3/pose:geometry_msgs/msg/PoseStamped
+      - sim/rigid_bodies:tensegrity_msgs/msg/RigidBodyArray
+      - sim/robot_pose:geometry_msgs/msg/PoseStamped
+      - motors/command:tensegrity_msgs/msg/MotorCommand
+      - motors/state:tensegrity_msgs/msg/MotorState
+      - motors/telemetry:tensegrity_msgs/msg/StrutTelemetry
       - /qd/trial:tensegrity_msgs/msg/TrialRecord
       - /qd/archive_status:tensegrity_msgs/msg/ArchiveStatus
-      - /behavior:tensegrity_msgs/msg/Behavior
-      - /diagnostics:diagnostic_msgs/msg/DiagnosticArray
+      - behavior:tensegrity_msgs/msg/Behavior
+      - diagnostics:diagnostic_msgs/msg/DiagnosticArray
       # visualisation topics of tensegrity_live's viz_publisher (a bag shows the live picture)
       - /viz/markers:visualization_msgs/msg/MarkerArray
       - /viz/struts:geometry_msgs/msg/PoseArray
@@ -26,13 +28,13 @@ trial_recorder:
     # Subscribed best-effort (sensor-data style; matches reliable and best-effort publishers).
     # Every other topic is subscribed reliable (needs a reliable publisher).
     best_effort_topics:
-      - /mocap/rigid_bodies
-      - /mocap/strut_1/pose
-      - /mocap/strut_2/pose
-      - /mocap/strut_3/pose
-      - /sim/rigid_bodies
-      - /sim/robot_pose
-      - /motors/telemetry
+      - mocap/rigid_bodies
+      - mocap/strut_1/pose
+      - mocap/strut_2/pose
+      - mocap/strut_3/pose
+      - sim/rigid_bodies
+      - sim/robot_pose
+      - motors/telemetry
     queue_depth: 1000          # KEEP_LAST depth of every subscription (0.33 s at 3 kHz)
     open_timeout: 2.0          # s (steady clock): OPEN answers once the bag has its first mocap frame
     close_timeout: 2.0         # s (steady clock): CLOSE waits this long for the trial's TrialRecord
@@ -40,7 +42,7 @@ trial_recorder:
     planner_node: /map_elites  # bag closed as aborted when this node leaves the graph; "" = off
     drain_limit: 500           # messages taken per callback from a backlog (burst amortisation)
     watchdog_period: 0.5       # s (steady clock): period of the timeout / planner checks
-    service: /recorder/trial
+    service: /recorder/trial     # a fleet robot's recorder serves recorder/trial (fleet file)
     # "topic:hz": recorded at most this often (log time). Derived /viz/* restate the mocap stream
     # (a replay through viz_publisher redraws them); the simulator's ground truth is sampled at
     # 2 Hz (no bag reader uses it; a real lab has none). The analysis topics are never capped.
@@ -48,8 +50,8 @@ trial_recorder:
       - /viz/markers:2
       - /viz/struts:2
       - /viz/archive_image:0.2
-      - /sim/rigid_bodies:2
-      - /sim/robot_pose:2
+      - sim/rigid_bodies:2
+      - sim/robot_pose:2
     compression: zstd          # MCAP chunk compression: zstd | none
     # zstd level 1..22. 16: 0.37 MB per 10 s trial at 300 Hz for ~0.3 CPU s per MB of chunk;
     # 3: ten times cheaper (a recorder fed thousands of messages/s keeps up better), 13 % larger

@@ -25,6 +25,9 @@ The graph file (YAML) lists the nodes::
          env: {DBUS_SYSTEM_BUS_ADDRESS: "unix:path=${dbus_socket}"}}
       - {name: map_elites, package: tensegrity_qd, executable: map_elites, wait: true}
 
+A node may carry ``namespace: robot_1`` (started with ``-r __ns:=/robot_1``: a robot of a fleet,
+its parameters keyed ``/robot_1/<node>`` in the params file, ``tensegrity_qd.lab.fleet``).
+
 `${VAR}` in env values expands from the `variables:` mapping of the graph file and the process
 environment.
 """
@@ -183,11 +186,12 @@ class NodeSpec:
     env: dict[str, str] = field(default_factory=dict)
     args: list[str] = field(default_factory=list)
     wait: bool = False
+    namespace: str = ""  # ROS namespace (``-r __ns:=``; "" = the root, as today)
 
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any]) -> NodeSpec:
         """Validate one entry of `nodes:`."""
-        known = {"name", "package", "executable", "env", "args", "wait"}
+        known = {"name", "package", "executable", "env", "args", "wait", "namespace"}
         unknown = sorted(set(d) - known)
         if unknown:
             raise GraphError(f"graph node {d.get('name', '?')}: unknown key(s) {unknown}")
@@ -199,6 +203,7 @@ class NodeSpec:
                 env={str(k): str(v) for k, v in (d.get("env") or {}).items()},
                 args=[str(a) for a in d.get("args") or []],
                 wait=bool(d.get("wait", False)),
+                namespace=str(d.get("namespace") or ""),
             )
         except KeyError as exc:
             raise GraphError(f"graph node {dict(d)}: missing key {exc}") from exc
@@ -320,6 +325,8 @@ class GraphRunner:
         for spec in self.nodes:
             path = paths[spec.name]
             argv = [str(path), *spec.args, "--ros-args"]
+            if spec.namespace:
+                argv += ["-r", f"__ns:=/{spec.namespace.strip('/')}"]
             for params in self.params_files:
                 argv += ["--params-file", str(params)]
             for assignment in self.overrides.get(spec.name, []):

@@ -46,7 +46,7 @@ class BehaviorDescriptorNode(Node):
         rate_hz: float = self.declare_parameter("expected_rate_hz", 300.0).value
         self.wait_timeout: float = self.declare_parameter("wait_timeout", 5.0).value
         self.min_frame_fraction: float = self.declare_parameter("min_frame_fraction", 0.9).value
-        topic: str = self.declare_parameter("rigid_bodies_topic", "/mocap/rigid_bodies").value
+        topic: str = self.declare_parameter("rigid_bodies_topic", "mocap/rigid_bodies").value
         reliable = bool(self.declare_parameter("reliable", False).value)
         self.drain_limit = int(self.declare_parameter("drain_limit", 500).value)
         if self.yaw_reference != FITTED and self.yaw_reference not in self.body_names:
@@ -85,9 +85,9 @@ class BehaviorDescriptorNode(Node):
             raw=True,
             callback_group=self.group,
         )
-        self.behavior_pub = self.create_publisher(Behavior, "/behavior", QoSProfile(depth=10))
+        self.behavior_pub = self.create_publisher(Behavior, "behavior", QoSProfile(depth=10))
         answer_coroutines(self, self.create_service(
-            ComputeBehavior, "/behavior/compute", self.on_compute, callback_group=self.group
+            ComputeBehavior, "behavior/compute", self.on_compute, callback_group=self.group
         ))  # fmt: skip
         self.get_logger().info(
             f"behavior_descriptor ready: bodies={self.body_names} yaw_reference="

@@ -110,9 +110,9 @@ class GraphLab(Node):
         self.record, self.server_timeout, self.drive_margin = record, server_timeout, drive_margin
         self.experiment_id = ""
         group = ReentrantCallbackGroup()
-        self.drive_client = ActionClient(self, DriveMotors, "/motors/drive", callback_group=group)
-        self.compute = self.create_client(ComputeBehavior, "/behavior/compute", callback_group=group)
-        self.recorder = self.create_client(RecordTrial, "/recorder/trial", callback_group=group)
+        self.drive_client = ActionClient(self, DriveMotors, "motors/drive", callback_group=group)
+        self.compute = self.create_client(ComputeBehavior, "behavior/compute", callback_group=group)
+        self.recorder = self.create_client(RecordTrial, "recorder/trial", callback_group=group)
         self.sim_faults: list[tuple[float, str]] = []
         self.create_subscription(String, "/sim/faults", self.on_sim_fault, 10)
         # A person (the simulated lab's assistant) carried the robot back: human interventions
@@ -120,13 +120,13 @@ class GraphLab(Node):
         self.interventions: list[str] = []
         self.create_subscription(String, INTERVENTIONS_TOPIC, self.on_intervention, 10)
         self.ready = {"motors": False, "mocap": False}
-        self.create_subscription(MotorState, "/motors/state", self.on_motor_state, 10)
+        self.create_subscription(MotorState, "motors/state", self.on_motor_state, 10)
         # Health of the parts, for abort causes: last /motors/state, last bridge diagnostics.
         self.motor_state_seen = math.nan  # monotonic time of the last /motors/state
         self.bridge_seen, self.bridge_seen_ros, self.bridge_status = math.nan, math.nan, (0, "")
         # The bridge's stream interruptions (ROS s from, to; why), to mark the trial one cut.
         self.bridge_interruptions: dict[int, tuple[float, float, str]] = {}
-        self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, 10)
+        self.create_subscription(DiagnosticArray, "diagnostics", self.on_diagnostics, 10)
         self.stop_event = threading.Event()
         self.pending_close: Future | None = None
         self.rest_pub = self.create_publisher(Float64, REST_TOPIC, LOCKSTEP_QOS)
@@ -136,7 +136,7 @@ class GraphLab(Node):
         self._pose_of: tuple[tuple[str, ...], str] = (), ""
 
     def track_pose(self, bodies: tuple[str, ...], yaw_reference: str,
-                   topic: str = "/mocap/rigid_bodies") -> None:
+                   topic: str = "mocap/rigid_bodies") -> None:
         """Keep the newest mocap frame of ``topic`` for :meth:`latest_pose` (decoded on demand)."""
         if yaw_reference not in bodies:
             raise ValueError(f"yaw_reference {yaw_reference!r} is not one of bodies {list(bodies)}")
@@ -280,7 +280,7 @@ class GraphLab(Node):
         if self.record:
             self.until(self.recorder.service_is_ready, deadline, "/recorder/trial service")
         probe = helper_node(self, "preflight")  # keeps 300 Hz
-        probe.create_subscription(RigidBodyArray, "/mocap/rigid_bodies", self.on_mocap,
+        probe.create_subscription(RigidBodyArray, "mocap/rigid_bodies", self.on_mocap,
                                   qos_profile_sensor_data)  # off the planner's executor  # fmt: skip
         executor = SingleThreadedExecutor(context=self.context)
         executor.add_node(probe)

@@ -62,19 +62,19 @@ NODE_NAME = "trial_recorder"
 TRIAL_TOPIC = bag_io.TRIAL_TOPIC
 
 DEFAULT_TOPICS = [
-    "/mocap/rigid_bodies:tensegrity_msgs/msg/RigidBodyArray",
-    "/mocap/strut_1/pose:geometry_msgs/msg/PoseStamped",
-    "/mocap/strut_2/pose:geometry_msgs/msg/PoseStamped",
-    "/mocap/strut_3/pose:geometry_msgs/msg/PoseStamped",
-    "/sim/rigid_bodies:tensegrity_msgs/msg/RigidBodyArray",
-    "/sim/robot_pose:geometry_msgs/msg/PoseStamped",
-    "/motors/command:tensegrity_msgs/msg/MotorCommand",
-    "/motors/state:tensegrity_msgs/msg/MotorState",
-    "/motors/telemetry:tensegrity_msgs/msg/StrutTelemetry",
+    "mocap/rigid_bodies:tensegrity_msgs/msg/RigidBodyArray",
+    "mocap/strut_1/pose:geometry_msgs/msg/PoseStamped",
+    "mocap/strut_2/pose:geometry_msgs/msg/PoseStamped",
+    "mocap/strut_3/pose:geometry_msgs/msg/PoseStamped",
+    "sim/rigid_bodies:tensegrity_msgs/msg/RigidBodyArray",
+    "sim/robot_pose:geometry_msgs/msg/PoseStamped",
+    "motors/command:tensegrity_msgs/msg/MotorCommand",
+    "motors/state:tensegrity_msgs/msg/MotorState",
+    "motors/telemetry:tensegrity_msgs/msg/StrutTelemetry",
     "/qd/trial:tensegrity_msgs/msg/TrialRecord",
     "/qd/archive_status:tensegrity_msgs/msg/ArchiveStatus",
-    "/behavior:tensegrity_msgs/msg/Behavior",
-    "/diagnostics:diagnostic_msgs/msg/DiagnosticArray",
+    "behavior:tensegrity_msgs/msg/Behavior",
+    "diagnostics:diagnostic_msgs/msg/DiagnosticArray",
     # visualisation topics of tensegrity_live's viz_publisher (a bag shows the live picture)
     "/viz/markers:visualization_msgs/msg/MarkerArray",
     "/viz/struts:geometry_msgs/msg/PoseArray",
@@ -91,17 +91,17 @@ DEFAULT_MAX_RATES = [
     "/viz/markers:2",
     "/viz/struts:2",
     "/viz/archive_image:0.2",
-    "/sim/rigid_bodies:2",
-    "/sim/robot_pose:2",
+    "sim/rigid_bodies:2",
+    "sim/robot_pose:2",
 ]
 DEFAULT_BEST_EFFORT = [
-    "/mocap/rigid_bodies",
-    "/mocap/strut_1/pose",
-    "/mocap/strut_2/pose",
-    "/mocap/strut_3/pose",
-    "/sim/rigid_bodies",
-    "/sim/robot_pose",
-    "/motors/telemetry",
+    "mocap/rigid_bodies",
+    "mocap/strut_1/pose",
+    "mocap/strut_2/pose",
+    "mocap/strut_3/pose",
+    "sim/rigid_bodies",
+    "sim/robot_pose",
+    "motors/telemetry",
 ]
 
 
@@ -109,22 +109,35 @@ DEFAULT_BEST_EFFORT = [
 class TopicSpec:
     """One recorded topic."""
 
-    topic: str
+    topic: str  # in the bag: the robot's view, absolute ("/" + a relative name)
     msgtype: str  # 'pkg/msg/Type'
     msg_class: Any
+    subscribe: str = ""  # as listed: a relative name resolves in the recorder's namespace
+
+
+def bag_topic(name: str) -> str:
+    """The bag's name of a listed topic: a relative name (a robot's) as seen with no namespace.
+
+    A recorder in ``/robot_1`` records ``mocap/rigid_bodies`` (``/robot_1/mocap/rigid_bodies``)
+    as ``/mocap/rigid_bodies``: every robot's bag reads like one robot's.
+    """
+    return "/" + name.lstrip("/")
 
 
 def parse_topic_spec(spec: str) -> TopicSpec:
-    """Parse 'topic:pkg/msg/Type' and import the message class (ValueError naming the problem)."""
+    """Parse '[/]topic:pkg/msg/Type' and import the message class (ValueError naming the problem).
+
+    A relative topic (no leading '/') is a robot's: it resolves in the recorder's namespace.
+    """
     topic, sep, msgtype = spec.strip().partition(":")
     parts = msgtype.split("/")
-    if not sep or not topic.startswith("/") or len(parts) != 3 or parts[1] != "msg":
-        raise ValueError(f"topic spec {spec!r} is not '/topic:pkg/msg/Type'")
+    if not sep or not topic.strip("/") or len(parts) != 3 or parts[1] != "msg":
+        raise ValueError(f"topic spec {spec!r} is not '[/]topic:pkg/msg/Type'")
     try:
         msg_class = getattr(importlib.import_module(f"{parts[0]}.msg"), parts[2])
     except (ImportError, AttributeError) as exc:
         raise ValueError(f"topic spec {spec!r}: message type {msgtype} not found ({exc})") from exc
-    return TopicSpec(topic, msgtype, msg_class)
+    return TopicSpec(bag_topic(topic), msgtype, msg_class, topic)
 
 
 def parse_max_rates(specs: list[str], topics: set[str]) -> dict[str, int]:
@@ -136,8 +149,9 @@ def parse_max_rates(specs: list[str], topics: set[str]) -> dict[str, int]:
             rate = float(rate_text)
         except ValueError:
             rate = math.nan
-        if not sep or not topic.startswith("/") or not rate > 0 or math.isinf(rate):
-            raise ValueError(f"max_rates item {spec!r} is not '/topic:hz' with hz > 0")
+        if not sep or not topic.strip("/") or not rate > 0 or math.isinf(rate):
+            raise ValueError(f"max_rates item {spec!r} is not '[/]topic:hz' with hz > 0")
+        topic = bag_topic(topic)
         if topic not in topics:
             raise ValueError(f"max_rates item {spec!r}: {topic} is not in 'topics'")
         gaps[topic] = round(1e9 / rate)
@@ -203,7 +217,8 @@ class TrialRecorder(Node):
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         topics = list(self.declare_parameter("topics", DEFAULT_TOPICS).value)
-        best_effort = set(self.declare_parameter("best_effort_topics", DEFAULT_BEST_EFFORT).value)
+        best_effort = {bag_topic(t) for t in
+                       self.declare_parameter("best_effort_topics", DEFAULT_BEST_EFFORT).value}
         self.queue_depth = int(self.declare_parameter("queue_depth", 1000).value)
         self.drain_limit = int(self.declare_parameter("drain_limit", 500).value)
         self.close_timeout = float(self.declare_parameter("close_timeout", 2.0).value)
@@ -248,7 +263,7 @@ class TrialRecorder(Node):
         self.records_frames = bag_io.RIGID_BODIES_TOPIC in seen
         max_rates = list(self.declare_parameter("max_rates", DEFAULT_MAX_RATES).value)
         if max_rates == DEFAULT_MAX_RATES:  # the defaults only cap the topics recorded
-            max_rates = [r for r in max_rates if r.rpartition(":")[0] in seen]
+            max_rates = [r for r in max_rates if bag_topic(r.rpartition(":")[0]) in seen]
         self.min_gap_ns = parse_max_rates([r for r in max_rates if r], seen)
         self.store = bag_io.typestore()
         unknown = [s.msgtype for s in self.specs if s.msgtype not in self.store.fielddefs]
@@ -278,7 +293,7 @@ class TrialRecorder(Node):
             callback = self._make_callback(spec, holder)
             subscription = self.create_subscription(
                 spec.msg_class,
-                spec.topic,
+                spec.subscribe or spec.topic,
                 callback,
                 qos,
                 callback_group=self._data_group,

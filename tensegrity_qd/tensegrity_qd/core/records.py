@@ -169,10 +169,11 @@ class TrialRecordData:
     slot: int = 0
     first_frame: float = math.nan  # first mocap frame the behavior used (s); NaN: none
     last_frame: float = math.nan  # last mocap frame the behavior used (s)
+    robot: str = ""  # the fleet robot (namespace) that ran it; "" = the one robot (not written)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready mapping (NaN as null)."""
-        d = {name: getattr(self, name) for name in _RECORD_FIELDS}
+        """JSON-ready mapping (NaN as null; ``robot`` only when set: one robot's are as before)."""
+        d = {name: getattr(self, name) for name in _RECORD_FIELDS if name != "robot" or self.robot}
         d["parameters"] = list(self.parameters)
         d["bin_index"] = list(self.bin_index)
         for k in _NAN_FIELDS:

@@ -1,0 +1,208 @@
+"""Several robots, one experiment: batched ask, asynchronous tell (asynchronous MAP-Elites).
+
+:class:`FleetDispatcher` drives one :class:`~tensegrity_qd.core.schedulers.base.Scheduler` (any
+protocol, one shared archive per arm: the paper's method is one archive filled by every trial of
+an arm, so robots exploring together fill it together) for N robots at once:
+
+* ``ask(free_robots)`` is pyribs-style batched: one spec per free robot, all proposed from the
+  archive as it is now (a slot's random parameters still come from ``default_rng([seed, slot])``,
+  the same as one robot's run; an emitter's parent is drawn from the archive at ask time).
+* ``tell(outcome)`` takes results in any order, as each robot finishes; the record names the robot.
+* Fair arms: a robot takes, among the next ``len(robots)`` slots of the plan (a failed slot's retry
+  first), the one whose arm it has run least, so with the paper's interleaving every robot runs
+  both arms equally and no arm is confounded with one hand-built robot.
+* A robot lost mid-trial (``lose``): its trial is recorded ABORTED with the cause and its slot is
+  retried by another robot (an abort does not count against ``max_retries``); the others go on.
+  ``join`` adds a robot.
+
+Not supported yet (refused at construction): the re-evaluation phase (``reeval_k``) and resuming
+a checkpoint (records of a fleet are in tell order, not trial-id order).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+from tensegrity_qd.core.records import Status, TrialOutcome, TrialRecordData, TrialSpec
+from tensegrity_qd.core.schedulers.base import Scheduler
+from tensegrity_qd.core.variation import below_threshold
+
+
+@dataclass(frozen=True)
+class _Retry:
+    """A slot waiting for another attempt (same parameters, as one robot's retry)."""
+
+    slot: int
+    attempt: int
+    aborts: int
+    parameters: tuple[int, int, int]
+    parent: int | None
+
+
+class FleetDispatcher:
+    """Batched ask / asynchronous tell of one scheduler over several robots."""
+
+    def __init__(self, scheduler: Scheduler, robots: Iterable[str]) -> None:
+        """``robots``: their names (namespaces); ValueError naming an unsupported set-up."""
+        if scheduler.reeval_k > 0:
+            raise ValueError("a fleet does not run the re-evaluation phase yet (reeval_k > 0)")
+        if scheduler.records or scheduler.pending is not None:
+            raise ValueError("a fleet starts a fresh experiment (resuming one is not supported yet)")
+        self.scheduler = scheduler
+        self.robots: list[str] = []
+        self.arms_run: dict[str, Counter[str]] = {}
+        for robot in robots:
+            self.join(robot)
+        if not self.robots:
+            raise ValueError("a fleet needs at least one robot")
+        self.next_slot = 0  # first slot never asked
+        self.next_trial_id = 0
+        self.retries: list[_Retry] = []  # in slot order
+        self.in_flight: dict[int, tuple[str, TrialSpec]] = {}  # trial id -> (robot, spec)
+        self.consumed: set[int] = set()
+        self._state: dict[int, tuple[int, int]] = {}  # trial id -> (attempt, aborts) of its slot
+        self._asked_ahead: set[int] = set()  # fresh slots asked before an earlier one
+
+    # -- robots ---------------------------------------------------------------------------
+    def join(self, robot: str) -> None:
+        """Add a robot (it gets trials from the next ask on)."""
+        if robot in self.robots:
+            raise ValueError(f"robot {robot!r} is already in the fleet")
+        self.robots.append(robot)
+        self.arms_run.setdefault(robot, Counter())
+
+    def busy(self, robot: str) -> TrialSpec | None:
+        """The trial ``robot`` is running, if any."""
+        return next((s for r, s in self.in_flight.values() if r == robot), None)
+
+    def lose(self, robot: str, cause: str) -> TrialRecordData | None:
+        """``robot`` dropped out: its trial (if any) is recorded ABORTED naming the cause.
+
+        The slot is retried by another robot; the lost robot gets no more trials.
+        """
+        if robot not in self.robots:
+            raise ValueError(f"robot {robot!r} is not in the fleet")
+        self.robots.remove(robot)
+        spec = self.busy(robot)
+        if spec is None:
+            return None
+        return self.tell(TrialOutcome(spec.trial_id, Status.ABORTED,
+                                      status_detail=f"robot {robot} lost: {cause}"))  # fmt: skip
+
+    # -- ask / tell -----------------------------------------------------------------------
+    @property
+    def total_slots(self) -> int:
+        """Budget slots of the experiment."""
+        return self.scheduler.config.total_slots
+
+    @property
+    def done(self) -> bool:
+        """Every slot consumed, nothing running."""
+        return len(self.consumed) >= self.total_slots and not self.in_flight
+
+    def ask(self, free: Sequence[str]) -> dict[str, TrialSpec]:
+        """One spec per free robot (fewer when the budget runs out), from the archive as it is now.
+
+        A robot that is busy or not in the fleet is refused (ValueError).
+        """
+        out: dict[str, TrialSpec] = {}
+        for robot in free:
+            if robot not in self.robots:
+                raise ValueError(f"robot {robot!r} is not in the fleet")
+            if self.busy(robot) is not None or robot in out:
+                raise ValueError(f"robot {robot!r} is already running a trial")
+            spec = self._ask_one(robot)
+            if spec is None:
+                break
+            out[robot] = spec
+        return out
+
+    def _candidates(self) -> list[_Retry | int]:
+        window = max(1, len(self.robots))
+        fresh: list[int] = []
+        k = self.next_slot
+        while k < self.total_slots and len(fresh) < window:
+            if k not in self._asked_ahead:
+                fresh.append(k)
+            k += 1
+        candidates: list[_Retry | int] = [*self.retries, *fresh]
+        return candidates[:window]
+
+    def _ask_one(self, robot: str) -> TrialSpec | None:
+        s = self.scheduler
+        candidates = self._candidates()
+        if not candidates:
+            return None
+
+        def arm_of(c: _Retry | int) -> str:
+            return s.slot_of(c.slot if isinstance(c, _Retry) else c)[0].arm
+
+        runs = self.arms_run[robot]
+        choice = min(candidates, key=lambda c: runs[arm_of(c)])  # first of the least-run arm
+        if isinstance(choice, _Retry):
+            self.retries.remove(choice)
+            k, attempt, aborts = choice.slot, choice.attempt, choice.aborts
+            plan, _ = s.slot_of(k)
+            params, parent = choice.parameters, choice.parent
+        else:
+            k, attempt, aborts = choice, 0, 0
+            self._skip_to(k)
+            plan, checked = s.slot_of(k)
+            s._slot = k  # the slot's own RNG stream: default_rng([seed, k])
+            params, parent = s._propose(plan)
+            parent = checked if checked is not None else parent
+        spec = TrialSpec(trial_id=self.next_trial_id, phase=plan.phase, arm=plan.arm,
+                         parameters=params, skip=below_threshold(params, s.config.threshold),
+                         parent_trial_id=parent, attempt=attempt, slot=k,
+                         duration=plan.duration)  # fmt: skip
+        self.next_trial_id += 1
+        self.in_flight[spec.trial_id] = (robot, spec)
+        self._state[spec.trial_id] = (attempt, aborts)
+        self.arms_run[robot][plan.arm] += 1
+        return spec
+
+    def _skip_to(self, k: int) -> None:
+        """Mark fresh slot ``k`` asked; next_slot moves past every slot asked so far."""
+        if k == self.next_slot:
+            self.next_slot += 1
+            while self.next_slot in self._asked_ahead:
+                self._asked_ahead.discard(self.next_slot)
+                self.next_slot += 1
+        else:
+            self._asked_ahead.add(k)
+
+    def skipped_outcome(self, spec: TrialSpec) -> TrialOutcome:
+        """Outcome to tell for a spec with ``skip`` set (no robot time)."""
+        return self.scheduler.skipped_outcome(spec)
+
+    def tell(self, outcome: TrialOutcome) -> TrialRecordData:
+        """Record a running trial's outcome (in any order).
+
+        A failed or aborted slot is queued for another attempt, on whichever robot is free first.
+        """
+        if outcome.trial_id not in self.in_flight:
+            raise ValueError(f"tell for trial {outcome.trial_id}, which is not running")
+        robot, spec = self.in_flight.pop(outcome.trial_id)
+        attempt, aborts = self._state.pop(outcome.trial_id)
+        s = self.scheduler
+        s._pending, s._slot, s._attempt, s._aborts = spec, spec.slot, attempt, aborts
+        record = dataclasses.replace(s.tell(outcome), robot=robot)
+        s.records[-1] = record
+        if s._slot > spec.slot:  # consumed (OK, skipped, or out of retries)
+            self.consumed.add(spec.slot)
+        else:
+            retry = _Retry(spec.slot, s._attempt, s._aborts, spec.parameters, spec.parent_trial_id)
+            self.retries = sorted([*self.retries, retry], key=lambda r: r.slot)
+        s._slot = self.next_slot
+        return record
+
+
+def records_by_robot(records: Iterable[TrialRecordData]) -> dict[str, list[TrialRecordData]]:
+    """The records of each robot (``""``: a one-robot run's), in record order."""
+    out: dict[str, list[TrialRecordData]] = {}
+    for r in records:
+        out.setdefault(r.robot, []).append(r)
+    return out

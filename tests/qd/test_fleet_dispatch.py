@@ -1,0 +1,136 @@
+"""The fleet dispatcher: batched ask, asynchronous tell, fair arms, a robot lost mid-run."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import pytest
+from qd.qd_fakes import fake_robot, small
+
+from tensegrity_qd.core import (
+    STATUS_ABORTED,
+    STATUS_OK,
+    STATUS_SKIPPED,
+    STATUS_TRACKING_LOST,
+    Experiment,
+    TrialOutcome,
+    TrialRecordData,
+    TrialSpec,
+    run_outcomes,
+)
+from tensegrity_qd.core.schedulers.fleet import FleetDispatcher, records_by_robot
+
+
+def outcome_of(d: FleetDispatcher, spec: TrialSpec) -> TrialOutcome:
+    return d.skipped_outcome(spec) if spec.skip else fake_robot(spec)
+
+
+def without_robot(r: TrialRecordData) -> dict[str, object]:
+    out = r.to_dict()
+    out.pop("robot", None)
+    return out
+
+
+def test_one_robot_fleet_is_the_one_robot_experiment() -> None:
+    """One robot: the very trials (ids, parameters, behaviors, archive) of the plain scheduler."""
+    plain = Experiment(small(), "e")
+    expected = run_outcomes(plain, fake_robot)
+    d = FleetDispatcher(Experiment(small(), "e"), ["robot_1"])
+    got = []
+    while not d.done:
+        (spec,) = d.ask(["robot_1"]).values()
+        got.append(d.tell(outcome_of(d, spec)))
+    assert [without_robot(r) for r in got] == [r.to_dict() for r in expected]
+    assert {r.robot for r in got} == {"robot_1"}
+    assert d.scheduler.archives == plain.archives
+
+
+def run_fleet(robots: list[str], finish_order: str = "fifo",
+              fail: set[int] | None = None) -> FleetDispatcher:  # fmt: skip
+    """Run a whole experiment: each round asks a batch for the free robots, then tells the
+    running trials one at a time in ``finish_order`` (fifo | lifo)."""
+    d = FleetDispatcher(Experiment(small(), "e"), robots)
+    running: list[TrialSpec] = []
+    while not d.done:
+        free = [r for r in d.robots if d.busy(r) is None]
+        running += d.ask(free).values()
+        spec = running.pop(0 if finish_order == "fifo" else -1)
+        if fail and spec.trial_id in fail:
+            d.tell(TrialOutcome(spec.trial_id, STATUS_TRACKING_LOST, status_detail="lost"))
+        else:
+            d.tell(outcome_of(d, spec))
+    return d
+
+
+@pytest.mark.parametrize("order", ["fifo", "lifo"])
+def test_every_slot_once_and_every_trial_recorded(order: str) -> None:
+    d = run_fleet(["robot_1", "robot_2", "robot_3"], order, fail={5, 17})
+    records = d.scheduler.records
+    assert sorted(r.trial_id for r in records) == list(range(len(records)))  # none lost, none twice
+    consumed = [r.slot for r in records if r.status != STATUS_TRACKING_LOST]
+    assert sorted(consumed) == list(range(small().total_slots))  # every slot exactly once
+    retried = {r.slot for r in records if r.status == STATUS_TRACKING_LOST}
+    assert len(retried) == 2 and all(
+        any(o.slot == s and o.attempt == 1 and o.status == STATUS_OK for o in records) for s in retried)  # fmt: skip
+    arms = Counter(r.arm for r in records if r.status in (STATUS_OK, STATUS_SKIPPED))
+    assert arms["map_elites"] == arms["random"] == small().n_arm
+
+
+def test_arms_are_fair_across_robots() -> None:
+    """Two robots finishing in lockstep would otherwise split the interleaved arms one each."""
+    d = run_fleet(["robot_1", "robot_2"])
+    for robot, records in records_by_robot(d.scheduler.records).items():
+        arms = Counter(r.arm for r in records if r.arm != "shared")
+        assert abs(arms["map_elites"] - arms["random"]) <= 1, (robot, arms)
+        assert sum(arms.values()) >= 18, (robot, arms)  # both robots did half the arm trials
+
+
+def test_a_lost_robot_trial_is_aborted_and_retried_elsewhere() -> None:
+    d = FleetDispatcher(Experiment(small(), "e"), ["robot_1", "robot_2", "robot_3"])
+    batch = d.ask(["robot_1", "robot_2", "robot_3"])
+    assert [s.trial_id for s in batch.values()] == [0, 1, 2]
+    assert len({s.parameters for s in batch.values()}) == 3
+    d.tell(outcome_of(d, batch["robot_1"]))
+    aborted = d.lose("robot_2", "driver: the motors/drive action server is gone")
+    assert aborted is not None and aborted.status == STATUS_ABORTED and aborted.robot == "robot_2"
+    assert aborted.status_detail == "robot robot_2 lost: driver: the motors/drive action server is gone"
+    with pytest.raises(ValueError, match="not in the fleet"):
+        d.ask(["robot_2"])
+    (retry,) = d.ask(["robot_1"]).values()  # the lost slot first, same parameters
+    assert (retry.slot, retry.parameters, retry.attempt) == (batch["robot_2"].slot,
+                                                            batch["robot_2"].parameters, 1)  # fmt: skip
+    d.tell(outcome_of(d, retry))
+    d.tell(outcome_of(d, batch["robot_3"]))
+    d.join("robot_4")
+    while not d.done:
+        free = [r for r in d.robots if d.busy(r) is None]
+        for spec in d.ask(free).values():
+            d.tell(outcome_of(d, spec))
+    records = d.scheduler.records
+    assert sorted(r.trial_id for r in records) == list(range(len(records)))
+    assert sorted(r.slot for r in records if r.status in (STATUS_OK, STATUS_SKIPPED)) == list(
+        range(small().total_slots))  # fmt: skip
+    assert "robot_4" in records_by_robot(records)
+    assert "robot_2" not in {r.robot for r in records if r.status != STATUS_ABORTED}
+
+
+def test_bad_use_is_refused() -> None:
+    d = FleetDispatcher(Experiment(small(), "e"), ["a", "b"])
+    (spec,) = d.ask(["a"]).values()
+    with pytest.raises(ValueError, match="already running"):
+        d.ask(["a"])
+    with pytest.raises(ValueError, match="not running"):
+        d.tell(TrialOutcome(spec.trial_id + 5, STATUS_OK))
+    with pytest.raises(ValueError, match="already in the fleet"):
+        d.join("b")
+    with pytest.raises(ValueError, match="re-evaluation"):
+        FleetDispatcher(Experiment(small(reeval_k=2), "e"), ["a"])
+    with pytest.raises(ValueError, match="at least one robot"):
+        FleetDispatcher(Experiment(small(), "e"), [])
+
+
+def test_records_name_their_robot_only_in_a_fleet() -> None:
+    r = run_outcomes(Experiment(small(n_shared=1, n_arm=1), "e"), fake_robot)[0]
+    assert "robot" not in r.to_dict()  # one robot's trials.jsonl is as before
+    named = TrialRecordData.from_mapping({**r.to_dict(), "robot": "robot_1"})
+    assert named.to_dict()["robot"] == "robot_1"

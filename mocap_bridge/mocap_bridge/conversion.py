@@ -592,7 +592,8 @@ class StreamGaps:
         silence = gap_wall if gap_wall > self.max_held_silence else min(gap_wall, gap_clock)
         self.gaps += 1
         self.max_wall = max(self.max_wall, gap_wall)
-        self.max_clock = max(self.max_clock, gap_clock)
+        if last[1] > 0.0:  # a clock that had not started yet (sim time 0) jumps, not a gap
+            self.max_clock = max(self.max_clock, gap_clock)
         self.max_silence = max(self.max_silence, silence)
         self.wall_over_half += gap_wall > 0.5
         self.wall_over_one += gap_wall > 1.0

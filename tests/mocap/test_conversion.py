@@ -315,7 +315,8 @@ def test_float32_pose_keeps_what_qtm_sent() -> None:
 
 def test_stream_gaps_measure_what_the_stall_watch_sees() -> None:
     gaps = StreamGaps(max_held_silence=30.0)
-    assert gaps.update(100.0, 5.0) == 0.0  # a session's first frame follows no gap
+    assert gaps.update(99.9, 0.0) == 0.0  # before the ROS clock started (sim time 0)
+    assert gaps.update(100.0, 5.0) == pytest.approx(0.1)  # the clock's start is not a gap
     assert gaps.update(100.1, 5.1) == pytest.approx(0.1)
     # a held lab: 2 s of wall time, its clock stood still -> no silence the watch counts
     assert gaps.update(102.1, 5.1) == 0.0
@@ -326,7 +327,7 @@ def test_stream_gaps_measure_what_the_stall_watch_sees() -> None:
     gaps.new_session()
     assert gaps.update(200.0, 50.0) == 0.0  # a reconnect is not a frame gap
     figures = gaps.as_dict()
-    assert figures["gaps"] == 4
+    assert figures["gaps"] == 5
     assert figures["max_wall_s"] == pytest.approx(36.4)
     assert figures["max_clock_s"] == pytest.approx(1.5)
     assert figures["max_stall_silence_s"] == pytest.approx(36.4)

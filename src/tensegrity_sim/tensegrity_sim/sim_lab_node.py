@@ -416,10 +416,12 @@ class SimLabNode(Node):
         the bridge is reconnecting) does not hold the lab.
         """
         start = time.monotonic()
+        caught_up = False
         while not self.stop_event.is_set():
             self.mocap_event.clear()  # before the check: a message after it wakes the wait
             lag = sim_time - self.mocap_stamp
             if lag <= self.max_mocap_lag:
+                caught_up = True
                 break
             if time.monotonic() - self.mocap_seen >= 1.0:  # the stream went quiet: run on
                 if time.monotonic() - start > 0.1:
@@ -432,7 +434,9 @@ class SimLabNode(Node):
                 break
             self.mocap_event.wait(0.01)
         waited = time.monotonic() - start
-        if waited > 0.0005:  # a wait, not a check that found the graph caught up
+        # waits the graph ended; one for an absent stream (the bridge reconnecting or stopped
+        # first at the end of a run) counts in pacing_gave_up, one cut by the stop nowhere
+        if caught_up and waited > 0.0005:  # a wait, not a check that found the graph caught up
             self.pauses["pacing wait"].add(waited)
 
     # -- BLE and faults ----------------------------------------------------------------------

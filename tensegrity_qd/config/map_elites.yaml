@@ -21,3 +21,13 @@ map_elites:
     server_timeout: 60.0
     drive_timeout_margin: 60.0
     yaw_reference: strut_1
+    bodies: [strut_1, strut_2, strut_3]  # the tracked struts (the robot's pose: centroid)
+    # Re-centring (README "Unattended experiments"): walk the robot back from the arena's edge
+    # before a trial with the repertoire so far; false = the paper's behaviour (a person does it).
+    recentre: true
+    arena_radius: 1.0             # m, the tracked arena around arena_centre
+    arena_centre: [0.0, 0.0]      # m, mocap frame
+    recentre_radius: 0.7          # m from the centre beyond which the robot is walked back
+    recentre_tolerance: 0.25      # m: ... until this close to the centre
+    recentre_max_steps: 6         # step budget of one walk
+    recentre_min_elites: 5        # fewer elites so far: too thin to walk back (the assistant does it)

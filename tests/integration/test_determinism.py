@@ -3,7 +3,9 @@
 Two `demo` runs with one seed, started at the same time (each slows the other, so their software
 timing differs), must give identical trial records (parameters, status, behavior to the last bit,
 frames) and the same Table I; trial starts keep the same spacing on the lab clock. Another seed
-gives a different experiment. An accelerated demo interrupted (SIGINT) mid-run and resumed
+gives a different experiment. Re-centring is active (robot v1, a small arena, walks back beyond
+10 cm): its steps repeat too, and every drive, trial or re-centring step, starts on the same
+schedule. An accelerated demo interrupted (SIGINT) mid-run and resumed
 (`--experiment-id`) gives every slot the very trial of an uninterrupted run: the simulated lab
 continues from its snapshot of the last drive's end (sim_state/).
 """
@@ -23,8 +25,11 @@ from harness import resolve_executable, ros_environment
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 
-SMALL = ["--n-shared", "2", "--n-arm", "1", "--duration", "2", "--cooldown", "0.5",
-         "--no-live-view"]  # fmt: skip
+SMALL = ["--n-shared", "6", "--n-arm", "2", "--duration", "4", "--cooldown", "0.5",
+         "--no-live-view", "--arena-radius", "0.3", "--recentre-radius", "0.1",
+         "--recentre-tolerance", "0.05", "--recentre-min-elites", "3", "--robot", "v1"]  # fmt: skip
+SPACING = 4.5  # s: duration + cooldown
+RECENTRE_FIELDS = ("step", "before_trial", "parameters", "status", "dx", "dy", "dpsi")
 FIELDS = ("trial_id", "slot", "attempt", "phase", "arm", "parameters", "status", "dx", "dy",
           "dpsi", "frames", "bin", "fitness")  # fmt: skip
 
@@ -39,6 +44,11 @@ def start_demo(
     log = (results.parent / f"{exp_id}.out").open("ab")
     return subprocess.Popen([str(exe), *args], stdout=log, stderr=subprocess.STDOUT, env=env,
                             start_new_session=True)  # fmt: skip
+
+
+def recentring(results: Path, exp_id: str) -> list[dict[str, Any]]:
+    path = results / exp_id / "recentre.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
 
 
 def finish(process: subprocess.Popen[bytes], results: Path, exp_id: str) -> list[dict[str, Any]]:
@@ -61,9 +71,16 @@ def test_same_seed_same_experiment_other_seed_another(tmp_path: Path) -> None:
     robot = [[r for r in records if r["status"] == 0] for records in (a, b)]  # 1: skipped
     assert len(a) >= 4 and len(robot[0]) >= 3 and all(r["status"] in (0, 1) for r in a), a
     assert [{k: r.get(k) for k in FIELDS} for r in a] == [{k: r.get(k) for k in FIELDS} for r in b]
-    on = [[r["motors_on"] - trials[0]["motors_on"] for r in trials] for trials in robot]
-    # every drive starts exactly duration + cooldown after the previous one (skips take no time)
-    assert on[0] == pytest.approx([2.5 * k for k in range(len(on[0]))], abs=1e-6)
+    walks = [recentring(results, e) for e in ("a", "b")]
+    assert walks[0], "the robot was never re-centred: the test does not check re-centring"
+    assert [{k: s[k] for k in RECENTRE_FIELDS} for s in walks[0]] == [
+        {k: s[k] for k in RECENTRE_FIELDS} for s in walks[1]]
+    drives = [sorted([r["motors_on"] for r in trials] + [s["motors_on"] for s in steps])
+              for trials, steps in zip(robot, walks, strict=True)]  # fmt: skip
+    on = [[t - times[0] for t in times] for times in drives]
+    # every drive (trial or re-centring step) starts exactly duration + cooldown after the
+    # previous one (skips take no time)
+    assert on[0] == pytest.approx([SPACING * k for k in range(len(on[0]))], abs=1e-6)
     assert on[1] == pytest.approx(on[0], abs=1e-6)
     table = [(results / e / "report" / "table1.csv").read_text() for e in ("a", "b")]
     assert table[0] == table[1]

@@ -47,3 +47,6 @@ map_elites:
     seed: 0
     emitter: gaussian        # the paper's uniform-elite Gaussian mutation
     results_dir: results     # EDIT: where experiment folders go
+    recentre: true           # walk the robot back from the arena's edge (false: a person does it)
+    arena_radius: 1.0        # EDIT: m, your tracked floor area around arena_centre
+    arena_centre: [0.0, 0.0] # EDIT: m, in the QTM frame

@@ -256,6 +256,23 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--wall-clock-starts", action="store_true",
                    help="accelerated runs too: trial starts follow the software's timing (not "
                         "deterministic; the default at --rtf 1)")  # fmt: skip
+    p.add_argument("--robot", default="",
+                   help="simulated robot (tensegrity_sim.robots name or .json; default: "
+                        "sim_lab.yaml's)")  # fmt: skip
+    p.add_argument("--arena-radius", type=non_negative("--arena-radius"), default=1.0,
+                   help="the tracked arena around the start, m: the lab assistant carries the "
+                        "robot back from beyond it (default 1)")  # fmt: skip
+    p.add_argument("--no-recentre", action="store_true",
+                   help="the paper's behaviour: never walk the robot back from the arena's edge "
+                        "(the lab assistant carries it back: a human intervention)")  # fmt: skip
+    p.add_argument("--recentre-radius", type=non_negative("--recentre-radius"), default=0.7,
+                   help="walk back before a trial when the robot is farther than this from the "
+                        "arena's centre, m (default 0.7 of the 1 m arena)")  # fmt: skip
+    p.add_argument("--recentre-tolerance", type=non_negative("--recentre-tolerance"),
+                   default=0.25, help="... until it is this close to the centre, m (default 0.25)")  # fmt: skip
+    p.add_argument("--recentre-min-elites", type=positive_int, default=5,
+                   help="fewer elites so far: too thin to walk back, the assistant does it "
+                        "(default 5)")  # fmt: skip
     p.add_argument("--no-live-view", action="store_true",
                    help="do not start live_view (the Foxglove WebSocket server)")  # fmt: skip
     p.add_argument("--live-view-port", type=port_number, default=8765,
@@ -281,6 +298,20 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                              max_trials=r["max_trials"])  # fmt: skip
         except ValueError as exc:
             p.error(str(exc))
+    if args.robot:
+        from tensegrity_sim.robots import load_robot
+
+        try:
+            load_robot(args.robot)
+        except (ValueError, OSError) as exc:
+            p.error(f"--robot {args.robot}: {exc}")
+    try:  # re-centring settings: before anything starts
+        from tensegrity_nav.recentre import RecentringSettings
+
+        RecentringSettings(arena_radius=args.arena_radius, edge_radius=args.recentre_radius,
+                           tolerance=args.recentre_tolerance, min_elites=args.recentre_min_elites)  # fmt: skip
+    except ValueError as exc:
+        p.error(str(exc).replace("recentre_", "--recentre-").replace("arena_radius", "--arena-radius"))
     if not args.no_live_view and not port_free(args.live_view_port):
         p.error(
             f"--live-view-port {args.live_view_port}: 127.0.0.1:{args.live_view_port} is in use "
@@ -427,7 +458,9 @@ def run_demo(
     deterministic = args.rtf != 1.0 and not args.wall_clock_starts
     logs = exp_dir / "logs"
     lab: dict[str, Any] = {"real_time_factor": args.rtf, "seed": args.seed, "qtm_port": port,
-                           "stats_file": str(logs / "sim_lab_stats.json")}  # fmt: skip
+                           "stats_file": str(logs / "sim_lab_stats.json"),
+                           "arena_radius": args.arena_radius,
+                           **({"robot": args.robot} if args.robot else {})}  # fmt: skip
     resume_after = last_drive_end(exp_dir)
     if deterministic:  # snapshots at every drive's end; a resume continues from the last one
         lab["state_dir"] = str(exp_dir / SIM_STATE)
@@ -445,7 +478,11 @@ def run_demo(
             "results_dir": str(results), "experiment_id": exp_id,
             "emitter": args.emitter, "emitter_options": json.dumps(args.emitter_options),
             # deterministic mode when accelerated; real time stays paced by the wall clock
-            "lab_schedule": deterministic}},
+            "lab_schedule": deterministic,
+            "recentre": not args.no_recentre, "arena_radius": args.arena_radius,
+            "recentre_radius": args.recentre_radius,
+            "recentre_tolerance": args.recentre_tolerance,
+            "recentre_min_elites": args.recentre_min_elites}},
     }  # fmt: skip
     if args.protocol != "repeatability":
         overrides["map_elites"]["ros__parameters"].update(

@@ -139,6 +139,8 @@ class VizPublisher(Node):
         self._driving = driving
 
     def _on_trial(self, msg: Any) -> None:
+        if msg.phase == "recentre":  # the planner walking the robot back: not a trial
+            return
         self.view.add(
             msg.experiment_id,
             msg.protocol,

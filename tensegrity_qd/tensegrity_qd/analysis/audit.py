@@ -11,9 +11,11 @@ protocol's total.
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 from tensegrity_qd.core import STATUS_NAMES, Status, TrialRecordData
 
@@ -184,3 +186,27 @@ def interventions_note(count: int | None) -> str:
         return "- Human interventions: not recorded (bags from before they were counted).\n"
     return (f"- Human interventions: {count} (the robot carried back into the arena by the lab "
             "assistant, as the lab reported them up to the last trial's start).\n")  # fmt: skip
+
+
+def recentring_note(
+    steps: Iterable[Mapping[str, Any]] | None, trials: Iterable[TrialRecordData]
+) -> str:
+    """Table I's note line about re-centring (the planner walking the robot back).
+
+    ``steps``: the re-centring steps' TrialRecords as dicts (motors_on/off in s; None: the
+    experiment did not re-centre, e.g. off). Robot time: motors-on seconds of every drive.
+    """
+    trial_s = sum(r.motors_off - r.motors_on for r in trials
+                  if math.isfinite(r.motors_on) and math.isfinite(r.motors_off))  # fmt: skip
+    if steps is None:
+        return "- Re-centring: none recorded (off, the paper's behaviour, or an older experiment).\n"
+    listed = list(steps)
+    step_s = sum(float(s["motors_off"]) - float(s["motors_on"]) for s in listed
+                 if math.isfinite(float(s.get("motors_on", math.nan)))
+                 and math.isfinite(float(s.get("motors_off", math.nan))))  # fmt: skip
+    walks = len({s.get("before_trial", i) for i, s in enumerate(listed)})
+    share = 100.0 * step_s / (step_s + trial_s) if step_s + trial_s > 0 else 0.0
+    return (f"- Re-centring: {len(listed)} steps in {walks} walk{'s' if walks != 1 else ''} back "
+            f"from the arena's edge, "
+            f"{step_s:.0f} s of motors-on time = {share:.1f} % of the robot's "
+            f"({trial_s:.0f} s in trials; not trials: no archive update, no budget slot).\n")  # fmt: skip

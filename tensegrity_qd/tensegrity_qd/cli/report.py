@@ -78,6 +78,32 @@ def read_bags(folder: Path) -> tuple[dict[int, TrialRecordData | None], list[Tri
     return records, bags, problems
 
 
+def recentre_steps(folder: Path) -> list[dict[str, Any]] | None:
+    """The re-centring steps from their bags (``recentre/``) alone; None: the experiment had none.
+
+    None also when the planner did not re-centre (``config.json``: planner ``recentre`` false or
+    absent) and left no such bags.
+    """
+    bags_dir = folder / "recentre"
+    if not bags_dir.is_dir():
+        config = folder / "config.json"
+        with contextlib.suppress(ValueError, OSError, AttributeError):
+            if json.loads(config.read_text()).get("planner", {}).get("recentre"):
+                return []
+        return None
+    steps: list[dict[str, Any]] = []
+    for item in iter_experiment_bags(bags_dir):
+        if isinstance(item, BagError):
+            print(f"report: skipping re-centring {item}", file=sys.stderr)
+            continue
+        if item.trial_record is None:
+            continue
+        r = record_from_message_dict(item.trial_record)
+        steps.append({"step": r.trial_id, "motors_on": r.motors_on, "motors_off": r.motors_off,
+                      "before_trial": item.metadata.get("before_trial", "")})  # fmt: skip
+    return steps
+
+
 def audit_experiment(
     folder: Path,
     bag_records: dict[int, TrialRecordData | None],
@@ -145,11 +171,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     out = args.out or args.experiment / "report"
     paths = write_report(records, out, spec, protocol, archive=kind, archive_options=options)
     audit = audit_experiment(args.experiment, bag_records, problems)
-    from tensegrity_qd.analysis.audit import human_interventions, interventions_note
+    from tensegrity_qd.analysis.audit import (
+        human_interventions,
+        interventions_note,
+        recentring_note,
+    )
 
+    steps = recentre_steps(args.experiment)
     notes = audit.notes() + interventions_note(
         human_interventions(b.metadata for b in sorted(bags, key=lambda b: b.trial_id))
-    )
+    ) + recentring_note(steps, records)
     with paths.table_md.open("a", encoding="utf-8") as table:  # the notes belong to Table I
         table.write("\n" + notes)
     print(table_markdown(table_one(records, spec, protocol, kind, options)))

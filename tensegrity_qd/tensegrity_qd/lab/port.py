@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 from tensegrity_qd.core import TrialSpec
 
@@ -109,4 +109,31 @@ class Lab(Protocol):
 
     def faults(self, start: float, end: float) -> list[str]:
         """Faults the lab reported in a window (the simulated lab's injected ones)."""
+        ...
+
+
+class PoseLab(Protocol):
+    """A lab that tracks the robot's pose (the graph's mocap; re-centring needs it)."""
+
+    def pose_at(self, t: float) -> tuple[float, float, float] | None:
+        """(x, y, yaw) of the first fully tracked mocap frame stamped at or after ``t``.
+
+        Waits for it (lab clock); None when none comes (tracking lost).
+        """
+        ...
+
+
+class Recentring(Protocol):
+    """Walks the robot back from the arena's edge (:class:`tensegrity_nav.recentre.Recentring`)."""
+
+    def walk_back(
+        self,
+        port: Any,
+        parameters: list[tuple[int, int, int]],
+        behaviors: list[tuple[float, float, float]],
+        duration: float,
+        lower: tuple[float, ...],
+        upper: tuple[float, ...],
+    ) -> Any:
+        """Walk back through ``port`` (pose(), step()) if near the edge; a result with .message."""
         ...

@@ -19,6 +19,7 @@ from the checkpoint.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -37,12 +38,22 @@ from tensegrity_qd.core import (
 )
 from tensegrity_qd.io.bag_io import repair_interrupted_bag
 from tensegrity_qd.io.folder import ExperimentFolder
-from tensegrity_qd.lab.port import DriveResult, DriveStatus, Lab, LabStopped, Measurement
+from tensegrity_qd.lab.port import (
+    DriveResult,
+    DriveStatus,
+    Lab,
+    LabStopped,
+    Measurement,
+    Recentring,
+)
 
 STREAM_CUT = "mocap bridge:"  # a lab fault naming a mocap stream interruption in the window
 OPEN_LEAD_S = 0.3  # s before the cooldown's end at which the next trial's bag is opened
 #: timing marks of waits (lab time, not software time): left out of the "software ms" log
-WAIT_MARKS = frozenset({"drive done", "cooled", "rested"})
+WAIT_MARKS = frozenset({"drive done", "cooled", "rested", "re-centred"})
+POSE_LEAD_S = 0.3  # s before the cooldown's end: the pose re-centring decides on (first frame then)
+RECENTRE = "recentre"  # phase and arm of a re-centring step (its bag, record and log)
+RECENTRE_LOG = "recentre.jsonl"  # the experiment folder's record of the re-centring steps
 
 
 class Logger(Protocol):
@@ -117,6 +128,13 @@ class ExperimentRunner:
     ``cooldown`` after the robot is put at its start pose), holding its physics there until the
     drive begins; the runner sends the OPEN and, without waiting for its answer, the drive, so
     a trial's start on the lab clock is a function of the experiment alone.
+    ``recentring`` (a :class:`~tensegrity_qd.lab.port.Recentring`, e.g.
+    ``tensegrity_nav.recentre.Recentring``; the lab must have ``pose_at``): before every robot
+    trial, the pose of the first mocap frame ``POSE_LEAD_S`` before the cooldown's end decides
+    whether the robot walks back from the arena's edge with every arm's elites so far. Those steps
+    are recorded (bags under ``recentre/``, ``recentre.jsonl``, ``on_recentre(spec, outcome)``
+    before each bag closes), each a drive of the schedule (duration + cooldown), never a trial:
+    no budget slot, no archive update.
     """
 
     def __init__(
@@ -133,6 +151,8 @@ class ExperimentRunner:
         report: bool = True,
         open_lead: float = OPEN_LEAD_S,
         lab_schedule: bool = False,
+        recentring: Recentring | None = None,
+        on_recentre: Callable[[TrialSpec, TrialOutcome], None] | None = None,
     ) -> None:
         """Open (create or resume) the experiment folder; ConfigurationError names a problem."""
         self.lab = lab
@@ -154,6 +174,10 @@ class ExperimentRunner:
         self.timing: list[tuple[str, float]] = []
         self.recording_from: float | None = None  # first frame stamp the trial's bag holds
         self.stop_cause = ""  # why the last run() stopped early (LabStopped's cause)
+        self.recentring = recentring
+        self.on_recentre = on_recentre
+        self.recentre_steps = self._recentre_count()  # over every session
+        self.last_off = math.nan  # motors-off of the last drive (lab clock)
 
     @property
     def experiment(self) -> Scheduler:
@@ -194,6 +218,9 @@ class ExperimentRunner:
                     self.log.warning("lab_schedule: the lab does not schedule drive starts "
                                      "(not the simulated lab?); cooldowns on the lab clock")  # fmt: skip
                     self.lab_schedule = False
+            if self.recentring is not None and getattr(self.lab, "pose_at", None) is None:
+                self.log.warning("re-centring: the lab tracks no pose (not the graph?): off")
+                self.recentring = None
             while not stopped():
                 spec = exp.ask()
                 if spec is None:
@@ -210,7 +237,8 @@ class ExperimentRunner:
             return False
         if self.report:
             self.write_report()
-        self.log.info(f"experiment {exp.experiment_id} done: {len(exp.records)} trials")
+        walked = f", {self.recentre_steps} re-centring steps" if self.recentring else ""
+        self.log.info(f"experiment {exp.experiment_id} done: {len(exp.records)} trials{walked}")
         return True
 
     def repair_bag(self, spec: TrialSpec) -> str:
@@ -274,6 +302,9 @@ class ExperimentRunner:
         if not spec.skip:
             try:
                 self.rest(self.open_lead if self.record else 0.0)
+                if self.recentring is not None:
+                    self.recentre(spec)
+                    self.mark("re-centred")
             except LabStopped as exc:  # stopped in the cooldown: nothing opened, nothing moved
                 outcome = TrialOutcome(spec.trial_id, Status.ABORTED, status_detail=exc.cause)
                 self.finish_trial(spec, outcome, close=False)
@@ -319,6 +350,7 @@ class ExperimentRunner:
         off = drive.motors_off
         if drive.status != DriveStatus.SUCCEEDED or not math.isfinite(off):
             off = self.lab.now()
+        self.last_off = off
         self.ready_at = off + self.experiment.config.cooldown
         if drive.status != DriveStatus.SUCCEEDED:
             return classify(spec, drive, None, [])
@@ -333,6 +365,102 @@ class ExperimentRunner:
         measurement = self.lab.measure(start, drive.motors_off)
         self.mark("behavior")
         return classify(spec, drive, measurement, faults)
+
+    # -- re-centring ---------------------------------------------------------------------------
+    def _recentre_count(self) -> int:
+        """Re-centring steps of earlier sessions (their log lines, or bags: one may be cut)."""
+        path, bags = self.folder.path / RECENTRE_LOG, self.folder.path / RECENTRE
+        lines = len(path.read_text().splitlines()) if path.is_file() else 0
+        return max(lines, len(list(bags.iterdir())) if bags.is_dir() else 0)
+
+    def pose(self) -> tuple[float, float, float] | None:
+        """The robot's pose before the next drive: the first frame ``POSE_LEAD_S`` before it.
+
+        (Deterministic mode: a frame of the physics held on the schedule, so a seed's decisions
+        repeat.) Before the run's first drive: the pose now, or, on the schedule (the lab puts
+        the robot at its start pose), none.
+        """
+        if self.ready_at is None:
+            return None if self.lab_schedule else self.lab.pose_at(self.lab.now())  # type: ignore[attr-defined]
+        self.rest(POSE_LEAD_S)
+        t = max(self.ready_at - POSE_LEAD_S, self.last_off)
+        return self.lab.pose_at(t)  # type: ignore[attr-defined,no-any-return]
+
+    def recentre(self, before: TrialSpec) -> None:
+        """Walk the robot back from the edge before trial ``before`` if needed (see the class)."""
+        assert self.recentring is not None
+        if self.ready_at is None and self.lab_schedule:  # the lab puts it at its start pose
+            return
+        parameters, behaviors = self.repertoire_so_far()
+        grid = self.experiment.config.grid
+        result = self.recentring.walk_back(
+            _RecentringPort(self, before), parameters, behaviors,
+            float(getattr(self.experiment.config, "duration", before.duration)),
+            tuple(grid.lower), tuple(grid.upper),
+        )  # fmt: skip
+        if getattr(result, "message", ""):
+            self.log.info(f"before trial {before.trial_id}: {result.message}")
+
+    def repertoire_so_far(self) -> tuple[list[tuple[int, int, int]], list[tuple[float, float, float]]]:  # fmt: skip
+        """Every arm's elites (parameters, behavior), one per parameter set; a study: its trials."""
+        found: dict[tuple[int, int, int], tuple[float, float, float]] = {}
+        exp = self.experiment
+        archives = getattr(exp, "archives", {})
+        for arm in sorted(archives):
+            for e in archives[arm].elites():
+                found.setdefault(tuple(e.parameters), (e.dx, e.dy, e.dpsi))  # type: ignore[arg-type]
+        if not archives:
+            for r in exp.records:
+                if r.status == Status.OK:
+                    found[r.parameters] = (r.dx, r.dy, r.dpsi)
+        return list(found), list(found.values())
+
+    def recentre_step(self, before: TrialSpec, parameters: tuple[int, int, int],
+                      duration: float) -> TrialOutcome:  # fmt: skip
+        """One re-centring drive, recorded: bag ``recentre/step_NNNNN``, ``recentre.jsonl``."""
+        n = self.recentre_steps
+        spec = TrialSpec(trial_id=n, parameters=parameters, phase=RECENTRE, arm=RECENTRE,
+                         skip=False, parent_trial_id=None, duration=duration)  # fmt: skip
+        self.recentre_steps += 1
+        self.recording_from = None
+        self.rest(self.open_lead if self.record else 0.0)
+        if self.record:
+            metadata = {
+                "phase": RECENTRE, "arm": RECENTRE, "kind": RECENTRE,
+                "protocol": self.experiment.config.protocol, "before_trial": str(before.trial_id),
+                "skip": "False", "duration": str(duration), "step": str(n),
+            }  # fmt: skip
+            path = self.folder.path / RECENTRE / f"step_{n:05d}"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            if self.lab_schedule:
+                self.open_answer = self.lab.start_recording(spec, path, metadata)  # type: ignore[attr-defined]
+            else:
+                self.recording_from = self.lab.open_recording(spec, path, metadata)
+        try:
+            if not self.lab_schedule:
+                self.rest()
+            outcome = self.measure(spec)
+        except LabStopped as exc:
+            if self.record:
+                self.lab.close_recording(spec, Status.ABORTED, exc.cause)
+            raise
+        line = {"step": n, "before_trial": before.trial_id, "parameters": list(parameters),
+                "duration": duration, "status": int(outcome.status), "dx": outcome.dx,
+                "dy": outcome.dy, "dpsi": outcome.dpsi, "motors_on": outcome.motors_on,
+                "motors_off": outcome.motors_off, "detail": outcome.status_detail}  # fmt: skip
+        with (self.folder.path / RECENTRE_LOG).open("a", encoding="utf-8") as log:
+            log.write(json.dumps(line) + "\n")
+        if self.on_recentre is not None:
+            self.on_recentre(spec, outcome)
+        if self.record:
+            self.lab.close_recording(spec, outcome.status, "")
+        self.log.info(
+            f"re-centring step {n} p={parameters} " + (
+                f"b=({outcome.dx * 1000:+.0f} mm, {outcome.dy * 1000:+.0f} mm, "
+                f"{math.degrees(outcome.dpsi):+.0f} deg)" if outcome.status == Status.OK
+                else f"{STATUS_NAMES[outcome.status]} ({outcome.status_detail})")
+        )  # fmt: skip
+        return outcome
 
     def finish_trial(
         self, spec: TrialSpec, outcome: TrialOutcome, close: bool = True
@@ -402,3 +530,21 @@ class ExperimentRunner:
             self.log.info(f"report written: {paths.table_md.parent}")
         except Exception as exc:
             self.log.error(f"report failed: {type(exc).__name__}: {exc}")
+
+
+class _RecentringPort:
+    """The re-centring walk's port over the runner: pose before the next drive, one step."""
+
+    def __init__(self, runner: ExperimentRunner, before: TrialSpec) -> None:
+        self.runner, self.before = runner, before
+
+    def pose(self) -> tuple[float, float, float] | None:
+        """The settled pose before the next drive (see :meth:`ExperimentRunner.pose`)."""
+        return self.runner.pose()
+
+    def step(self, parameters: tuple[int, int, int], duration: float) -> tuple[float, float, float] | str:  # fmt: skip
+        """One recorded re-centring drive: its behavior, or why it failed."""
+        out = self.runner.recentre_step(self.before, parameters, duration)
+        if out.status != Status.OK:
+            return f"{STATUS_NAMES[out.status]}: {out.status_detail}"
+        return (out.dx, out.dy, out.dpsi)

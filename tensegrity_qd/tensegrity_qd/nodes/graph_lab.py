@@ -17,8 +17,10 @@ import contextlib
 import json
 import math
 import os
+import struct
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -48,6 +50,7 @@ DRIVER_SILENT_S = 5.0  # a drive is given up when /motors/state is silent this l
 STOP_REPORT_ENV = "TQD_STOP_REPORT"  # file in which the supervisor names the node that exited
 INTERVENTIONS_TOPIC = "/lab/interventions"  # the simulated lab's assistant resets (sim_lab)
 INTERVENTIONS_KEY = "human_interventions"  # bag metadata: interventions since the client started
+MOCAP_HISTORY = 1200  # mocap frames kept for pose_at (4 s at 300 Hz)
 
 
 class MocapPose(NamedTuple):
@@ -132,6 +135,7 @@ class GraphLab(Node):
         self.rest_pub = self.create_publisher(Float64, REST_TOPIC, LOCKSTEP_QOS)
         self.active_drive: Any = None  # goal handle of the running drive
         self._mocap_raw: bytes | None = None
+        self._mocap_recent: deque[tuple[float, bytes]] = deque(maxlen=MOCAP_HISTORY)  # pose_at
         self._mocap_lock = threading.Lock()
         self._pose_of: tuple[tuple[str, ...], str] = (), ""
 
@@ -145,8 +149,31 @@ class GraphLab(Node):
                                  qos_profile_sensor_data, raw=True)  # fmt: skip
 
     def _on_mocap_raw(self, raw: bytes) -> None:
+        sec, nanosec = struct.unpack_from("<iI", raw, 4)  # CDR: 4-byte header, header.stamp
         with self._mocap_lock:  # 300 Hz stream; a pose is needed once per step
             self._mocap_raw = raw
+            self._mocap_recent.append((sec + nanosec * 1e-9, raw))
+
+    def pose_at(self, t: float, timeout: float = 10.0) -> tuple[float, float, float] | None:
+        """(x, y, yaw) of the first mocap frame stamped at or after ``t`` (ROS clock, s).
+
+        Waits up to ``timeout`` wall s for it (LabStopped on shutdown); None when that frame
+        (or, when it is not fully tracked, every later one kept) has no valid pose, or none came.
+        Deterministic mode: that frame is one of the physics on the schedule, the same each run.
+        """
+        def later() -> list[bytes]:
+            with self._mocap_lock:
+                return [raw for stamp, raw in self._mocap_recent if stamp >= t - 1e-6]
+
+        try:
+            self.until(lambda: bool(later()), time.monotonic() + timeout, "mocap frame", poll=0.01)
+        except TimeoutError:
+            return None
+        for raw in later():
+            pose = pose_from_frame(deserialize_message(raw, RigidBodyArray), *self._pose_of)
+            if pose is not None:
+                return pose.x, pose.y, pose.yaw
+        return None
 
     def latest_pose(self) -> MocapPose | None:
         """Pose in the newest mocap frame if every body is tracked in it (see track_pose)."""

@@ -25,7 +25,9 @@ from tensegrity_qd.core import (
     GridSpec,
     RepeatabilityConfig,
     Scheduler,
+    TrialOutcome,
     TrialRecordData,
+    TrialSpec,
     make_config,
 )
 from tensegrity_qd.io import ConfigurationError
@@ -35,6 +37,40 @@ from tensegrity_qd.nodes.common import run_node
 from tensegrity_qd.nodes.graph_lab import GraphLab
 
 REPEAT = RepeatabilityConfig
+#: re-centring parameters (tensegrity_nav.recentre.RecentringSettings) and their defaults
+RECENTRE_PARAMETERS: dict[str, Any] = {
+    "arena_radius": 1.0, "arena_centre": [0.0, 0.0], "recentre_radius": 0.7,
+    "recentre_tolerance": 0.25, "recentre_max_steps": 6, "recentre_min_elites": 5,
+}  # fmt: skip
+
+
+def make_recentring(values: dict[str, Any]) -> Any:
+    """The navigator core's re-centring policy from the parameters (ConfigurationError names it).
+
+    tensegrity_nav depends on tensegrity_qd (its repertoire is an experiment's archive), so the
+    planner imports it only when re-centring is on.
+    """
+    try:
+        from tensegrity_nav.recentre import Recentring, RecentringSettings
+    except ImportError as exc:
+        raise ConfigurationError(
+            f"recentre needs the tensegrity_nav package (the navigator core): {exc}; "
+            "install it or set recentre:=false"
+        ) from exc
+    try:
+        centre = [float(v) for v in values["arena_centre"]]
+        if len(centre) != 2:
+            raise ValueError(f"arena_centre needs [x, y] in m, got {values['arena_centre']!r}")
+        settings = RecentringSettings(
+            arena_radius=float(values["arena_radius"]), centre_x=centre[0], centre_y=centre[1],
+            edge_radius=float(values["recentre_radius"]),
+            tolerance=float(values["recentre_tolerance"]),
+            max_steps=int(values["recentre_max_steps"]),
+            min_elites=int(values["recentre_min_elites"]),
+        )  # fmt: skip
+    except (ValueError, TypeError) as exc:
+        raise ConfigurationError(str(exc)) from exc
+    return Recentring(settings)
 
 
 def _protocol_parameters() -> dict[str, Any]:
@@ -73,6 +109,11 @@ class MapElitesNode(GraphLab):
         # Deterministic mode against the simulated lab (runner.py): drive starts on its schedule.
         lab_schedule = bool(d("lab_schedule", False).value)
         yaw_reference = str(d("yaw_reference", "strut_1").value)
+        bodies = tuple(str(b) for b in d("bodies", ["strut_1", "strut_2", "strut_3"]).value)
+        # Re-centring (tensegrity_nav.recentre): walk the robot back from the arena's edge before
+        # a trial instead of a person carrying it (off: the paper's behaviour).
+        recentre = bool(d("recentre", True).value)
+        recentre_values = {k: d(k, v).value for k, v in RECENTRE_PARAMETERS.items()}
         self._check_unknown_parameters()
         try:
             values["grid"] = GridSpec(tuple(bins), tuple(lower.value), tuple(upper.value), mode.value)
@@ -84,12 +125,16 @@ class MapElitesNode(GraphLab):
             config = make_config(values)
         except (ValueError, TypeError) as exc:
             raise ConfigurationError(str(exc)) from exc
+        recentring = make_recentring(recentre_values) if recentre else None
+        if recentring is not None:
+            self.track_pose(bodies, yaw_reference)
         extra = {"results_dir": str(results_dir), "record": self.record,
-                 "yaw_reference": yaw_reference,
+                 "yaw_reference": yaw_reference, "recentre": recentre,
                  "use_sim_time": bool(self.get_parameter("use_sim_time").value)}  # fmt: skip
         self.runner = ExperimentRunner(self, config, results_dir, experiment_id, self.record,
                                        extra, self.get_logger(), self.publish_record,
-                                       lab_schedule=lab_schedule)  # fmt: skip
+                                       lab_schedule=lab_schedule, recentring=recentring,
+                                       on_recentre=self.publish_recentre)  # fmt: skip
         self.experiment_id = self.runner.experiment.experiment_id
         latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.trial_pub = self.create_publisher(TrialRecord, "/qd/trial", latched)
@@ -130,6 +175,19 @@ class MapElitesNode(GraphLab):
         self.trial_pub.publish(record_to_msg(record, now))
         for arm, archive in exp.archives.items():
             self.status_pub.publish(status_to_msg(exp.experiment_id, arm, archive, now))
+
+    def publish_recentre(self, spec: TrialSpec, outcome: TrialOutcome) -> None:
+        """A re-centring step's record on /qd/trial (phase ``recentre``: no trial, no bin)."""
+        now = self.get_clock().now().to_msg()
+        o = outcome
+        record = TrialRecordData(
+            self.experiment_id, spec.trial_id, self.runner.experiment.config.protocol,
+            spec.phase, spec.arm, spec.parameters, spec.duration, int(o.status), o.status_detail,
+            o.dx, o.dy, o.dpsi, o.tracking_quality, o.frames, o.dropped_frames,
+            motors_on=o.motors_on, motors_off=o.motors_off, slot=-1,
+            first_frame=o.first_frame, last_frame=o.last_frame,
+        )  # fmt: skip
+        self.trial_pub.publish(record_to_msg(record, now))
 
     def work(self) -> None:
         """The experiment thread: pre-flight, run, wait for the last bag, stay up if asked."""

@@ -108,6 +108,10 @@ def lab_graph(graph: Graph) -> Iterator[tuple[Graph, str, NodeProcess]]:
             "qtm_port": free_port(),
             "dbus_socket": str(sock),
             "noise": "none",
+            # The robot is this test's motion sensor: the settling allowances below (~0.3 s
+            # after the motors stop) were measured on v1; the default robot, paper2020, coasts
+            # 0.43-0.69 s (ROS-free, 220/200/180 for 2 s then off, seeds 0-3), so pin v1.
+            "robot": "v1",
             "real_time_factor": 1.0,
             "ground_truth_divisor": 3,  # 100 Hz of /sim/robot_pose
             "ble_watchdog_timeout": WATCHDOG_TIMEOUT,

@@ -39,7 +39,7 @@ from sim.sim_clients import (
     rotation_angle,
 )
 
-from tensegrity_sim.ble_struts import COMMAND_UUID, TELEMETRY_UUID
+from tensegrity_sim.ble_struts import COMMAND_UUID, TELEMETRY_UUID, telemetry_text
 
 pytestmark = [
     pytest.mark.integration,
@@ -185,6 +185,12 @@ def displacement(probe: LabProbe, t0: float, t1: float) -> tuple[float, float]:
     return math.hypot(b.x - a.x, b.y - a.y), abs(dyaw)
 
 
+# Two motors high, one lower: a drive that moves the default robot (paper2020: 46-105 mm in 2 s
+# over noise seeds 0-3, ROS-free; v1 53-87 mm). Three equal commands mostly shake paper2020 in
+# place (200, 200, 200: 4 mm, 4.8 deg), below this test's 30 mm / 5 deg.
+MOVING_SPEEDS = (255, 255, 130)
+
+
 @pytest.mark.timeout(60)
 def test_bleak_finds_connects_writes_all_struts_and_motors_turn(lab: Lab) -> None:
     from bleak import BleakClient, BleakScanner
@@ -213,7 +219,8 @@ def test_bleak_finds_connects_writes_all_struts_and_motors_turn(lab: Lab) -> Non
             out["still"] = displacement(probe, t0, t0 + 2.0)
             # Both write types: with response for struts 1 and 2, without for strut 3.
             for i, client in enumerate(clients):
-                await client.write_gatt_char(COMMAND_UUID, b"200", response=i < 2)
+                command = str(MOVING_SPEEDS[i]).encode()
+                await client.write_gatt_char(COMMAND_UUID, command, response=i < 2)
             t1 = probe.latest_sim_time() + 0.05
             await probe.wait_sim_time(t1 + 2.0)
             out["moving"] = displacement(probe, t1, t1 + 2.0)
@@ -229,13 +236,13 @@ def test_bleak_finds_connects_writes_all_struts_and_motors_turn(lab: Lab) -> Non
     out = asyncio.run(run())
     print(
         f"BLE: found {out['found']}; speeds 0 for 2 s: {out['still'][0] * 1e3:.2f} mm, "
-        f"{math.degrees(out['still'][1]):.2f} deg; speeds 200 for 2 s: "
+        f"{math.degrees(out['still'][1]):.2f} deg; speeds {MOVING_SPEEDS} for 2 s: "
         f"{out['moving'][0] * 1e3:.1f} mm, {math.degrees(out['moving'][1]):.1f} deg"
     )
     assert out["found"] == dict(zip(STRUTS, ADDRESSES, strict=True))
     assert out["connected"] == [True, True, True]
-    assert out["read_back"] == [b"200"] * 3
-    assert out["telemetry"] == [b"200,8000"] * 3
+    assert out["read_back"] == [str(s).encode() for s in MOVING_SPEEDS]
+    assert out["telemetry"] == [telemetry_text(s) for s in MOVING_SPEEDS]
     still_d, still_yaw = out["still"]
     moving_d, moving_yaw = out["moving"]
     assert still_d < 0.002 and still_yaw < math.radians(0.5)

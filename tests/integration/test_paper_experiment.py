@@ -114,7 +114,10 @@ def test_planner_sigkill_resumes_without_losing_or_duplicating(
     from tensegrity_qd.io import read_trial_bag
 
     results = tmp_path / "results"
-    params, bus = write_params(tmp_path, results, "crash", duration=4.0)
+    # 12 s trials: 2 s of wall time at 6x, so the SIGKILL 0.5 s after a bag opens lands inside the
+    # trial (4 s trials took 0.67 s on the default robot paper2020, whose 1 ms step keeps up with
+    # 6x, and the kill sometimes fell between two trials: no open bag to abort).
+    params, bus = write_params(tmp_path, results, "crash", duration=12.0)
     start_lab(graph, params, bus)
     planner = start_planner(graph, params)
     exp_dir = results / "crash"

@@ -201,6 +201,26 @@ class LiveView(Node):
             served.missing_cycles = 0 if topic in present else served.missing_cycles + 1
             if served.missing_cycles >= VANISHED_CYCLES:
                 self._remove(served)
+        self._reconcile()
+
+    def _reconcile(self) -> None:
+        """Match each ROS subscription to the server's own view of its channel (``has_sinks``).
+
+        Heals a subscribe or unsubscribe whose callback never reached the executor (seen in
+        tests: a client subscribed to /mocap/rigid_bodies, the server listed it, no request
+        arrived, and the client got nothing for the whole run).
+        """
+        for served in list(self.served.values()):
+            wanted = served.channel.has_sinks()
+            if wanted and served.subscription is None:
+                self.get_logger().warning(
+                    f"{served.topic}: a client is subscribed but its subscribe request never "
+                    f"arrived; subscribing now"
+                )
+                self._subscribe_ros(served)
+            elif not wanted and served.subscription is not None:
+                served.clients.clear()
+                self._unsubscribe_ros(served)
 
     def _advertise(self, topic: str, msgtype: str, key: tuple[str, str]) -> None:
         try:
@@ -240,6 +260,7 @@ class LiveView(Node):
                 return
             served = self.by_channel.get(channel_id)
             if served is None:
+                self.get_logger().debug(f"{kind} request for unknown channel {channel_id}")
                 continue
             if kind == "subscribe":
                 served.clients.add(client)

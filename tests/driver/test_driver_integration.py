@@ -172,7 +172,9 @@ def test_drive_on_sim_time(graph, dbus_address, lab_factory, client, rclpy_conte
     # sim clock (a wall-clock hold would take >= 3 s of wall time), so the held sim time can be no
     # more than the sim time that passed during the call.
     assert 3.0 <= held <= 10.0 * wall + 0.5
-    assert wall < 2.9  # 3 s of sim time at 10x (0.3 s + a busy machine), not >= 3 s of wall time
+    # 3 s of sim time at 10x (0.3 s + a busy machine); a hold on the wall clock cannot end before
+    # 3.0 s of wall time. (CI rehearsal: 2.925 s when the loaded machine starved the ticker.)
+    assert wall < 3.0
     on, off = first_nonzero_and_last_stop(lab.writes("TQD-Strut-1"), b"0")
     assert 0.15 < off - on < 1.5
     assert [lab.speed(n) for n in BLE_NAMES] == [0, 0, 0]

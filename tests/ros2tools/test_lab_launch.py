@@ -165,8 +165,10 @@ def test_action_send_goal_drives_then_stops(lab: LabLaunch) -> None:
     assert re.search(r"elapsed: 0\.\d+", out), f"no feedback while the motors ran:\n{out}"
     assert re.search(r"status: 0\b", out) and "speeds:" in out, out
     assert lab.launch.wait_for("drive [200, 180, 220] for 1.000 s ended: done", 10)
-    state = yaml.safe_load(lab.ros2.ok(lab.domain, "topic", "echo", "--once", "--no-daemon",
-                                       "/motors/state").split("\n---")[0])  # fmt: skip
+    # again until it exits 0: without the daemon, discovery within one try may miss the topic
+    # under load (CI rehearsal: "topic [/motors/state] does not appear to be published yet")
+    state = yaml.safe_load(lab.ros2.until(lab.domain, "topic", "echo", "--once", "--no-daemon",
+                                          "/motors/state", timeout=60).split("\n---")[0])  # fmt: skip
     assert list(state["speeds"]) == [0, 0, 0] and list(state["confirmed_speeds"]) == [0, 0, 0], state
 
 

@@ -256,6 +256,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--wall-clock-starts", action="store_true",
                    help="accelerated runs too: trial starts follow the software's timing (not "
                         "deterministic; the default at --rtf 1)")  # fmt: skip
+    p.add_argument("--rest-timeout", type=non_negative("--rest-timeout"), default=None,
+                   help="deterministic mode: the simulated lab gives up a scheduled trial start "
+                        "once the planner has been out of the ROS graph this long, wall s "
+                        "(default: sim_lab.yaml's 20; never while the planner is in it)")  # fmt: skip
     p.add_argument("--robot", default="",
                    help="simulated robot (tensegrity_sim.robots name or .json; default: "
                         "sim_lab.yaml's)")  # fmt: skip
@@ -372,11 +376,14 @@ def read_records(exp_dir: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def run_figures(exp_dir: Path, first_trial: int, wall: float, code: int | str) -> dict[str, Any]:
+def run_figures(
+    exp_dir: Path, first_trial: int, wall: float, code: int | str, deterministic: bool = True
+) -> dict[str, Any]:
     """Instrument figures of this run: wall time, trials, lost to tracking, frame gaps, pauses.
 
     From trials.jsonl and the stats files the bridge and the lab write at exit; appended to
-    ``runs.jsonl`` and returned.
+    ``runs.jsonl`` and returned. ``starts_given_up``: scheduled starts the lab gave up (the
+    run is not exact from the first; None: the lab wrote no figures).
     """
     records = [r for r in read_records(exp_dir) if int(r.get("trial_id", -1)) >= first_trial]
     figures: dict[str, Any] = {
@@ -385,12 +392,15 @@ def run_figures(exp_dir: Path, first_trial: int, wall: float, code: int | str) -
         "robot_trials": sum(1 for r in records if r.get("status") != 1),
         "lost_to_tracking": sum(1 for r in records if r.get("status") == 2),
         "aborted": sum(1 for r in records if r.get("status") == 4),
+        "deterministic": deterministic,
     }  # fmt: skip
     for name, key in (("qtm_bridge", "stream"), ("sim_lab", "lab")):
         try:
             figures[key] = json.loads((exp_dir / "logs" / f"{name}_stats.json").read_text())
         except (OSError, ValueError):
             figures[key] = None
+    lab = figures["lab"]
+    figures["starts_given_up"] = lab.get("start_gave_up") if isinstance(lab, dict) else None
     with (exp_dir / RUNS).open("a") as out:
         out.write(json.dumps(figures) + "\n")
     return figures
@@ -414,7 +424,15 @@ def figures_text(f: dict[str, Any]) -> str:
                  f"(longest {p['start hold']['longest_s']:.3f} s), {p['pacing wait']['count']} "
                  f"pacing waits (longest {p['pacing wait']['longest_s']:.3f} s, "
                  f"{lab['pacing_gave_up']} ended by a quiet stream)")  # fmt: skip
-    return text + f" ({RUNS})"
+    text += f" ({RUNS})"
+    if f.get("starts_given_up"):
+        text += (f"\ndemo: NOT exact: {f['starts_given_up']} scheduled start(s) given up by the "
+                 "simulated lab (no drive began and the planner was out of the ROS graph for "
+                 "rest_timeout): the trials from the first one on are not those of another run "
+                 "with this seed")  # fmt: skip
+    elif not f.get("deterministic", True):
+        text += "\ndemo: not exact: wall-clock trial starts (--rtf 1 or --wall-clock-starts)"
+    return text
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -460,6 +478,8 @@ def run_demo(
     lab: dict[str, Any] = {"real_time_factor": args.rtf, "seed": args.seed, "qtm_port": port,
                            "stats_file": str(logs / "sim_lab_stats.json"),
                            "arena_radius": args.arena_radius,
+                           **({} if args.rest_timeout is None
+                              else {"rest_timeout": args.rest_timeout}),
                            **({"robot": args.robot} if args.robot else {})}  # fmt: skip
     resume_after = last_drive_end(exp_dir)
     if deterministic:  # snapshots at every drive's end; a resume continues from the last one
@@ -546,8 +566,8 @@ def run_demo(
             code = run_graph(runner)
     except Interrupted as exc:
         code = exc.exit_code
-        print(figures_text(run_figures(exp_dir, first_trial, time.monotonic() - started, code)),
-              file=sys.stderr, flush=True)  # fmt: skip
+        print(figures_text(run_figures(exp_dir, first_trial, time.monotonic() - started, code,
+                                       deterministic)), file=sys.stderr, flush=True)  # fmt: skip
         done = trials_done(exp_dir)
         print(
             f"\ndemo: {exc} received: every node stopped (motors at 0, bag closed); "
@@ -561,8 +581,8 @@ def run_demo(
     except GraphError as exc:
         print(f"demo: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
-    print(figures_text(run_figures(exp_dir, first_trial, time.monotonic() - started, code)),
-          flush=True)  # fmt: skip
+    print(figures_text(run_figures(exp_dir, first_trial, time.monotonic() - started, code,
+                                   deterministic)), flush=True)  # fmt: skip
     if code != 0:
         print(f"demo: the experiment stopped with code {code}; logs in {exp_dir / 'logs'}",
               file=sys.stderr)  # fmt: skip

@@ -60,10 +60,12 @@ from tensegrity_sim.physics import (
 )
 from tensegrity_sim.qtm_server import QtmServer
 from tensegrity_sim.robots import DEFAULT_ROBOT, load_robot
+from tensegrity_sim.start_hold import StartHold
 
 INTERVENTIONS_TOPIC = "/lab/interventions"  # std_msgs/String, one per lab-assistant reset
 LAB_SAMPLE_PERIOD = 1.0  # s: longest single MuJoCo call of an advance (physics.step chunks)
 CLOCK_REPEAT = 0.1  # wall s: a held lab repeats its /clock (best effort in every node) this often
+PLANNER_CHECK = 0.25  # wall s: a lab held at a scheduled start looks for the planner this often
 
 
 class PauseStats:
@@ -277,8 +279,12 @@ class SimLabNode(Node):
         self.create_subscription(Clock, HOLD_TOPIC, self.on_hold, LOCKSTEP_QOS, raw=True)
         # The planner's schedule (deterministic mode, tensegrity_common.lockstep): every drive
         # starts exactly `rest` s after the previous one ended; the lab runs the rest and holds
-        # there until the drive begins (at most `rest_timeout` wall s, then it runs on).
+        # there until the drive begins: never gives up while the planner (the schedule's
+        # publisher) is in the ROS graph; once it has been gone `rest_timeout` wall s, runs on.
         self.rest_timeout = float(d("rest_timeout", 20.0).value)
+        if not self.rest_timeout >= 0:
+            raise ValueError(f"rest_timeout must be >= 0 wall s, got {self.rest_timeout}")
+        self.start_gave_up = 0  # scheduled starts given up: the experiment is not exact after
         self.rest_request: float | None = None  # a new schedule the physics thread has not seen
         self.create_subscription(Float64, REST_TOPIC, self.on_rest, LOCKSTEP_QOS)
 
@@ -352,28 +358,55 @@ class SimLabNode(Node):
     def hold_for_drive(self, sim_time: float) -> bool:
         """At a scheduled start: hold the physics until a drive begins (a driver hold arrives).
 
-        Also ends at a new schedule, at stop, or after `rest_timeout` wall seconds (warned; then
-        False).
+        Also ends at a new schedule or at stop. Never gives up while the planner (a publisher
+        of the schedule) is in the ROS graph, however long it is silent; once it has been out of
+        the graph for `rest_timeout` wall s in a row, warned and counted, the lab runs on (False):
+        a dead planner does not freeze the lab, and the experiment from there is not exact.
         """
         self.publish_clock(sim_time)
         start = clock_sent = time.monotonic()
+        watch = StartHold(self.rest_timeout, start)
+        checked = -math.inf
+        told = 0  # rest_timeouts of the hold reported (a live but silent planner)
         began = True
+        at = sim_time + 1 / self.frequency
         while not self.stop_event.is_set():
             self.hold_changed.clear()
             if self.hold_until is not None or self.rest_request is not None:
                 break
             now = time.monotonic()
-            if now - start > self.rest_timeout:
-                self.get_logger().warning(
-                    f"no drive began at the scheduled start t={sim_time + 1 / self.frequency:.3f} s "
-                    f"within {self.rest_timeout:g} s: running on"
-                )
-                began = False
-                break
+            if now - checked >= PLANNER_CHECK:
+                checked = now
+                present = self.planner_present()
+                if watch.give_up(now, present):
+                    self.start_gave_up += 1
+                    self.get_logger().warning(
+                        f"no drive began at the scheduled start t={at:.3f} s and the planner "
+                        f"(publisher of {REST_TOPIC}) has been out of the ROS graph for "
+                        f"{watch.gone_for(now):.1f} s (rest_timeout {self.rest_timeout:g} s): "
+                        f"running on (scheduled start given up, {self.start_gave_up} so far: "
+                        "the experiment from here is NOT exact)"
+                    )
+                    began = False
+                    break
+                if present and now - start > (told + 1) * max(self.rest_timeout, 1.0):
+                    told += 1
+                    self.get_logger().info(
+                        f"still holding at the scheduled start t={at:.3f} s after "
+                        f"{now - start:.1f} s: the planner is in the ROS graph, the lab waits "
+                        "for its drive"
+                    )
             clock_sent = self.repeat_clock(sim_time, clock_sent, now)
             self.hold_changed.wait(0.05)
         self.pauses["start hold"].add(time.monotonic() - start)
         return began
+
+    def planner_present(self) -> bool:
+        """Whether a node publishing the planner's schedule is in the ROS graph."""
+        try:
+            return int(self.count_publishers(REST_TOPIC)) > 0
+        except Exception:  # the context is shutting down: nobody will drive
+            return False
 
     def repeat_clock(self, sim_time: float, sent: float, now: float) -> float:
         """While held: /clock again every CLOCK_REPEAT wall s.
@@ -839,6 +872,7 @@ class SimLabNode(Node):
                 "(max_mocap_lag); longest pause (wall s): "
                 + ", ".join(f"{kind} {v.longest:.3f}" for kind, v in p.items())
                 + f"; {self.pacing_gave_up} pacing wait(s) ended by a quiet stream; "
+                f"{self.start_gave_up} scheduled start(s) given up; "
                 f"{self.snapshots} lab snapshot(s)"
             )
         if self.stats_file:
@@ -852,7 +886,8 @@ class SimLabNode(Node):
         """The pauses of the physics (wall s) by kind, and the lab's counters."""
         return {
             "pauses": {kind: v.as_dict() for kind, v in self.pauses.items()},
-            "pacing_gave_up": self.pacing_gave_up, "clock_repeats": self.clock_repeats,
+            "pacing_gave_up": self.pacing_gave_up, "start_gave_up": self.start_gave_up,
+            "clock_repeats": self.clock_repeats,
             "snapshots": self.snapshots, "interventions": self.interventions,
             "qtm_frames_published": self.qtm.frames_published,
         }  # fmt: skip

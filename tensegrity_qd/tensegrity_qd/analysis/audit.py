@@ -210,3 +210,32 @@ def recentring_note(
             f"from the arena's edge, "
             f"{step_s:.0f} s of motors-on time = {share:.1f} % of the robot's "
             f"({trial_s:.0f} s in trials; not trials: no archive update, no budget slot).\n")  # fmt: skip
+
+
+def exactness_note(runs: Iterable[Mapping[str, Any]] | None) -> str:
+    """Table I's note line on the simulated lab's deterministic mode, from ``runs.jsonl``.
+
+    ``runs``: the demo's per-run instrument figures (None or empty: not recorded, no line).
+    NOT exact when the lab gave up a scheduled start (``starts_given_up``) or a run started its
+    trials by the wall clock (``deterministic`` false).
+    """
+    listed = list(runs or [])
+    if not listed:
+        return ""
+    given_up = sum(int(r.get("starts_given_up") or 0) for r in listed)
+    wall = sum(1 for r in listed if r.get("deterministic") is False)
+    reasons = []
+    if given_up:
+        reasons.append(f"{given_up} scheduled start{'s' if given_up != 1 else ''} given up by the "
+                       "simulated lab (no drive began and the planner was out of the ROS graph "
+                       "for rest_timeout): the trials from the first one on are not those of "
+                       "another run with this seed")  # fmt: skip
+    if wall:
+        reasons.append(f"{wall} run{'s' if wall != 1 else ''} with wall-clock trial starts")
+    if reasons:
+        return f"- Deterministic mode: NOT exact: {'; '.join(reasons)} (runs.jsonl).\n"
+    unknown = sum(1 for r in listed if r.get("starts_given_up") is None)
+    return (f"- Deterministic mode: no scheduled start given up in {len(listed)} "
+            f"run{'s' if len(listed) != 1 else ''} of the demo"
+            + (f" ({unknown} without the lab's figures)" if unknown else "")
+            + " (runs.jsonl).\n")

@@ -104,6 +104,17 @@ def recentre_steps(folder: Path) -> list[dict[str, Any]] | None:
     return steps
 
 
+def demo_runs(folder: Path) -> list[dict[str, Any]]:
+    """The demo's per-run instrument figures (``runs.jsonl``; [] when none or unreadable)."""
+    runs = []
+    with contextlib.suppress(OSError):
+        for line in (folder / "runs.jsonl").read_text().splitlines():
+            with contextlib.suppress(ValueError):
+                if isinstance(entry := json.loads(line), dict):
+                    runs.append(entry)
+    return runs
+
+
 def audit_experiment(
     folder: Path,
     bag_records: dict[int, TrialRecordData | None],
@@ -172,6 +183,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     paths = write_report(records, out, spec, protocol, archive=kind, archive_options=options)
     audit = audit_experiment(args.experiment, bag_records, problems)
     from tensegrity_qd.analysis.audit import (
+        exactness_note,
         human_interventions,
         interventions_note,
         recentring_note,
@@ -180,7 +192,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     steps = recentre_steps(args.experiment)
     notes = audit.notes() + interventions_note(
         human_interventions(b.metadata for b in sorted(bags, key=lambda b: b.trial_id))
-    ) + recentring_note(steps, records)
+    ) + recentring_note(steps, records) + exactness_note(demo_runs(args.experiment))
     with paths.table_md.open("a", encoding="utf-8") as table:  # the notes belong to Table I
         table.write("\n" + notes)
     print(table_markdown(table_one(records, spec, protocol, kind, options)))

@@ -1,0 +1,85 @@
+"""The lab's give-up decision at a scheduled start and how a give-up is reported; ROS-free."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from tensegrity_sim.start_hold import StartHold
+
+
+def test_never_gives_up_while_the_planner_is_in_the_graph() -> None:
+    hold = StartHold(timeout=2.0, now=100.0)
+    for t in range(0, 3600, 7):  # an hour of a silent but live planner
+        assert not hold.give_up(100.0 + t, planner_present=True)
+    assert hold.gone_for(3800.0) == 0.0
+
+
+def test_gives_up_once_the_planner_is_gone_for_the_timeout_in_a_row() -> None:
+    hold = StartHold(timeout=2.0, now=0.0)
+    assert not hold.give_up(10.0, planner_present=True)  # held 10 s: live planner, waits
+    assert not hold.give_up(11.0, planner_present=False)  # gone from here
+    assert not hold.give_up(12.9, planner_present=False)
+    assert hold.gone_for(12.9) == pytest.approx(1.9)
+    assert hold.give_up(13.1, planner_present=False)
+
+
+def test_a_planner_back_in_the_graph_restarts_the_count() -> None:
+    hold = StartHold(timeout=2.0, now=0.0)
+    assert not hold.give_up(0.0, planner_present=False)
+    assert not hold.give_up(1.9, planner_present=False)
+    assert not hold.give_up(2.0, planner_present=True)  # its graph entry lapsed and came back
+    assert not hold.give_up(3.0, planner_present=False)
+    assert not hold.give_up(4.9, planner_present=False)
+    assert hold.give_up(5.1, planner_present=False)
+
+
+def test_a_planner_gone_before_the_hold_gives_up_after_the_timeout() -> None:
+    hold = StartHold(timeout=20.0, now=50.0)
+    assert not hold.give_up(50.0, planner_present=False)
+    assert not hold.give_up(69.9, planner_present=False)
+    assert hold.give_up(70.1, planner_present=False)
+
+
+def test_zero_timeout_gives_up_at_the_next_look_and_negative_is_refused() -> None:
+    hold = StartHold(timeout=0.0, now=0.0)
+    assert not hold.give_up(0.0, planner_present=False)
+    assert hold.give_up(0.25, planner_present=False)
+    with pytest.raises(ValueError, match="rest_timeout"):
+        StartHold(timeout=-1.0, now=0.0)
+
+
+def test_exactness_note_names_the_give_ups() -> None:
+    from tensegrity_qd.analysis.audit import exactness_note
+
+    assert exactness_note(None) == "" and exactness_note([]) == ""
+    clean = exactness_note([{"starts_given_up": 0, "deterministic": True}] * 2)
+    assert "no scheduled start given up in 2 runs" in clean and "NOT exact" not in clean
+    bad = exactness_note([{"starts_given_up": 0, "deterministic": True},
+                          {"starts_given_up": 3, "deterministic": True}])  # fmt: skip
+    assert "NOT exact: 3 scheduled starts given up" in bad
+    assert "NOT exact: 1 run with wall-clock" in exactness_note([{"deterministic": False,
+                                                                  "starts_given_up": 0}])  # fmt: skip
+    assert "1 without the lab's figures" in exactness_note([{"starts_given_up": None}])
+
+
+def test_demo_figures_count_give_ups_in_runs_jsonl_and_say_not_exact(tmp_path: Path) -> None:
+    from tensegrity_bringup.demo import RUNS, figures_text, run_figures
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    pauses = {kind: {"count": 1, "total_s": 1.0, "longest_s": 1.0, "over_0.5_s": 1, "over_1_s": 0}
+              for kind in ("hold", "start hold", "pacing wait")}  # fmt: skip
+    (logs / "sim_lab_stats.json").write_text(json.dumps(
+        {"pauses": pauses, "pacing_gave_up": 0, "start_gave_up": 2}))  # fmt: skip
+    figures = run_figures(tmp_path, 0, 12.0, 0)
+    assert figures["starts_given_up"] == 2
+    line = json.loads((tmp_path / RUNS).read_text().splitlines()[0])
+    assert line["starts_given_up"] == 2 and line["lab"]["start_gave_up"] == 2
+    assert "NOT exact: 2 scheduled start(s) given up" in figures_text(figures)
+    (logs / "sim_lab_stats.json").write_text(json.dumps(
+        {"pauses": pauses, "pacing_gave_up": 0, "start_gave_up": 0}))  # fmt: skip
+    assert "NOT exact" not in figures_text(run_figures(tmp_path, 0, 12.0, 0))
+    assert len((tmp_path / RUNS).read_text().splitlines()) == 2

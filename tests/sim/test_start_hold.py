@@ -83,3 +83,15 @@ def test_demo_figures_count_give_ups_in_runs_jsonl_and_say_not_exact(tmp_path: P
         {"pauses": pauses, "pacing_gave_up": 0, "start_gave_up": 0}))  # fmt: skip
     assert "NOT exact" not in figures_text(run_figures(tmp_path, 0, 12.0, 0))
     assert len((tmp_path / RUNS).read_text().splitlines()) == 2
+
+
+def test_a_new_planner_supersedes_the_schedule_at_once() -> None:
+    from tensegrity_sim.start_hold import GIVE_UP, HOLD, SUPERSEDED
+
+    hold = StartHold(timeout=20.0, now=0.0)
+    assert hold.decide(1.0, planner_present=True) == HOLD
+    # the killed planner's graph entry lingers (its lease) while a restarted one joins
+    assert hold.decide(2.0, planner_present=True, newcomer=True) == SUPERSEDED
+    gone = StartHold(timeout=1.0, now=0.0)
+    assert gone.decide(0.0, planner_present=False) == HOLD
+    assert gone.decide(1.5, planner_present=False) == GIVE_UP

@@ -60,7 +60,7 @@ from tensegrity_sim.physics import (
 )
 from tensegrity_sim.qtm_server import QtmServer
 from tensegrity_sim.robots import DEFAULT_ROBOT, load_robot
-from tensegrity_sim.start_hold import StartHold
+from tensegrity_sim.start_hold import GIVE_UP, SUPERSEDED, StartHold
 
 INTERVENTIONS_TOPIC = "/lab/interventions"  # std_msgs/String, one per lab-assistant reset
 LAB_SAMPLE_PERIOD = 1.0  # s: longest single MuJoCo call of an advance (physics.step chunks)
@@ -285,6 +285,8 @@ class SimLabNode(Node):
         if not self.rest_timeout >= 0:
             raise ValueError(f"rest_timeout must be >= 0 wall s, got {self.rest_timeout}")
         self.start_gave_up = 0  # scheduled starts given up: the experiment is not exact after
+        self.start_superseded = 0  # scheduled starts a new planner's arrival ended
+        self.scheduler: frozenset[tuple[int, ...]] = frozenset()  # the schedule's publishers
         self.rest_request: float | None = None  # a new schedule the physics thread has not seen
         self.create_subscription(Float64, REST_TOPIC, self.on_rest, LOCKSTEP_QOS)
 
@@ -352,16 +354,19 @@ class SimLabNode(Node):
 
     def on_rest(self, msg: Float64) -> None:
         """The planner's schedule: rest between drives (s; <= 0 ends the schedule)."""
+        self.scheduler = self.schedule_publishers()  # the planner now: its hold waits for it
         self.rest_request = float(msg.data) if math.isfinite(msg.data) else 0.0
         self.hold_changed.set()
 
     def hold_for_drive(self, sim_time: float) -> bool:
         """At a scheduled start: hold the physics until a drive begins (a driver hold arrives).
 
-        Also ends at a new schedule or at stop. Never gives up while the planner (a publisher
+        Also ends at a new schedule or at stop. Never gives up while the planner (the publisher
         of the schedule) is in the ROS graph, however long it is silent; once it has been out of
         the graph for `rest_timeout` wall s in a row, warned and counted, the lab runs on (False):
-        a dead planner does not freeze the lab, and the experiment from there is not exact.
+        a dead planner does not freeze the lab, and the experiment from there is not exact. A new
+        publisher of the schedule (a restarted planner; the dead one's entry lingers until its
+        DDS lease runs out) ends the hold at once: its pre-flight waits for mocap frames.
         """
         self.publish_clock(sim_time)
         start = clock_sent = time.monotonic()
@@ -377,8 +382,21 @@ class SimLabNode(Node):
             now = time.monotonic()
             if now - checked >= PLANNER_CHECK:
                 checked = now
-                present = self.planner_present()
-                if watch.give_up(now, present):
+                publishers = self.schedule_publishers()
+                if not self.scheduler:  # not in the graph cache yet when the schedule came
+                    self.scheduler = publishers
+                present = bool(publishers & self.scheduler)
+                verdict = watch.decide(now, present, newcomer=bool(publishers - self.scheduler))
+                if verdict == SUPERSEDED:
+                    self.start_superseded += 1
+                    self.get_logger().warning(
+                        f"no drive began at the scheduled start t={at:.3f} s and a new planner "
+                        f"(publisher of {REST_TOPIC}) joined the ROS graph: running on until its "
+                        "schedule (which puts the robot back) arrives"
+                    )
+                    began = False
+                    break
+                if verdict == GIVE_UP:
                     self.start_gave_up += 1
                     self.get_logger().warning(
                         f"no drive began at the scheduled start t={at:.3f} s and the planner "
@@ -401,12 +419,13 @@ class SimLabNode(Node):
         self.pauses["start hold"].add(time.monotonic() - start)
         return began
 
-    def planner_present(self) -> bool:
-        """Whether a node publishing the planner's schedule is in the ROS graph."""
+    def schedule_publishers(self) -> frozenset[tuple[int, ...]]:
+        """Endpoint GIDs of the publishers of the planner's schedule in the ROS graph now."""
         try:
-            return int(self.count_publishers(REST_TOPIC)) > 0
+            return frozenset(tuple(i.endpoint_gid)
+                             for i in self.get_publishers_info_by_topic(REST_TOPIC))  # fmt: skip
         except Exception:  # the context is shutting down: nobody will drive
-            return False
+            return frozenset()
 
     def repeat_clock(self, sim_time: float, sent: float, now: float) -> float:
         """While held: /clock again every CLOCK_REPEAT wall s.
@@ -872,7 +891,8 @@ class SimLabNode(Node):
                 "(max_mocap_lag); longest pause (wall s): "
                 + ", ".join(f"{kind} {v.longest:.3f}" for kind, v in p.items())
                 + f"; {self.pacing_gave_up} pacing wait(s) ended by a quiet stream; "
-                f"{self.start_gave_up} scheduled start(s) given up; "
+                f"{self.start_gave_up} scheduled start(s) given up, "
+                f"{self.start_superseded} superseded by a new planner; "
                 f"{self.snapshots} lab snapshot(s)"
             )
         if self.stats_file:
@@ -887,6 +907,7 @@ class SimLabNode(Node):
         return {
             "pauses": {kind: v.as_dict() for kind, v in self.pauses.items()},
             "pacing_gave_up": self.pacing_gave_up, "start_gave_up": self.start_gave_up,
+            "start_superseded": self.start_superseded,
             "clock_repeats": self.clock_repeats,
             "snapshots": self.snapshots, "interventions": self.interventions,
             "qtm_frames_published": self.qtm.frames_published,

@@ -126,13 +126,6 @@ def write_params(tmp_path: Path, results: Path, live_port: int) -> Path:
 
 @pytest.mark.integration
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=False,
-    reason="open defect, about 1 run in 2 here: a subscription of the npm client (after its abuse "
-    "phase) is never registered by the foxglove server (has_sinks stays False, no on_subscribe), "
-    "so that topic (seen: /qd/trial, /mocap/rigid_bodies) reaches the client never; live_view's "
-    "reconcile heals the other lost callbacks. Root cause not found (closing note of 2026-12-24)",
-)
 def test_npm_client_sees_what_the_bags_recorded(
     graph: Graph, tmp_path: Path, clients: list[JsClient]
 ) -> None:
@@ -185,8 +178,21 @@ def test_npm_client_sees_what_the_bags_recorded(
         )
         assert ad["schema"] == cache.get(msgtype)
     assert "/parameter_events" not in adverts
-    for topic in WATCHED:  # advertised once, kept while its publisher lives
-        assert sum(e["event"] == "advertise" and e["topic"] == topic for e in events) == 1, topic
+    # Advertised once and kept while its publisher lives; again only right after the server
+    # refused the client's subscription to that advert (the foxglove-sdk advertise race, see
+    # live_view_node): live_view then advertises the topic anew and the client subscribes again.
+    refused = {
+        int(e["message"].rsplit(": ", 1)[1])
+        for e in events
+        if e["event"] == "status" and e["message"].startswith("Unknown channel ID: ")
+    }
+    for topic in WATCHED:
+        ads = [e["id"] for e in events if e["event"] == "advertise" and e["topic"] == topic]
+        assert ads and all(i in refused for i in ads[:-1]) and ads[-1] not in refused, (
+            topic,
+            ads,
+            refused,
+        )
 
     messages: dict[str, list[dict[str, Any]]] = {t: [] for t in WATCHED}
     for e in events:
@@ -376,3 +382,67 @@ def test_port_in_use_on_demand_subscription_and_unresolvable_type(
         executor.shutdown()
         node.destroy_node()
     assert live.stop() == 0, live.log()
+
+
+@pytest.mark.integration
+def test_every_new_topic_reaches_a_client_that_subscribes_at_once(
+    graph: Graph, rclpy_context: Any, tmp_path: Path
+) -> None:
+    """60 topics appear while a raw client subscribes to each the moment it is advertised.
+
+    The SDK's advertise race (live_view_node) refuses such a subscription now and then
+    ("Unknown channel ID"); live_view must advertise that topic again so that every one of them
+    reaches the client.
+    """
+    import sys
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import String
+
+    port = free_port()
+    live = graph.start("tensegrity_live", "live_view", parameters={
+        "port": port, "discovery_period": 0.3, "allow_topics": ["/race/*", "/rosout"]})  # fmt: skip
+    url = f"ws://127.0.0.1:{port}"
+    assert live.wait_for_log(f"live view: {url}", timeout=60), live.log()
+    out = tmp_path / "raw.json"
+    raw_client = Path(__file__).resolve().parent / "raw_client.py"
+    client = subprocess.Popen([sys.executable, str(raw_client), url, str(out), "40"])
+    node = rclpy.create_node("race_publisher", context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    topics = [f"/race/t{k:02d}" for k in range(60)]
+    pubs: list[Any] = []
+    try:
+        deadline = time.monotonic() + 30
+        while "client subscribed to /rosout" not in live.log() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        assert "client subscribed to /rosout" in live.log(), live.log()
+
+        def grow() -> None:
+            if len(pubs) < len(topics):
+                pubs.append(node.create_publisher(String, topics[len(pubs)], 10))
+
+        def publish() -> None:
+            for pub in pubs:
+                pub.publish(String(data="x"))
+
+        node.create_timer(0.05, grow)
+        node.create_timer(0.5, publish)
+        while client.poll() is None:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        if client.poll() is None:
+            client.kill()
+        client.wait()
+        executor.shutdown()
+        node.destroy_node()
+    assert client.returncode == 0
+    seen = json.loads(out.read_text())
+    refused = [s for s in seen["statuses"] if s.startswith("Unknown channel ID")]
+    heals = live.log().count("advertising the topic again")
+    print(f"{len(refused)} subscriptions refused by the server, {heals} topics re-advertised")
+    missing = [t for t in topics if seen["counts"].get(t, 0) == 0]
+    assert missing == [], (missing, refused, {t: seen["adverts"].get(t) for t in missing})
+    assert heals == len(refused), (refused, heals)
+    assert live.alive(), live.log()

@@ -17,13 +17,24 @@ recorder has its own subscription).
 The server binds ``host`` (127.0.0.1) : ``port`` (8765). If the port is taken, the error names it
 and the node keeps retrying every ``retry_period`` s without ever exiting, so the experiment runs
 on (the view is optional). Client mistakes (unknown channel, garbage frames, a disconnect
-mid-stream) are the SDK's to refuse; nothing in them reaches the graph.
+mid-stream) are the SDK's to refuse; nothing in them reaches the graph. The SDK's own log records
+(its Rust ``log`` bridged to Python's ``logging`` by pyo3-log) go to this node's ROS logger.
+
+foxglove-sdk race (0.26 source, reproduced on 0.30.3): a channel created while a client is
+connected is advertised to it (``ConnectedClient::advertise_channels`` queues the advertise
+message) *before* the server enters it in that client's channel map; a client that answers the
+advertise at once can be refused ("Unknown channel ID: N", logged as "attempted to subscribe to
+unknown channel: N") and never hears of it again: no sink, no ``on_subscribe``, no data. The node
+spots that log record for a channel it serves and advertises the topic anew (unadvertise +
+advertise: every Foxglove client subscribes again to a re-advertised topic it shows).
 """
 
 from __future__ import annotations
 
 import importlib
+import logging
 import queue
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -53,6 +64,8 @@ DEFAULT_RATE_LIMITS = [
 ]
 DEFAULT_DENY = ["/parameter_events", "*/_action/*"]
 VANISHED_CYCLES = 3
+SDK_LOGGER = "foxglove"
+REFUSED_SUBSCRIPTION = re.compile(r"attempted to subscribe to unknown channel: (\d+)")
 
 
 def import_message_class(msgtype: str) -> Any:
@@ -95,6 +108,36 @@ class _Listener(ServerListener):
         self.wake()
 
 
+class _SdkLog(logging.Handler):
+    """The SDK's log records (server threads) → the node's logger; refused subscriptions queued.
+
+    Runs while the SDK holds its client locks: it only logs and queues, never calls the SDK.
+    """
+
+    def __init__(
+        self,
+        node_logger: Any,
+        requests: queue.SimpleQueue[tuple[str, int, int]],
+        wake: Callable[[], None],
+    ) -> None:
+        super().__init__(logging.INFO)
+        self.node_logger = node_logger
+        self.requests = requests
+        self.wake = wake
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = f"foxglove-sdk: {record.getMessage()}"
+        if record.levelno >= logging.ERROR:
+            self.node_logger.error(text)
+        elif record.levelno >= logging.WARNING:
+            self.node_logger.warning(text)
+        else:
+            self.node_logger.debug(text)
+        if match := REFUSED_SUBSCRIPTION.search(record.getMessage()):
+            self.requests.put(("refused", 0, int(match.group(1))))
+            self.wake()
+
+
 class LiveView(Node):
     """Foxglove WebSocket server over the ROS graph."""
 
@@ -126,6 +169,8 @@ class LiveView(Node):
         self._requests: queue.SimpleQueue[tuple[str, int, int]] = queue.SimpleQueue()
         self._wake = self.create_guard_condition(self._drain_requests)
         self._listener = _Listener(self._requests, self._wake.trigger)
+        self._sdk_log = _SdkLog(self.get_logger(), self._requests, self._wake.trigger)
+        logging.getLogger(SDK_LOGGER).addHandler(self._sdk_log)
         # Sampled topics live on a node no executor spins: DDS keeps their newest sample only.
         self.sampler = helper_node(self, "sampler")
         self.steady = rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME)
@@ -248,7 +293,17 @@ class LiveView(Node):
         self.by_channel.pop(served.channel.id(), None)
         self.served.pop(served.topic, None)
         served.channel.close()
-        self.get_logger().debug(f"{served.topic} has no publisher any more: unadvertised")
+        self.get_logger().debug(f"{served.topic}: unadvertised")
+
+    def _readvertise(self, served: Served) -> None:
+        """A fresh channel for ``served.topic``: heals a subscription the server refused."""
+        self.get_logger().warning(
+            f"{served.topic}: the server refused a client's subscription to channel "
+            f"{served.channel.id()} it had just advertised (foxglove-sdk advertise race); "
+            f"advertising the topic again"
+        )
+        self._remove(served)
+        self._advertise(served.topic, served.msgtype, (served.topic, served.msgtype))
 
     # ---------------------------------------------------------------- client subscriptions
 
@@ -262,7 +317,9 @@ class LiveView(Node):
             if served is None:
                 self.get_logger().debug(f"{kind} request for unknown channel {channel_id}")
                 continue
-            if kind == "subscribe":
+            if kind == "refused":
+                self._readvertise(served)
+            elif kind == "subscribe":
                 served.clients.add(client)
                 if served.subscription is None:
                     self._subscribe_ros(served)
@@ -340,6 +397,7 @@ class LiveView(Node):
 
     def close(self) -> None:
         """Stop the server, close every channel."""
+        logging.getLogger(SDK_LOGGER).removeHandler(self._sdk_log)
         if self.server is not None:
             self.server.stop()
             self.server = None

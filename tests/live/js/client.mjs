@@ -119,6 +119,7 @@ function start() {
     for (const ch of channels) {
       emit({
         event: "advertise",
+        id: ch.id,
         topic: ch.topic,
         encoding: ch.encoding,
         schemaName: ch.schemaName,

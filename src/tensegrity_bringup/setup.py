@@ -28,6 +28,7 @@ setup(
             "graph = tensegrity_bringup.graph:main",
             "demo = tensegrity_bringup.demo:main",
             "navigate = tensegrity_bringup.navigate:main",
+            "lab_dds_profile = tensegrity_bringup.dds_profile:main",
         ],
     },
 )

@@ -1,6 +1,7 @@
 """`report` command: rebuild an experiment's report (Table I, figures) from its bags alone.
 
-    report EXPERIMENT_DIR [--out DIR] [--summary] [--allow-unusable] [--allow-incomplete]
+    report EXPERIMENT_DIR [--out DIR] [--robot NAME] [--summary] [--allow-unusable]
+           [--allow-incomplete]
 
 Reads every trial bag under EXPERIMENT_DIR/bags (unreadable or foreign bags are reported and
 skipped), takes the TrialRecord of each, and writes Table I (Markdown, CSV), Fig. 5 and Fig. 6
@@ -11,12 +12,17 @@ lost, faults, recording missing, bag unreadable; retried ones say so) in Table I
 exits with status 3, after writing everything, when the experiment is incomplete (checkpoint
 budget) or holds an unusable trial nothing made good (data lost, or a budget slot given up),
 unless --allow-incomplete / --allow-unusable accept that. Status 2: nothing to report on.
+
+A fleet's experiment (bags naming their ``robot``): Table I of the shared archive, then one per
+robot (its own trials); ``--robot NAME`` reports that robot's trials alone (the strict check
+stays the whole experiment's).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import sys
 from collections.abc import Sequence
@@ -74,7 +80,8 @@ def read_bags(folder: Path) -> tuple[dict[int, TrialRecordData | None], list[Tri
             records[item.trial_id] = None
             continue
         record = record_from_message_dict(item.trial_record)
-        records[record.trial_id] = record
+        robot = str(item.metadata.get("robot", ""))  # a fleet's: the robot that ran it
+        records[record.trial_id] = dataclasses.replace(record, robot=robot) if robot else record
     return records, bags, problems
 
 
@@ -153,6 +160,8 @@ def main(argv: Sequence[str] | None = None) -> None:
                         help="exit 0 even when unusable trials were not made good (still listed)")
     parser.add_argument("--allow-incomplete", action="store_true",
                         help="exit 0 even when the experiment's budget is not done")  # fmt: skip
+    parser.add_argument("--robot", default="",
+                        help="a fleet's experiment: Table I and figures of this robot's trials")  # fmt: skip
     args = parser.parse_args(argv)
     from tensegrity_qd.analysis import table_markdown, table_one, write_report
 
@@ -162,6 +171,13 @@ def main(argv: Sequence[str] | None = None) -> None:
         print(f"report: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
     records = [r for _, r in sorted(bag_records.items()) if r is not None]
+    robots = sorted({r.robot for r in records if r.robot})
+    if args.robot:
+        if args.robot.strip("/") not in robots:
+            print(f"report: no trial of robot {args.robot!r} in {args.experiment} (robots: "
+                  f"{', '.join(robots) or 'none: not a fleet'})", file=sys.stderr)  # fmt: skip
+            raise SystemExit(2)
+        records = [r for r in records if r.robot == args.robot.strip("/")]
     if args.summary:
         for bag in bags:
             counts = ", ".join(f"{t}={n}" for t, n in sorted(bag.topics.items()))
@@ -193,9 +209,21 @@ def main(argv: Sequence[str] | None = None) -> None:
     notes = audit.notes() + interventions_note(
         human_interventions(b.metadata for b in sorted(bags, key=lambda b: b.trial_id))
     ) + recentring_note(steps, records) + exactness_note(demo_runs(args.experiment))
+    sections = ""
+    if args.robot:
+        sections = (f"\nRobot {args.robot.strip('/')} only: its own {len(records)} trials "
+                    "(the notes are the whole experiment's).\n")  # fmt: skip
+    elif len(robots) > 1:
+        for robot in robots:
+            own = [r for r in records if r.robot == robot]
+            sections += (f"\n## Table I, robot {robot} ({len(own)} trials)\n\n"
+                         + table_markdown(table_one(own, spec, protocol, kind, options)) + "\n")  # fmt: skip
     with paths.table_md.open("a", encoding="utf-8") as table:  # the notes belong to Table I
-        table.write("\n" + notes)
+        table.write(sections + "\n" + notes)
+    if len(robots) > 1 and not args.robot:
+        print("Table I (shared archive, every robot)")
     print(table_markdown(table_one(records, spec, protocol, kind, options)))
+    print(sections, end="")
     print("\n" + notes)
     print(f"{len(records)} trials from {len(bags)} bags; report in {out}")
     for label, value in (("Table I", paths.table_md), ("Table I (CSV)", paths.table_csv),

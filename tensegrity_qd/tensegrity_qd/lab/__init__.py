@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from tensegrity_qd.lab.fleet_runner import FleetRunner
 from tensegrity_qd.lab.port import DriveResult, DriveStatus, Lab, LabStopped, Measurement
 from tensegrity_qd.lab.runner import ExperimentRunner, Logger, classify
 
@@ -9,6 +10,7 @@ __all__ = [
     "DriveResult",
     "DriveStatus",
     "ExperimentRunner",
+    "FleetRunner",
     "Lab",
     "LabStopped",
     "Logger",

@@ -36,6 +36,7 @@ from tensegrity_qd.core import (
     TrialRecordData,
     TrialSpec,
 )
+from tensegrity_qd.io import ConfigurationError
 from tensegrity_qd.io.bag_io import repair_interrupted_bag
 from tensegrity_qd.io.folder import ExperimentFolder
 from tensegrity_qd.lab.port import (
@@ -153,8 +154,12 @@ class ExperimentRunner:
         lab_schedule: bool = False,
         recentring: Recentring | None = None,
         on_recentre: Callable[[TrialSpec, TrialOutcome], None] | None = None,
+        folder: ExperimentFolder | None = None,
     ) -> None:
-        """Open (create or resume) the experiment folder; ConfigurationError names a problem."""
+        """Open (create or resume) the experiment folder; ConfigurationError names a problem.
+
+        ``folder``: an experiment folder already open (a fleet's robots share one).
+        """
         self.lab = lab
         self.record = record
         self.log: Logger = log or _Quiet()
@@ -165,7 +170,15 @@ class ExperimentRunner:
         self.lab_schedule = lab_schedule
         self.open_answer: Callable[[], float | None] | None = None  # the OPEN sent, unanswered
         self.ready_at: float | None = None  # lab time the cooldown of the last drive ends
-        self.folder = ExperimentFolder.open(Path(results_dir), config, experiment_id, extra)
+        self.folder = folder or ExperimentFolder.open(Path(results_dir), config, experiment_id, extra)
+        fleet = sorted({r.robot for r in self.folder.experiment.records if r.robot})
+        if folder is None and fleet:
+            raise ConfigurationError(
+                f"experiment {self.folder.experiment.experiment_id} was run by a fleet "
+                f"(robots {', '.join(fleet)}): resuming a fleet run is not supported (its "
+                "records are in the order the robots finished); start a new experiment_id"
+            )
+        self.bag_metadata: dict[str, str] = {}  # added to every trial bag's metadata
         if self.folder.ignored:
             self.log.warning(
                 f"resuming {self.experiment.experiment_id} with its frozen config; ignoring "
@@ -306,15 +319,14 @@ class ExperimentRunner:
                     self.recentre(spec)
                     self.mark("re-centred")
             except LabStopped as exc:  # stopped in the cooldown: nothing opened, nothing moved
-                outcome = TrialOutcome(spec.trial_id, Status.ABORTED, status_detail=exc.cause)
-                self.finish_trial(spec, outcome, close=False)
+                self.stopped_trial(spec, exc, close=False)
                 raise
             self.mark("cooled")
         if self.record:
             metadata = {
                 "phase": spec.phase, "arm": spec.arm, "protocol": self.experiment.config.protocol,
                 "skip": str(spec.skip), "duration": str(spec.duration),
-                "attempt": str(spec.attempt), "slot": str(spec.slot),
+                "attempt": str(spec.attempt), "slot": str(spec.slot), **self.bag_metadata,
             }  # fmt: skip
             path = self.folder.bag_path(spec.trial_id)
             if self.lab_schedule and not spec.skip:  # the lab holds the start: drive at once
@@ -329,10 +341,14 @@ class ExperimentRunner:
                 self.mark("rested")
             outcome = self.experiment.skipped_outcome(spec) if spec.skip else self.measure(spec)
         except LabStopped as exc:  # the cause names the component that failed
-            outcome = TrialOutcome(spec.trial_id, Status.ABORTED, status_detail=exc.cause)
-            self.finish_trial(spec, outcome)
+            self.stopped_trial(spec, exc)
             raise
         return self.finish_trial(spec, outcome)  # inside the cooldown
+
+    def stopped_trial(self, spec: TrialSpec, exc: LabStopped, close: bool = True) -> TrialRecordData:
+        """The lab stopped during ``spec``: record it aborted with the cause (a fleet: robot lost)."""
+        outcome = TrialOutcome(spec.trial_id, Status.ABORTED, status_detail=exc.cause)
+        return self.finish_trial(spec, outcome, close=close)
 
     def measure(self, spec: TrialSpec) -> TrialOutcome:
         """Drive the motors, then measure the behavior between the actual on/off stamps.
@@ -428,7 +444,7 @@ class ExperimentRunner:
             metadata = {
                 "phase": RECENTRE, "arm": RECENTRE, "kind": RECENTRE,
                 "protocol": self.experiment.config.protocol, "before_trial": str(before.trial_id),
-                "skip": "False", "duration": str(duration), "step": str(n),
+                "skip": "False", "duration": str(duration), "step": str(n), **self.bag_metadata,
             }  # fmt: skip
             path = self.folder.path / RECENTRE / f"step_{n:05d}"
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -447,7 +463,8 @@ class ExperimentRunner:
         line = {"step": n, "before_trial": before.trial_id, "parameters": list(parameters),
                 "duration": duration, "status": int(outcome.status), "dx": outcome.dx,
                 "dy": outcome.dy, "dpsi": outcome.dpsi, "motors_on": outcome.motors_on,
-                "motors_off": outcome.motors_off, "detail": outcome.status_detail}  # fmt: skip
+                "motors_off": outcome.motors_off, "detail": outcome.status_detail,
+                **self.bag_metadata}  # fmt: skip
         with (self.folder.path / RECENTRE_LOG).open("a", encoding="utf-8") as log:
             log.write(json.dumps(line) + "\n")
         if self.on_recentre is not None:

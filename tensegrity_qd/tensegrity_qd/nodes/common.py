@@ -53,7 +53,8 @@ def run_node(
     """Create the node, spin it until SIGINT/SIGTERM (or until ``work`` returns), clean up.
 
     ``work(node)`` runs on a thread of its own while the executor spins (the planner's
-    experiment, the replay's playback). Exit status: 0, 1 when ``work`` raised, 2 for a
+    experiment, the replay's playback). Nodes in the node's ``child_nodes`` (a fleet planner's
+    robot clients) spin on the same executor. Exit status: 0, 1 when ``work`` raised, 2 for a
     configuration error or one of ``usage_errors`` raised by ``work``.
     """
     stop = install_stop_handlers()  # first: a signal from now on is a clean stop
@@ -66,6 +67,9 @@ def run_node(
         raise SystemExit(2) from exc
     executor = make_executor(threads)
     executor.add_node(node)
+    children: list[Node] = list(getattr(node, "child_nodes", ()))  # e.g. a fleet's robot clients
+    for child in children:
+        executor.add_node(child)
     failed: list[BaseException] = []
 
     def target() -> None:
@@ -97,6 +101,8 @@ def run_node(
             on_stop(node)
     finally:
         shutdown_executor(executor, CALLBACK_WAIT_S)  # waits for callbacks still running
+        for child in children:
+            child.destroy_node()
         node.destroy_node()
         rclpy.try_shutdown()
     code = 0

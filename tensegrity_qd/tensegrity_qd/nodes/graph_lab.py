@@ -31,6 +31,7 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
 from rclpy.task import Future
@@ -48,7 +49,9 @@ from tensegrity_qd.lab.port import COMPONENTS, PLANNER_INTERRUPTED
 PART_SILENT_S = 3.0  # a part whose status topic is silent this long counts as failed
 DRIVER_SILENT_S = 5.0  # a drive is given up when /motors/state is silent this long
 STOP_REPORT_ENV = "TQD_STOP_REPORT"  # file in which the supervisor names the node that exited
-INTERVENTIONS_TOPIC = "/lab/interventions"  # the simulated lab's assistant resets (sim_lab)
+#: the simulated lab's assistant resets (sim_lab); relative, like ``sim/faults``: a fleet's robot
+#: client hears its own robot's (``/robot_1/lab/interventions``), one robot at the root as before
+INTERVENTIONS_TOPIC = "lab/interventions"
 INTERVENTIONS_KEY = "human_interventions"  # bag metadata: interventions since the client started
 MOCAP_HISTORY = 1200  # mocap frames kept for pose_at (4 s at 300 Hz)
 
@@ -117,7 +120,7 @@ class GraphLab(Node):
         self.compute = self.create_client(ComputeBehavior, "behavior/compute", callback_group=group)
         self.recorder = self.create_client(RecordTrial, "recorder/trial", callback_group=group)
         self.sim_faults: list[tuple[float, str]] = []
-        self.create_subscription(String, "/sim/faults", self.on_sim_fault, 10)
+        self.create_subscription(String, "sim/faults", self.on_sim_fault, 10)
         # A person (the simulated lab's assistant) carried the robot back: human interventions
         # since this client started, in every trial's metadata (the report counts them).
         self.interventions: list[str] = []
@@ -470,3 +473,19 @@ class GraphLab(Node):
                if a <= end and (not math.isfinite(b) or b >= start)]  # fmt: skip
         return cut + [m for t, m in self.sim_faults if start <= t <= end]
 
+
+
+class RobotClient(GraphLab):
+    """One robot's client in a fleet's planner: a node under the robot's namespace.
+
+    Its relative names resolve there (``/robot_1/motors/drive``, ``/robot_1/behavior/compute``,
+    ``/robot_1/recorder/trial``, ...); the experiment's names stay absolute. Global ``--ros-args``
+    (the planner's ``__node``/``__ns`` remaps, its parameters) do not apply to it.
+    """
+
+    def __init__(self, namespace: str, name: str, use_sim_time: bool, record: bool,
+                 server_timeout: float, drive_margin: float) -> None:  # fmt: skip
+        super().__init__(name, namespace=namespace, use_global_arguments=False,
+                         start_parameter_services=False,
+                         parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])  # fmt: skip
+        self.setup_lab(record, server_timeout, drive_margin)

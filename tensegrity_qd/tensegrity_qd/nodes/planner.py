@@ -6,11 +6,17 @@ faults = ``/sim/faults``, clock = the ROS clock (sim time under use_sim_time). I
 trial record (``/qd/trial``) and the archive statistics (``/qd/archive_status``), and serves
 ``/qd/query``. Protocol parameters map onto the scheduler config (``emitter`` picks the MAP-Elites
 emitter, ``emitter_options`` its JSON options).
+
+Several robots (``robots``: their namespaces, or ``fleet_file``: a fleet file,
+:mod:`tensegrity_qd.lab.fleet`): one :class:`RobotClient` per namespace (``/robot_1/motors/drive``,
+...) and a :class:`tensegrity_qd.lab.FleetRunner` running every robot's trial at once over one
+shared archive per arm. Neither set: the one robot at the root, exactly as before.
 """
 
 from __future__ import annotations
 
 import json
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -32,9 +38,10 @@ from tensegrity_qd.core import (
 )
 from tensegrity_qd.io import ConfigurationError
 from tensegrity_qd.io.ros_messages import elite_to_msg, record_to_msg, status_to_msg
-from tensegrity_qd.lab import ExperimentRunner, LabStopped
+from tensegrity_qd.lab import ExperimentRunner, FleetRunner, LabStopped
+from tensegrity_qd.lab.fleet import FleetError, load_fleet, normalise_namespace
 from tensegrity_qd.nodes.common import run_node
-from tensegrity_qd.nodes.graph_lab import GraphLab
+from tensegrity_qd.nodes.graph_lab import GraphLab, RobotClient
 
 REPEAT = RepeatabilityConfig
 #: re-centring parameters (tensegrity_nav.recentre.RecentringSettings) and their defaults
@@ -84,6 +91,30 @@ def _protocol_parameters() -> dict[str, Any]:
     }  # fmt: skip
 
 
+def fleet_namespaces(robots: Any, fleet_file: str) -> dict[str, tuple[float, float] | None]:
+    """The fleet's namespaces from ``robots`` (list or comma-separated) or ``fleet_file``.
+
+    Each with its arena centre when the fleet file names one (None: the ``arena_centre``
+    parameter's). {} = one robot at the root (today's graph). ConfigurationError names a bad or
+    repeated name.
+    """
+    if isinstance(robots, str):
+        robots = [r for r in robots.split(",") if r.strip()]
+    names = [str(r).strip() for r in (robots or [])]
+    if names and fleet_file:
+        raise ConfigurationError("set robots or fleet_file, not both")
+    try:
+        if fleet_file:
+            return {r.namespace: getattr(r, "arena_centre", None) for r in load_fleet(fleet_file).robots}
+        spaces = [normalise_namespace(n, f"robots[{i}]") for i, n in enumerate(names)]
+    except FleetError as exc:
+        raise ConfigurationError(str(exc)) from exc
+    twice = sorted({n for n in spaces if spaces.count(n) > 1})
+    if twice:
+        raise ConfigurationError(f"robots: namespace {twice[0]} named twice")
+    return dict.fromkeys(spaces)
+
+
 class MapElitesNode(GraphLab):
     """The planner: parameters -> runner; the Lab port (:class:`GraphLab`); records; queries."""
 
@@ -104,8 +135,11 @@ class MapElitesNode(GraphLab):
         results_dir = Path(d("results_dir", "results").value).expanduser()
         experiment_id = str(d("experiment_id", "").value)
         self.exit_when_done = bool(d("exit_when_done", True).value)
-        self.setup_lab(bool(d("record", True).value), float(d("server_timeout", 60.0).value),
-                       float(d("drive_timeout_margin", 60.0).value))  # fmt: skip
+        # Several robots: their namespaces (or a fleet file naming them); none: one at the root
+        robots = d("robots", "", ParameterDescriptor(dynamic_typing=True)).value
+        fleet_file = str(d("fleet_file", "").value)
+        lab_args = (bool(d("record", True).value), float(d("server_timeout", 60.0).value),
+                    float(d("drive_timeout_margin", 60.0).value))  # fmt: skip
         # Deterministic mode against the simulated lab (runner.py): drive starts on its schedule.
         lab_schedule = bool(d("lab_schedule", False).value)
         yaw_reference = str(d("yaw_reference", "strut_1").value)
@@ -115,6 +149,23 @@ class MapElitesNode(GraphLab):
         recentre = bool(d("recentre", True).value)
         recentre_values = {k: d(k, v).value for k, v in RECENTRE_PARAMETERS.items()}
         self._check_unknown_parameters()
+        namespaces = fleet_namespaces(robots, fleet_file)
+        use_sim_time = bool(self.get_parameter("use_sim_time").value)
+        if namespaces:  # the planner itself is no robot's client
+            self.record, self.experiment_id = lab_args[0], ""
+            self.stop_event = threading.Event()
+        else:
+            self.setup_lab(*lab_args)
+        #: robot name -> its client (a fleet); empty: this node is the one robot's client
+        self.robot_clients: dict[str, RobotClient] = {}
+        centres: dict[str, tuple[float, float]] = {}  # robot -> its arena centre (a fleet file's)
+        for ns, centre in namespaces.items():
+            client = RobotClient(ns, self.get_name(), use_sim_time, *lab_args)
+            client.stop_event = self.stop_event  # one stop for every robot
+            self.robot_clients[ns.lstrip("/")] = client
+            if centre is not None:
+                centres[ns.lstrip("/")] = centre
+        self.child_nodes = list(self.robot_clients.values())
         try:
             values["grid"] = GridSpec(tuple(bins), tuple(lower.value), tuple(upper.value), mode.value)
             if values["protocol"] != REPEAT.protocol:
@@ -126,16 +177,32 @@ class MapElitesNode(GraphLab):
         except (ValueError, TypeError) as exc:
             raise ConfigurationError(str(exc)) from exc
         recentring = make_recentring(recentre_values) if recentre else None
-        if recentring is not None:
-            self.track_pose(bodies, yaw_reference)
         extra = {"results_dir": str(results_dir), "record": self.record,
                  "yaw_reference": yaw_reference, "recentre": recentre,
-                 "use_sim_time": bool(self.get_parameter("use_sim_time").value)}  # fmt: skip
-        self.runner = ExperimentRunner(self, config, results_dir, experiment_id, self.record,
-                                       extra, self.get_logger(), self.publish_record,
-                                       lab_schedule=lab_schedule, recentring=recentring,
-                                       on_recentre=self.publish_recentre)  # fmt: skip
+                 "use_sim_time": use_sim_time}  # fmt: skip
+        self.runner: ExperimentRunner | FleetRunner
+        if self.robot_clients:
+            for client in self.robot_clients.values():
+                if recentring is not None:
+                    client.track_pose(bodies, yaw_reference)
+            self.runner = FleetRunner(
+                self.robot_clients, config, results_dir, experiment_id, self.record, extra,
+                self.get_logger(), self.publish_record, lab_schedule=lab_schedule,
+                recentring=(lambda robot: make_recentring(
+                    {**recentre_values, **({"arena_centre": list(centres[robot])}
+                                           if centres.get(robot) is not None else {})}))
+                if recentre else None,
+                on_recentre=self.publish_recentre)  # fmt: skip
+        else:
+            if recentring is not None:
+                self.track_pose(bodies, yaw_reference)
+            self.runner = ExperimentRunner(self, config, results_dir, experiment_id, self.record,
+                                           extra, self.get_logger(), self.publish_record,
+                                           lab_schedule=lab_schedule, recentring=recentring,
+                                           on_recentre=self.publish_recentre)  # fmt: skip
         self.experiment_id = self.runner.experiment.experiment_id
+        for client in self.robot_clients.values():
+            client.experiment_id = self.experiment_id
         latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.trial_pub = self.create_publisher(TrialRecord, "/qd/trial", latched)
         self.status_pub = self.create_publisher(ArchiveStatus, "/qd/archive_status", latched)
@@ -149,6 +216,12 @@ class MapElitesNode(GraphLab):
 
     def on_query(self, request: Any, response: Any) -> Any:
         """Elite of a bin, or the elite nearest to a behavior."""
+        if isinstance(self.runner, FleetRunner):
+            with self.runner.lock:  # the robots tell meanwhile
+                return self._query(request, response)
+        return self._query(request, response)
+
+    def _query(self, request: Any, response: Any) -> Any:
         archives = self.runner.experiment.archives
         arm = request.arm or ("map_elites" if "map_elites" in archives else next(iter(archives)))
         archive, elite = archives.get(arm), None
@@ -189,12 +262,42 @@ class MapElitesNode(GraphLab):
         )  # fmt: skip
         self.trial_pub.publish(record_to_msg(record, now))
 
+    def wait_for_robots(self) -> None:
+        """Every robot's pre-flight at once; RuntimeError naming each robot that did not come up.
+
+        Nothing is driven before every robot is up.
+        """
+        failed: dict[str, str] = {}
+
+        def check(robot: str, client: RobotClient) -> None:
+            try:
+                client.wait_for_servers()
+            except TimeoutError as exc:
+                failed[robot] = str(exc)
+
+        threads = [threading.Thread(target=check, args=item, daemon=True)
+                   for item in self.robot_clients.items()]  # fmt: skip
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        if self.stop_event.is_set():
+            raise LabStopped()
+        if failed:
+            raise RuntimeError("; ".join(f"robot {r} (/{r}) did not come up: {why}"
+                                         for r, why in sorted(failed.items())) + "; no motor was driven")  # fmt: skip
+
     def work(self) -> None:
         """The experiment thread: pre-flight, run, wait for the last bag, stay up if asked."""
         try:
-            self.wait_for_servers()
+            if self.robot_clients:
+                self.wait_for_robots()
+            else:
+                self.wait_for_servers()
             finished = self.runner.run(self.stop_event.is_set)
-            self.flush_recording(5.0 if self.stop_event.is_set() else 30.0)
+            labs: list[GraphLab] = [*self.robot_clients.values()] or [self]
+            for lab in labs:
+                lab.flush_recording(5.0 if self.stop_event.is_set() else 30.0)
         except LabStopped as exc:
             self.get_logger().info(f"stopped before the experiment started: {exc.cause}")
             return

@@ -373,7 +373,8 @@ class Scheduler:
         """Restore any format; archives and emitters are rebuilt from the records in order.
 
         The stored archives must equal what the records imply; ValueError names a format this
-        version does not read, a malformed state, or lost or duplicated trials.
+        version does not read, a malformed state, or lost or duplicated trials (a fleet's records,
+        naming their robots, are in the order the robots finished: only duplicates are refused).
         """
         fmt = d.get("format")
         kind = cls._formats.get(str(fmt))
@@ -392,7 +393,10 @@ class Scheduler:
         except (KeyError, TypeError) as exc:
             raise ValueError(f"malformed experiment state: missing or bad {exc!r}") from exc
         ids = [r.trial_id for r in records]
-        if ids != list(range(len(ids))):
+        if any(r.robot for r in records):  # a fleet's: in the order the robots finished
+            if len(set(ids)) != len(ids):
+                raise ValueError("experiment state: a trial id is recorded twice (a fleet's)")
+        elif ids != list(range(len(ids))):
             raise ValueError(
                 "experiment state: trial ids are not 0..n-1 in order (lost or duplicated)"
             )

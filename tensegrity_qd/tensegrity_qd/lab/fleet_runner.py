@@ -1,0 +1,332 @@
+"""The ROS-free fleet runner: one experiment, N robots' labs at once (asynchronous MAP-Elites).
+
+:class:`FleetRunner` opens one experiment folder and drives a
+:class:`~tensegrity_qd.core.schedulers.fleet.FleetDispatcher` over N :class:`~tensegrity_qd.lab.Lab`
+ports, one thread per robot: each robot asks for its next trial as soon as it is free (batched
+ask: one spec per free robot, from the archive as it is then), runs it exactly as a one-robot
+:class:`~tensegrity_qd.lab.ExperimentRunner` does (its own cooldown, bag, drive, measurement,
+re-centring) and tells the result as it finishes. Every record names its robot (``trials.jsonl``,
+``/qd/trial``, the bag's metadata ``robot``), under one lock: the checkpoint and ``trials.jsonl``
+hold each trial exactly once.
+
+A robot whose lab stops (:class:`~tensegrity_qd.lab.LabStopped`: its driver, bridge, descriptor or
+recorder gone) is lost: its trial is recorded ABORTED naming the robot and the cause, the slot is
+retried by another robot, the others go on. A lab with ``failed_part()`` (the graph's) is also
+checked before each trial and after each failed one, so a robot whose part died between trials
+gets no trial, and a dead bridge's tracking loss is the abort it is. When every robot is lost the
+run stops (``stop_cause`` names each).
+
+Not supported (refused with the reason, before anything moves): resuming a fleet's experiment
+folder and the re-evaluation phase (``reeval_k``).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from tensegrity_qd.core import (
+    ExperimentConfig,
+    Scheduler,
+    SchedulerConfig,
+    Status,
+    TrialOutcome,
+    TrialRecordData,
+    TrialSpec,
+)
+from tensegrity_qd.core.schedulers.fleet import FleetDispatcher, records_by_robot
+from tensegrity_qd.io import ConfigurationError
+from tensegrity_qd.io.folder import ExperimentFolder
+from tensegrity_qd.lab.port import Lab, LabStopped, Recentring
+from tensegrity_qd.lab.runner import OPEN_LEAD_S, ExperimentRunner, Logger, _Quiet
+
+#: after a failed trial, how long a part's silence is awaited before the failure counts as the
+#: trial's own (the bridge's diagnostics come once a second; a dead part is silent PART_SILENT_S)
+HEALTH_SETTLE_S = 4.0
+
+
+class _Prefixed:
+    """A logger whose lines start with the robot's name."""
+
+    def __init__(self, log: Logger, robot: str) -> None:
+        self.log, self.prefix = log, f"[{robot}] "
+
+    def info(self, message: str) -> Any:
+        return self.log.info(self.prefix + message)
+
+    def warning(self, message: str) -> Any:
+        return self.log.warning(self.prefix + message)
+
+    def error(self, message: str) -> Any:
+        return self.log.error(self.prefix + message)
+
+
+class _SharedFolder:
+    """The experiment folder as one robot sees it: checkpoint writes under the fleet's lock."""
+
+    def __init__(self, folder: ExperimentFolder, lock: threading.RLock) -> None:
+        self._folder, self._lock = folder, lock
+
+    def save(self) -> None:
+        with self._lock:
+            self._folder.save()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._folder, name)
+
+
+class _RobotRunner(ExperimentRunner):
+    """One robot of the fleet: the one-robot trial, told through the fleet's dispatcher."""
+
+    def __init__(self, fleet: FleetRunner, robot: str, lab: Lab, **kw: Any) -> None:
+        super().__init__(lab, fleet.folder.experiment.config, fleet.folder.path.parent,
+                         folder=_SharedFolder(fleet.folder, fleet.lock),  # type: ignore[arg-type]
+                         **kw)  # fmt: skip
+        self.fleet, self.robot = fleet, robot
+        self.bag_metadata = {"robot": robot}
+        self.lost = ""  # why this robot dropped out ("" while it is in the fleet)
+
+    def health(self, settle: float = 0.0) -> str:
+        """The lab's failed part ("" when every part looks up), awaited ``settle`` wall s."""
+        check: Callable[[], str] | None = getattr(self.lab, "failed_part", None)
+        if check is None:
+            return ""
+        deadline = time.monotonic() + settle
+        while True:
+            failed = check()
+            if failed or time.monotonic() >= deadline or self.fleet.stopping():
+                return failed
+            time.sleep(0.1)
+
+    def measure(self, spec: TrialSpec) -> TrialOutcome:
+        """As one robot's; a failure whose cause is a dead part is this robot lost (LabStopped)."""
+        outcome = super().measure(spec)
+        if outcome.status in (Status.TRACKING_LOST, Status.DRIVER_FAULT):
+            failed = self.health(HEALTH_SETTLE_S)
+            if failed:
+                raise LabStopped(f"{failed} (after {outcome.status_detail or 'the drive'})")
+        return outcome
+
+    def stopped_trial(self, spec: TrialSpec, exc: LabStopped, close: bool = True) -> TrialRecordData:
+        """Planner interrupted: aborted as one robot's; else this robot is lost, the slot retried."""
+        if self.fleet.stopping():
+            return super().stopped_trial(spec, exc, close)
+        record = self.fleet.lose(self, exc.cause)
+        assert record is not None
+        if close and self.record:
+            self.lab.close_recording(spec, Status.ABORTED, record.status_detail)
+        self.log_progress(record)
+        return record
+
+    def finish_trial(self, spec: TrialSpec, outcome: TrialOutcome,
+                     close: bool = True) -> TrialRecordData:  # fmt: skip
+        """Tell the dispatcher, checkpoint, append the record (under the lock), close the bag."""
+        record = self.fleet.tell(outcome)
+        self.mark("checkpoint")
+        if close and self.record:
+            reason = outcome.status_detail if outcome.status == Status.ABORTED else ""
+            self.lab.close_recording(spec, outcome.status, reason)
+            self.mark("close sent")
+        self.log_progress(record)
+        return record
+
+    def recentre_step(self, before: TrialSpec, parameters: tuple[int, int, int],
+                      duration: float) -> TrialOutcome:  # fmt: skip
+        """One re-centring drive, its step number the fleet's next (one ``recentre/`` folder)."""
+        with self.fleet.lock:
+            self.recentre_steps = self.fleet.recentre_next
+            self.fleet.recentre_next += 1
+        return super().recentre_step(before, parameters, duration)
+
+    def repertoire_so_far(self) -> tuple[list[tuple[int, int, int]], list[tuple[float, float, float]]]:  # fmt: skip
+        """The shared archives' elites (read under the lock: other robots tell meanwhile)."""
+        with self.fleet.lock:
+            return super().repertoire_so_far()
+
+    def log_progress(self, r: TrialRecordData) -> None:
+        """One robot's line (slots done: the fleet's)."""
+        with self.fleet.lock:
+            super().log_progress(r)
+
+    def work(self, stopped: Callable[[], bool]) -> None:
+        """Take trials until the budget is done, this robot is lost, or ``stopped()``."""
+        fleet = self.fleet
+        try:
+            while not stopped():
+                failed = self.health()
+                if failed:
+                    fleet.lose(self, f"{failed} (before its next trial)")
+                    return
+                spec = fleet.next_spec(self.robot, stopped)
+                if spec is None:
+                    break
+                self.run_trial(spec)
+            self.rest()  # done: whatever follows finds the robot at rest
+        except LabStopped as exc:
+            if not self.lost:
+                fleet.lose(self, exc.cause)
+
+
+class FleetRunner:
+    """Runs one new experiment in its folder on several robots' labs at once (see the module).
+
+    ``labs``: robot name (its namespace) -> its lab; ``recentring(robot)``: that robot's
+    re-centring policy (each robot walks back on its own, in its own arena). The other arguments are
+    :class:`~tensegrity_qd.lab.ExperimentRunner`'s.
+    """
+
+    def __init__(
+        self,
+        labs: Mapping[str, Lab],
+        config: SchedulerConfig,
+        results_dir: Path | str,
+        experiment_id: str = "",
+        record: bool = True,
+        extra: Mapping[str, Any] | None = None,
+        log: Logger | None = None,
+        on_record: Callable[[TrialRecordData, Scheduler], None] | None = None,
+        fault_margin: tuple[float, float] = (0.5, 1.0),
+        report: bool = True,
+        open_lead: float = OPEN_LEAD_S,
+        lab_schedule: bool = False,
+        recentring: Callable[[str], Recentring] | None = None,
+        on_recentre: Callable[[TrialSpec, TrialOutcome], None] | None = None,
+    ) -> None:
+        """Open a new experiment folder; ConfigurationError names what a fleet cannot run."""
+        if not labs:
+            raise ConfigurationError("a fleet needs at least one robot")
+        if getattr(config, "reeval_k", 0) > 0:
+            raise ConfigurationError("a fleet does not run the re-evaluation phase yet "
+                                     "(reeval_k > 0): run it with one robot")  # fmt: skip
+        self.log: Logger = log or _Quiet()
+        self.folder = ExperimentFolder.open(Path(results_dir), config, experiment_id,
+                                            {**(extra or {}), "robots": list(labs)})  # fmt: skip
+        if self.folder.resumed:
+            raise ConfigurationError(
+                f"experiment {self.experiment.experiment_id} already has trials: resuming with a "
+                "fleet is not supported yet (a fleet's records are in the order the robots "
+                "finished); start a new experiment_id"
+            )
+        try:
+            self.dispatcher = FleetDispatcher(self.experiment, list(labs))
+        except ValueError as exc:
+            raise ConfigurationError(str(exc)) from exc
+        self.lock = threading.RLock()
+        self.changed = threading.Condition(self.lock)
+        self.on_record = on_record
+        self.report = report
+        self.stop_cause = ""
+        self._stopped: Callable[[], bool] = lambda: False
+        self.recentre_next = 0  # the next re-centring step's number (every robot's)
+        self.robots = {
+            robot: _RobotRunner(self, robot, lab, record=record, log=_Prefixed(self.log, robot),
+                                fault_margin=fault_margin, report=False, open_lead=open_lead,
+                                lab_schedule=lab_schedule,
+                                recentring=recentring(robot) if recentring is not None else None,
+                                on_recentre=on_recentre)
+            for robot, lab in labs.items()
+        }  # fmt: skip
+
+    @property
+    def experiment(self) -> Scheduler:
+        """The scheduler (one shared archive per arm)."""
+        return self.folder.experiment
+
+    def stopping(self) -> bool:
+        """The run is being stopped (the planner interrupted), not a robot lost."""
+        return self._stopped()
+
+    # -- under the lock ---------------------------------------------------------------------
+    def next_spec(self, robot: str, stopped: Callable[[], bool]) -> TrialSpec | None:
+        """The next trial of ``robot`` (waits while the budget's last slots run elsewhere)."""
+        with self.changed:
+            while not stopped() and robot in self.dispatcher.robots:
+                spec = self.dispatcher.ask([robot]).get(robot)
+                if spec is not None:
+                    self.folder.save()
+                    return spec
+                if self.dispatcher.done:
+                    return None
+                self.changed.wait(0.2)  # a slot may come back for a retry
+        return None
+
+    def _recorded(self, record: TrialRecordData) -> TrialRecordData:
+        self.folder.save()
+        self.folder.append(record)
+        if self.on_record is not None:
+            self.on_record(record, self.experiment)
+        self.changed.notify_all()
+        return record
+
+    def tell(self, outcome: TrialOutcome) -> TrialRecordData:
+        """Record a finished trial (checkpoint and trials.jsonl once)."""
+        with self.changed:
+            return self._recorded(self.dispatcher.tell(outcome))
+
+    def lose(self, member: _RobotRunner, cause: str) -> TrialRecordData | None:
+        """``member``'s robot dropped out: its trial (if any) recorded ABORTED naming it."""
+        with self.changed:
+            if member.lost:
+                return None
+            member.lost = cause
+            record = self.dispatcher.lose(member.robot, cause)
+            left = ", ".join(self.dispatcher.robots) or "none"
+            self.log.error(f"robot {member.robot} lost: {cause}; "
+                           + ("its trial is retried by another robot; " if record else "")
+                           + f"robots left: {left}")  # fmt: skip
+            if record is None:
+                self.changed.notify_all()
+                return None
+            return self._recorded(record)
+
+    # -- the run ------------------------------------------------------------------------------
+    def run(self, stopped: Callable[[], bool] = lambda: False) -> bool:
+        """Run every robot to the end of the budget; False when stopped or every robot was lost."""
+        self._stopped = stopped
+        exp = self.experiment
+        self.log.info(f"experiment {exp.experiment_id} ({exp.config.protocol}) starting on "
+                      f"{len(self.robots)} robots ({', '.join(self.robots)}); "
+                      f"folder {self.folder.path}")  # fmt: skip
+        threads = [threading.Thread(target=m.work, args=(stopped,), name=f"robot-{r}", daemon=True)
+                   for r, m in self.robots.items()]  # fmt: skip
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        if not self.dispatcher.done:
+            lost = [f"{r}: {m.lost}" for r, m in self.robots.items() if m.lost]
+            self.stop_cause = ("every robot was lost: " + "; ".join(lost)) if not stopped() else (
+                "planner interrupted")  # fmt: skip
+            self.log.info(f"experiment stopped: {self.stop_cause}; checkpoint kept")
+            return False
+        if self.report:
+            self.write_report()
+        per_robot = ", ".join(f"{r} {len(rs)}" for r, rs in records_by_robot(exp.records).items())
+        self.log.info(f"experiment {exp.experiment_id} done: {len(exp.records)} trials "
+                      f"({per_robot})")  # fmt: skip
+        return True
+
+    def write_report(self) -> None:
+        """Table I of the shared archive, then one per robot; logs, never raises."""
+        exp, out = self.experiment, self.folder.report_dir
+        c = exp.config
+        if not isinstance(c, ExperimentConfig):  # a repeatability study: its own report
+            next(iter(self.robots.values())).write_report()
+            return
+        try:
+            from tensegrity_qd.analysis import table_markdown, table_one, write_report
+
+            paths = write_report(exp.records, out, c.grid, c.protocol, archive=c.archive,
+                                 archive_options=c.archive_options)  # fmt: skip
+            rows = table_one(exp.records, c.grid, c.protocol, c.archive, c.archive_options)
+            text = "Table I (shared archive, every robot)\n" + table_markdown(rows)
+            for robot, records in records_by_robot(exp.records).items():
+                rows = table_one(records, c.grid, c.protocol, c.archive, c.archive_options)
+                text += f"\n\nTable I, robot {robot} (its own trials)\n" + table_markdown(rows)
+            self.log.info(text)
+            self.log.info(f"report written: {paths.table_md.parent}")
+        except Exception as exc:
+            self.log.error(f"report failed: {type(exc).__name__}: {exc}")

@@ -1,0 +1,117 @@
+"""FleetRunner with scripted fake labs, no ROS: N robots at once, a robot lost mid-run, refusals."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import pytest
+from qd.test_runner import FakeLab, config
+
+from tensegrity_qd.core import STATUS_ABORTED, STATUS_OK, STATUS_SKIPPED, TrialSpec
+from tensegrity_qd.core.schedulers.fleet import records_by_robot
+from tensegrity_qd.io import ConfigurationError, load_scheduler
+from tensegrity_qd.lab import DriveResult, ExperimentRunner, FleetRunner, LabStopped
+
+DONE = (STATUS_OK, STATUS_SKIPPED)
+
+
+class SlowLab(FakeLab):
+    """A fake lab whose drive takes some wall time (so the robots' trials overlap)."""
+
+    lock = threading.Lock()
+    running = 0
+    overlap = 0  # most drives running at once, over every SlowLab
+
+    def __init__(self, wall: float = 0.01, die_at_drive: int = -1, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.wall, self.die_at_drive, self.drives = wall, die_at_drive, 0
+
+    def drive(self, spec: TrialSpec) -> DriveResult:
+        self.drives += 1
+        if self.drives == self.die_at_drive:
+            raise LabStopped("driver: no /motors/state for 5.0 s (while waiting for the drive result)")
+        with SlowLab.lock:
+            SlowLab.running += 1
+            SlowLab.overlap = max(SlowLab.overlap, SlowLab.running)
+        time.sleep(self.wall)
+        with SlowLab.lock:
+            SlowLab.running -= 1
+        return super().drive(spec)
+
+
+def check_every_slot_once(runner: FleetRunner, folder: Path) -> list[dict[str, Any]]:
+    """Nothing lost, nothing counted twice: checkpoint, trials.jsonl and the slots agree."""
+    exp = runner.experiment
+    records = exp.records
+    assert exp.done
+    assert sorted(r.trial_id for r in records) == list(range(len(records)))
+    assert sorted(r.slot for r in records if r.status in DONE) == list(range(exp.total_slots))
+    lines = [json.loads(x) for x in (folder / "trials.jsonl").read_text().splitlines()]
+    assert [x["trial_id"] for x in lines] == [r.trial_id for r in records]
+    saved = load_scheduler(folder / "checkpoint.json")
+    assert [r.to_dict() for r in saved.records] == [r.to_dict() for r in records]
+    return lines
+
+
+def test_two_robots_share_one_experiment(tmp_path: Path) -> None:
+    SlowLab.overlap = 0
+    labs = {"robot_1": SlowLab(), "robot_2": SlowLab()}
+    cfg = config(n_shared=4, n_arm=8, threshold=0)
+    runner = FleetRunner(labs, cfg, tmp_path, "exp", report=False)
+    assert runner.run()
+    lines = check_every_slot_once(runner, tmp_path / "exp")
+    assert {x["robot"] for x in lines} == {"robot_1", "robot_2"}
+    assert SlowLab.overlap == 2  # both robots' trials were in flight at once
+    for robot, records in records_by_robot(runner.experiment.records).items():
+        arms = Counter(r.arm for r in records if r.arm != "shared")
+        assert abs(arms["map_elites"] - arms["random"]) <= 1, (robot, arms)
+        opened = [c[1] for c in labs[robot].calls if c[0] == "open"]
+        assert len(opened) == len(records)  # each robot opened its own trials' bags ...
+        assert all(meta["robot"] == robot for _, _, meta in opened)  # ... naming it
+    config_json = json.loads((tmp_path / "exp" / "config.json").read_text())
+    assert config_json["planner"]["robots"] == ["robot_1", "robot_2"]
+
+
+def test_a_lost_robot_trial_is_aborted_and_retried(tmp_path: Path) -> None:
+    labs = {"robot_1": SlowLab(), "robot_2": SlowLab(die_at_drive=3), "robot_3": SlowLab()}
+    runner = FleetRunner(labs, config(n_shared=6, n_arm=9, threshold=0), tmp_path, "exp",
+                         report=False)  # fmt: skip
+    assert runner.run()
+    lines = check_every_slot_once(runner, tmp_path / "exp")
+    (aborted,) = [x for x in lines if x["status"] == STATUS_ABORTED]
+    assert aborted["robot"] == "robot_2"
+    assert aborted["status_detail"].startswith("robot robot_2 lost: driver: no /motors/state")
+    retry = [x for x in lines if x["slot"] == aborted["slot"] and x["status"] == STATUS_OK]
+    assert len(retry) == 1 and retry[0]["robot"] != "robot_2" and retry[0]["attempt"] == 1
+    assert retry[0]["parameters"] == aborted["parameters"]
+    assert [x["trial_id"] for x in lines if x["robot"] == "robot_2"][-1] == aborted["trial_id"]
+    closes = [c[1] for c in labs["robot_2"].calls if c[0] == "close"]
+    assert closes[-1][:2] == (aborted["trial_id"], STATUS_ABORTED)  # its bag says so
+
+
+def test_every_robot_lost_stops_the_run(tmp_path: Path) -> None:
+    labs = {"robot_1": SlowLab(die_at_drive=2), "robot_2": SlowLab(die_at_drive=2)}
+    runner = FleetRunner(labs, config(n_shared=6, n_arm=9, threshold=0), tmp_path, "exp",
+                         report=False)  # fmt: skip
+    assert not runner.run()
+    assert runner.stop_cause.startswith("every robot was lost: robot_1: driver")
+    aborted = [r for r in runner.experiment.records if r.status == STATUS_ABORTED]
+    assert {r.robot for r in aborted} == {"robot_1", "robot_2"}
+
+
+def test_fleet_refusals(tmp_path: Path) -> None:
+    with pytest.raises(ConfigurationError, match="re-evaluation"):
+        FleetRunner({"a": FakeLab()}, config(reeval_k=2), tmp_path, "r")
+    assert not (tmp_path / "r").exists()  # refused before the folder is made
+    runner = FleetRunner({"a": FakeLab(), "b": FakeLab()}, config(n_shared=2, n_arm=1), tmp_path,
+                         "exp", report=False)  # fmt: skip
+    runner.run()
+    with pytest.raises(ConfigurationError, match="resuming with a fleet is not supported"):
+        FleetRunner({"a": FakeLab()}, config(), tmp_path, "exp")
+    with pytest.raises(ConfigurationError, match=r"run by a fleet \(robots a, b\)"):
+        ExperimentRunner(FakeLab(), config(), tmp_path, "exp")

@@ -26,6 +26,8 @@ class SlowLab(FakeLab):
     lock = threading.Lock()
     running = 0
     overlap = 0  # most drives running at once, over every SlowLab
+    together: threading.Barrier | None = None  # first drives wait here for each other
+    met = False  # every robot's first drive was in flight at once
 
     def __init__(self, wall: float = 0.01, die_at_drive: int = -1, **kw: Any) -> None:
         super().__init__(**kw)
@@ -38,6 +40,12 @@ class SlowLab(FakeLab):
         with SlowLab.lock:
             SlowLab.running += 1
             SlowLab.overlap = max(SlowLab.overlap, SlowLab.running)
+        if self.drives == 1 and SlowLab.together is not None:
+            try:  # one robot at a time would never get past this
+                SlowLab.together.wait(timeout=30)
+                SlowLab.met = True
+            except threading.BrokenBarrierError:
+                SlowLab.met = False
         time.sleep(self.wall)
         with SlowLab.lock:
             SlowLab.running -= 1
@@ -59,14 +67,17 @@ def check_every_slot_once(runner: FleetRunner, folder: Path) -> list[dict[str, A
 
 
 def test_two_robots_share_one_experiment(tmp_path: Path) -> None:
-    SlowLab.overlap = 0
+    SlowLab.overlap, SlowLab.together = 0, threading.Barrier(2)
     labs = {"robot_1": SlowLab(), "robot_2": SlowLab()}
     cfg = config(n_shared=4, n_arm=8, threshold=0)
     runner = FleetRunner(labs, cfg, tmp_path, "exp", report=False)
-    assert runner.run()
+    try:
+        assert runner.run()
+    finally:
+        SlowLab.together = None
     lines = check_every_slot_once(runner, tmp_path / "exp")
     assert {x["robot"] for x in lines} == {"robot_1", "robot_2"}
-    assert SlowLab.overlap == 2  # both robots' trials were in flight at once
+    assert SlowLab.met and SlowLab.overlap == 2  # both robots' trials were in flight at once
     for robot, records in records_by_robot(runner.experiment.records).items():
         arms = Counter(r.arm for r in records if r.arm != "shared")
         assert abs(arms["map_elites"] - arms["random"]) <= 1, (robot, arms)

@@ -11,7 +11,13 @@ import numpy as np
 import pytest
 
 from tensegrity_live import heatmap, layout, markers
-from tensegrity_live.channels import RateLimiter, TopicFilter, parse_rate_limits, rate_for
+from tensegrity_live.channels import (
+    RateLimiter,
+    TopicFilter,
+    parse_rate_limits,
+    rate_for,
+    robot_namespaces,
+)
 from tensegrity_live.msgdefs import (
     SEPARATOR,
     DefinitionCache,
@@ -141,6 +147,44 @@ def test_rate_limits_parse_and_lookup() -> None:
     for bad in ("/x", "/x:0", "/x:-3", "/x:fast", ":3", "x:3", "/x:nan"):
         with pytest.raises(ValueError, match="rate_limits"):
             parse_rate_limits([bad])
+
+
+def test_default_rate_limits_cover_every_robot_namespace() -> None:
+    from tensegrity_live.live_view_node import DEFAULT_RATE_LIMITS
+
+    limits = parse_rate_limits(DEFAULT_RATE_LIMITS)
+    for topic in (
+        "/mocap/rigid_bodies",
+        "/robot_1/mocap/rigid_bodies",
+        "/a/robot_2/mocap/rigid_bodies",
+    ):
+        assert rate_for(topic, limits) == 30.0, topic
+    assert rate_for("/robot_1/mocap/strut_1/pose", limits) == 30.0
+    assert rate_for("/robot_1/viz/markers", limits) == 0.0
+    assert rate_for("/clock", limits) == 10.0
+
+
+def test_robot_namespaces_from_their_mocap_topics() -> None:
+    topics = ["/mocap/rigid_bodies", "/robot_2/mocap/rigid_bodies", "/robot_1/mocap/rigid_bodies",
+              "/robot_1/viz/markers", "/lab_a/robot_3/mocap/rigid_bodies", "/xmocap/rigid_bodies",
+              "/robot_1/mocap/rigid_bodies"]  # fmt: skip
+    assert robot_namespaces(topics) == ["lab_a/robot_3", "robot_1", "robot_2"]
+    assert robot_namespaces(["/mocap/rigid_bodies", "/qd/trial"]) == []
+
+
+def test_robot_frame_is_rep105_base_link_at_the_centroid_with_the_reference_yaw() -> None:
+    assert markers.robot_frame_id("") == "base_link"
+    assert markers.robot_frame_id("/robot_1") == "robot_1/base_link"
+    yaw = 0.7
+    q = markers.yaw_quaternion(yaw)
+    bodies = [
+        markers.BodyPose("strut_1", (1.0, 2.0, 0.1), q, True),
+        markers.BodyPose("strut_2", (3.0, 2.0, 0.1), (0.0, 0.0, 0.0, 1.0), True),
+    ]
+    origin, rotation = markers.robot_pose(bodies, "strut_1")  # type: ignore[misc]
+    assert origin == pytest.approx((2.0, 2.0, 0.1))
+    assert markers.yaw_of(rotation) == pytest.approx(yaw)
+    assert markers.robot_pose(bodies, "strut_9") is None  # no reference strut: no frame
 
 
 def test_rate_limiter_decimates_fast_stream_and_passes_slow_one() -> None:

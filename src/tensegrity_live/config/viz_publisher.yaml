@@ -1,7 +1,7 @@
 # viz_publisher: /viz/markers, /viz/struts, /viz/archive_image for Foxglove/Lichtblick/RViz.
 viz_publisher:
   ros__parameters:
-    mocap_topic: /mocap/rigid_bodies
+    mocap_topic: mocap/rigid_bodies  # relative: /robot_1/mocap/rigid_bodies under /robot_1
     marker_rate: 20.0          # Hz (steady clock) of /viz/markers and /viz/struts
     strut_length: 0.25         # m, cylinder length of a strut
     strut_radius: 0.008        # m

@@ -4,6 +4,7 @@
 * :func:`parse_rate_limits`: ``"/pattern:HZ"`` items (the 300 Hz mocap stream is decimated for
   viewing; the recorder never is, it subscribes on its own).
 * :class:`RateLimiter`: at most ``max_hz`` messages per second of a monotonic clock.
+* :func:`robot_namespaces`: the robots of a fleet, from their namespaced mocap topics.
 """
 
 from __future__ import annotations
@@ -71,6 +72,25 @@ def rate_for(topic: str, limits: Mapping[str, float], default_hz: float = 0.0) -
         if fnmatch.fnmatchcase(topic, pattern):
             return hz
     return default_hz
+
+
+ROBOT_TOPIC = "mocap/rigid_bodies"
+
+
+def robot_namespaces(topics: Iterable[str], robot_topic: str = ROBOT_TOPIC) -> list[str]:
+    """Namespaces that hold a robot: ``/robot_1/mocap/rigid_bodies`` → ``robot_1``.
+
+    A robot with no namespace (``/mocap/rigid_bodies``) is not listed; nested namespaces are
+    kept whole (``/lab_a/robot_1/...`` → ``lab_a/robot_1``). Sorted, each once.
+    """
+    suffix = "/" + robot_topic.strip("/")
+    out = set()
+    for topic in topics:
+        if topic.endswith(suffix):
+            namespace = topic[: -len(suffix)].strip("/")
+            if namespace:
+                out.add(namespace)
+    return sorted(out)
 
 
 class RateLimiter:

@@ -14,6 +14,9 @@ The JSON is the classic layout format both Foxglove and Lichtblick import ("Impo
   over the struts, the measured displacement of each step and the latest step record.
 
 ``live_layout [FILE]`` prints (or writes) it; a unit test checks the shipped file is this output.
+``live_layout --robots robot_1,robot_2 [FILE]``: the layout of a fleet, every robot in the one
+3-D scene (its ``/robot_i/viz/markers``, ``/robot_i/viz/struts`` and its REP 105 body frame
+``robot_i/base_link`` from ``/robot_i/viz/base_link``, labelled), in both tabs.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ PLOT_COVERAGE = "Plot!coverage"
 PLOT_QD = "Plot!qdscore"
 RAW = "RawMessages!trial"
 NAVIGATION_TOPIC = "/viz/navigation"
+BASE_LINK_TOPIC = "/viz/base_link"
 TABS = "Tab!main"
 NAV_3D = "3D!navigation"
 NAV_PLOT = "Plot!navsteps"
@@ -65,8 +69,38 @@ def _plot(title: str, paths: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def build_layout() -> dict[str, Any]:
-    """The layout as a JSON-ready dict."""
+def robot_topics(robots: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """The 3-D panel's topics: one robot with no namespace (``robots`` empty) or every robot."""
+    if not robots:
+        return {
+            MARKERS_TOPIC: {"visible": True},
+            STRUTS_TOPIC: {"visible": True, "type": "axis", "axisScale": 0.15},
+        }
+    out: dict[str, dict[str, Any]] = {}
+    for robot in robots:
+        ns = "/" + robot.strip("/")
+        out[ns + MARKERS_TOPIC] = {"visible": True}
+        out[ns + STRUTS_TOPIC] = {"visible": True, "type": "axis", "axisScale": 0.15}
+        out[ns + BASE_LINK_TOPIC] = {"visible": True}
+    return out
+
+
+def check_robots(robots: Sequence[str]) -> list[str]:
+    """Robot namespaces without slashes, each once (ValueError naming a bad or repeated one)."""
+    out: list[str] = []
+    for robot in robots:
+        name = robot.strip().strip("/")
+        if not name or not all(part.isidentifier() for part in name.split("/")):
+            raise ValueError(f"robot namespace {robot!r} is not a ROS namespace like robot_1")
+        if name in out:
+            raise ValueError(f"robot namespace {name!r} is listed twice")
+        out.append(name)
+    return out
+
+
+def build_layout(robots: Sequence[str] = ()) -> dict[str, Any]:
+    """The layout as a JSON-ready dict; ``robots``: the namespaces of a fleet (none: one robot)."""
+    robots = check_robots(robots)
     three_d = {
         "cameraState": {
             "distance": 2.2,
@@ -82,12 +116,9 @@ def build_layout() -> dict[str, Any]:
         },
         "followMode": "follow-none",
         "followTf": FIXED_FRAME,
-        "scene": {"transforms": {"showLabel": False}, "backgroundColor": "#15171c"},
+        "scene": {"transforms": {"showLabel": bool(robots)}, "backgroundColor": "#15171c"},
         "transforms": {},
-        "topics": {
-            MARKERS_TOPIC: {"visible": True},
-            STRUTS_TOPIC: {"visible": True, "type": "axis", "axisScale": 0.15},
-        },
+        "topics": robot_topics(robots),
         "layers": {
             "grid": {
                 "visible": True,
@@ -158,11 +189,7 @@ def build_layout() -> dict[str, Any]:
     }
     nav_3d = json.loads(json.dumps(three_d))
     nav_3d["cameraState"].update({"distance": 2.6, "phi": 0.0, "thetaOffset": 0.0})
-    nav_3d["topics"] = {
-        NAVIGATION_TOPIC: {"visible": True},
-        MARKERS_TOPIC: {"visible": True},
-        STRUTS_TOPIC: {"visible": True, "type": "axis", "axisScale": 0.15},
-    }
+    nav_3d["topics"] = {NAVIGATION_TOPIC: {"visible": True}, **robot_topics(robots)}
     nav_plot = _plot(
         "Measured step (m, m, rad)",
         [
@@ -180,7 +207,10 @@ def build_layout() -> dict[str, Any]:
     }  # fmt: skip
     tabs = {
         "activeTabIdx": 0,
-        "tabs": [{"title": "Experiment", "layout": tree}, {"title": "Navigation", "layout": nav_tree}],
+        "tabs": [
+            {"title": "Experiment", "layout": tree},
+            {"title": "Navigation", "layout": nav_tree},
+        ],
     }
     return {
         "configById": {
@@ -203,9 +233,9 @@ def build_layout() -> dict[str, Any]:
     }
 
 
-def layout_json() -> str:
+def layout_json(robots: Sequence[str] = ()) -> str:
     """The layout file's exact text."""
-    return json.dumps(build_layout(), indent=2, sort_keys=False) + "\n"
+    return json.dumps(build_layout(robots), indent=2, sort_keys=False) + "\n"
 
 
 def panel_ids(tree: Any, config: dict[str, Any] | None = None) -> list[str]:
@@ -222,11 +252,20 @@ def main(argv: Sequence[str] | None = None) -> None:
     """Entry point of ``live_layout``: print the layout, or write it to FILE."""
     parser = argparse.ArgumentParser(prog="live_layout", description=__doc__.split("\n\n")[0])
     parser.add_argument("file", nargs="?", type=Path, help="write here instead of stdout")
+    parser.add_argument(
+        "--robots",
+        default="",
+        help="comma-separated robot namespaces of a fleet (robot_1,robot_2): all in one scene",
+    )
     args = parser.parse_args(argv)
+    try:
+        text = layout_json([r for r in args.robots.split(",") if r.strip()])
+    except ValueError as exc:
+        parser.exit(2, f"live_layout: {exc}\n")
     if args.file is None:
-        sys.stdout.write(layout_json())
+        sys.stdout.write(text)
     else:
-        args.file.write_text(layout_json())
+        args.file.write_text(text)
         print(f"live_layout: wrote {args.file}")
 
 

@@ -51,15 +51,16 @@ from rclpy.qos import (
 )
 
 from tensegrity_common import helper_node
-from tensegrity_live.channels import TopicFilter, parse_rate_limits, rate_for
+from tensegrity_live.channels import TopicFilter, parse_rate_limits, rate_for, robot_namespaces
 from tensegrity_live.msgdefs import DefinitionCache, MessageDefinitionError
 from tensegrity_live.node_main import run
 
 NODE_NAME = "live_view"
+# "*/": the same cap for every robot's namespace (/robot_1/mocap/rigid_bodies) and none
 DEFAULT_RATE_LIMITS = [
-    "/mocap/rigid_bodies:30",
-    "/sim/rigid_bodies:30",
-    "/mocap/*/pose:30",
+    "*/mocap/rigid_bodies:30",
+    "*/sim/rigid_bodies:30",
+    "*/mocap/*/pose:30",
     "/clock:10",
 ]
 DEFAULT_DENY = ["/parameter_events", "*/_action/*"]
@@ -164,6 +165,7 @@ class LiveView(Node):
         self.served: dict[str, Served] = {}
         self.by_channel: dict[int, Served] = {}
         self.skipped: set[tuple[str, str]] = set()
+        self.robots: list[str] = []  # namespaces holding a robot (a fleet), in order of discovery
         self.server: Any = None
         self._bind_error_logged = False
         self._requests: queue.SimpleQueue[tuple[str, int, int]] = queue.SimpleQueue()
@@ -242,6 +244,14 @@ class LiveView(Node):
                 self.get_logger().warning(f"{topic}: several types {types}; not served")
                 continue
             self._advertise(topic, types[0], key)
+        for robot in robot_namespaces(present):
+            if robot not in self.robots:
+                self.robots.append(robot)
+                self.get_logger().info(
+                    f"robot /{robot}: its topics are served (/{robot}/mocap/rigid_bodies, "
+                    f"/{robot}/viz/markers, ...); layout with every robot: live_layout --robots "
+                    f"{','.join(self.robots)}"
+                )
         for topic, served in list(self.served.items()):
             served.missing_cycles = 0 if topic in present else served.missing_cycles + 1
             if served.missing_cycles >= VANISHED_CYCLES:

@@ -152,6 +152,24 @@ def frame_axes_markers(
     return out
 
 
+def robot_frame_id(namespace: str) -> str:
+    """REP 105 body frame of a robot: ``base_link``, ``robot_1/base_link`` in a namespace."""
+    ns = namespace.strip("/")
+    return f"{ns}/base_link" if ns else "base_link"
+
+
+def robot_pose(bodies: Sequence[BodyPose], yaw_reference: str) -> tuple[Vec3, Quat] | None:
+    """The robot's body frame: origin at the struts' centroid, x along the reference strut's yaw.
+
+    The descriptor's frame (centroid, yaw of ``yaw_reference``); None while either is unknown.
+    """
+    c = centroid(bodies)
+    ref = next((b for b in bodies if b.name == yaw_reference and b.valid), None)
+    if c is None or ref is None:
+        return None
+    return c, yaw_quaternion(yaw_of(ref.orientation))
+
+
 class TrialTrail:
     """The robot's centroid path since the current trial started, and the start frame.
 

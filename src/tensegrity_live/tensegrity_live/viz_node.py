@@ -3,14 +3,22 @@
 Publishes (all reliable, so the trial recorder records them and a bag opened in Foxglove or
 Lichtblick shows the same picture offline):
 
-* ``/viz/markers`` (visualization_msgs/MarkerArray): the tracked struts as cylinders at their
+* ``viz/markers`` (visualization_msgs/MarkerArray): the tracked struts as cylinders at their
   mocap poses, the robot's centroid trail since the motors of the current trial turned on, the
   robot frame at trial start (x red, y green, z blue) and a trial label;
-* ``/viz/struts`` (geometry_msgs/PoseArray): the struts' poses;
+* ``viz/struts`` (geometry_msgs/PoseArray): the struts' poses;
+* ``viz/base_link`` (geometry_msgs/TransformStamped): the robot's body frame (REP 105
+  ``base_link``, ``robot_1/base_link`` in namespace ``/robot_1``) in the mocap frame: centroid,
+  yaw of ``yaw_reference``; Foxglove's 3-D panel draws it as a transform;
 * ``/viz/archive_image`` (sensor_msgs/CompressedImage, PNG): Fig. 5-style heatmaps of every arm,
   rebuilt after each ``/qd/trial`` and re-sent every ``image_period`` s of the ROS clock.
 
-Frames come from the mocap message's ``frame_id`` (no TF: there is no tf2 wheel). The mocap stream
+The robot's names are relative (``viz/markers``, ``mocap/rigid_bodies``, ``motors/state``): with
+no namespace they are ``/viz/markers`` etc. as ever; one viz_publisher per robot under
+``/robot_1``, ``/robot_2`` draws every robot in one scene (``/robot_1/viz/markers``, the label
+naming the robot). The experiment's are absolute (``/qd/trial``, ``/viz/archive_image``).
+
+Marker frames come from the mocap message's ``frame_id`` (no TF: there is no tf2 wheel). The mocap stream
 is sampled at ``marker_rate`` Hz of the steady clock from a depth-1 subscription on a helper node
 no executor spins, so the 300 Hz stream costs ``marker_rate`` wake-ups per second. The drawing is
 done by the ROS-free :mod:`tensegrity_live.markers` and :mod:`tensegrity_live.heatmap`.
@@ -23,7 +31,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from builtin_interfaces.msg import Duration
-from geometry_msgs.msg import Point, Pose, PoseArray
+from geometry_msgs.msg import Point, Pose, PoseArray, TransformStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
@@ -33,13 +41,22 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from tensegrity_common import helper_node
 from tensegrity_live import heatmap
-from tensegrity_live.markers import DELETEALL, BodyPose, MarkerSpec, TrialTrail, strut_markers
+from tensegrity_live.markers import (
+    DELETEALL,
+    BodyPose,
+    MarkerSpec,
+    TrialTrail,
+    robot_frame_id,
+    robot_pose,
+    strut_markers,
+)
 from tensegrity_live.node_main import run
 from tensegrity_msgs.msg import MotorState, RigidBodyArray, TrialRecord
 
 NODE_NAME = "viz_publisher"
-MARKERS_TOPIC = "/viz/markers"
-STRUTS_TOPIC = "/viz/struts"
+MARKERS_TOPIC = "viz/markers"
+STRUTS_TOPIC = "viz/struts"
+BASE_LINK_TOPIC = "viz/base_link"
 IMAGE_TOPIC = "/viz/archive_image"
 
 
@@ -89,7 +106,7 @@ class VizPublisher(Node):
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         d = self.declare_parameter
-        mocap_topic = str(d("mocap_topic", "/mocap/rigid_bodies").value)
+        mocap_topic = str(d("mocap_topic", "mocap/rigid_bodies").value)
         self.marker_rate = float(d("marker_rate", 20.0).value)
         self.strut_length = float(d("strut_length", 0.25).value)
         self.strut_radius = float(d("strut_radius", 0.008).value)
@@ -107,6 +124,9 @@ class VizPublisher(Node):
             shape=(shape[0], shape[1], shape[2]), fitness_max=fitness_max
         )
         self.trail = TrialTrail(yaw_reference=yaw_reference)
+        self.yaw_reference = yaw_reference
+        self.robot = self.get_namespace().strip("/")  # "" for one robot with no namespace
+        self.frame_id = robot_frame_id(self.robot)
         self._reset_markers = True
         self._driving = False
         self.image: CompressedImage | None = None
@@ -114,9 +134,10 @@ class VizPublisher(Node):
         self.marker_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, 10)
         self.struts_pub = self.create_publisher(PoseArray, STRUTS_TOPIC, 10)
         self.image_pub = self.create_publisher(CompressedImage, IMAGE_TOPIC, 2)
+        self.frame_pub = self.create_publisher(TransformStamped, BASE_LINK_TOPIC, 10)
         latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.create_subscription(TrialRecord, "/qd/trial", self._on_trial, latched)
-        self.create_subscription(MotorState, "/motors/state", self._on_motor_state, 10)
+        self.create_subscription(MotorState, "motors/state", self._on_motor_state, 10)
         self.sampler = helper_node(self, "sampler")  # no executor spins it
         sensor = QoSProfile(depth=1, reliability=qos_profile_sensor_data.reliability)
         self._mocap = self.sampler.create_subscription(
@@ -126,15 +147,20 @@ class VizPublisher(Node):
         self.create_timer(1.0 / self.marker_rate, self._tick, clock=steady)
         self.create_timer(image_period, self._republish_image)
         self._publish_image(self.get_clock().now().to_msg())
+        names = ", ".join(
+            self.resolve_topic_name(t) for t in (MARKERS_TOPIC, STRUTS_TOPIC, BASE_LINK_TOPIC)
+        )
         self.get_logger().info(
-            f"viz_publisher: {MARKERS_TOPIC}, {STRUTS_TOPIC} at {self.marker_rate:g} Hz from "
-            f"{mocap_topic}; {IMAGE_TOPIC} after every trial and every {image_period:g} s"
+            f"viz_publisher: {names} at {self.marker_rate:g} Hz from "
+            f"{self.resolve_topic_name(mocap_topic)} (frame {self.frame_id}); {IMAGE_TOPIC} "
+            f"after every trial and every {image_period:g} s"
         )
 
     def _on_motor_state(self, msg: Any) -> None:
         driving = bool(msg.driving)
         if driving and not self._driving:
-            self.trail.start(f"trial {self.view.last_trial_id + 1}")
+            label = f"trial {self.view.last_trial_id + 1}"
+            self.trail.start(f"{self.robot} {label}" if self.robot else label)
             self._reset_markers = True
         self._driving = driving
 
@@ -185,6 +211,15 @@ class VizPublisher(Node):
         markers.markers += [to_marker(s, header) for s in specs]
         self.marker_pub.publish(markers)
         self.struts_pub.publish(pose_array(bodies, header))
+        pose = robot_pose(bodies, self.yaw_reference)
+        if pose is not None:
+            frame = TransformStamped()
+            frame.header = header
+            frame.child_frame_id = self.frame_id
+            t, q = frame.transform.translation, frame.transform.rotation
+            t.x, t.y, t.z = pose[0]
+            q.x, q.y, q.z, q.w = pose[1]
+            self.frame_pub.publish(frame)
 
     def close(self) -> None:
         """Destroy the helper node."""

@@ -7,7 +7,9 @@ gives a different experiment. Re-centring is active (robot v1, a small arena, wa
 10 cm): its steps repeat too, and every drive, trial or re-centring step, starts on the same
 schedule. An accelerated demo interrupted (SIGINT) mid-run and resumed
 (`--experiment-id`) gives every slot the very trial of an uninterrupted run: the simulated lab
-continues from its snapshot of the last drive's end (sim_state/).
+continues from its snapshot of the last trial's end (sim_state/); with re-centring active and
+the cut in a walk back, the resumed run walks back again from there, step for step as the
+uninterrupted run.
 """
 
 from __future__ import annotations
@@ -101,34 +103,65 @@ def by_slot(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [{k: final[slot].get(k) for k in SLOT_FIELDS} for slot in sorted(final)]
 
 
-def test_resumed_run_equals_uninterrupted(tmp_path: Path) -> None:
+def final_steps(results: Path, exp_id: str, records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The re-centring steps that led to a trial, by its slot: those before a trial the
+    interruption cut (recorded aborted, redone from the lab's snapshot after the resume, walk
+    included) are superseded."""
+    trials = {r["trial_id"]: r for r in records}
+    return [{"slot": trials[s["before_trial"]]["slot"],
+             **{k: s[k] for k in RECENTRE_FIELDS if k not in ("step", "before_trial")}}
+            for s in recentring(results, exp_id)
+            if trials[s["before_trial"]]["status"] != 4]  # fmt: skip
+
+
+@pytest.mark.parametrize(("small", "seed", "walks"), [
+    (RESUME, 7, False),
+    (SMALL, 4, True),  # cut during the first walk back: the resumed run walks it again
+], ids=["plain", "recentring"])  # fmt: skip
+def test_resumed_run_equals_uninterrupted(
+    tmp_path: Path, small: list[str], seed: int, walks: bool
+) -> None:
     results = tmp_path / "results"
-    whole = start_demo(results, 7, "whole", RESUME)
-    cut = start_demo(results, 7, "cut", RESUME)
-    trials = results / "cut" / "trials.jsonl"
+    whole = start_demo(results, seed, "whole", small)
+    cut = start_demo(results, seed, "cut", small)
+    trials, steps = results / "cut" / "trials.jsonl", results / "cut" / "recentre.jsonl"
+
+    def cut_now() -> bool:
+        if walks:
+            return steps.exists() and bool(steps.read_text().strip())
+        return trials.exists() and sum(1 for r in trials.read_text().splitlines()
+                                       if json.loads(r)["status"] == 0) >= 2  # fmt: skip
+
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and cut.poll() is None:  # a few trials in, then Ctrl-C
-        if trials.exists() and sum(1 for r in trials.read_text().splitlines()
-                                   if json.loads(r)["status"] == 0) >= 2:  # fmt: skip
+        if cut_now():
             break
         time.sleep(0.05)
     assert cut.poll() is None, "the demo ended before it could be interrupted"
     cut.send_signal(signal.SIGINT)
     assert cut.wait(120) == 130
     before = [json.loads(line) for line in trials.read_text().splitlines()]
-    assert 2 <= len(before) < 9, before
+    slots = 10 if walks else 9
+    assert len(before) >= 2 and sum(1 for r in before if r["status"] != 4) < slots, before
+    walked_before = len(recentring(results, "cut"))
     snapshots = sorted((results / "cut" / "sim_state").glob("end_*.json"))
     assert snapshots, "no lab snapshot written"
-    resumed = finish(start_demo(results, 7, "cut", RESUME), results, "cut")
+    resumed = finish(start_demo(results, seed, "cut", small), results, "cut")
     output = (results.parent / "cut.out").read_text(errors="replace")
     assert "continuing from the lab's snapshot" in (results / "cut" / "logs" / "sim_lab.log"
                                                     ).read_text(), output[-3000:]  # fmt: skip
     uninterrupted = finish(whole, results, "whole")
-    assert len(by_slot(uninterrupted)) == 9
+    assert len(by_slot(uninterrupted)) == slots
     assert by_slot(resumed) == by_slot(uninterrupted)
+    if walks:  # every walk back, the one the interruption cut too, as in the uninterrupted run
+        assert len(recentring(results, "cut")) > walked_before, "no walk after the resume"
+        assert final_steps(results, "cut", resumed) == final_steps(results, "whole",
+                                                                   uninterrupted)  # fmt: skip
+        assert final_steps(results, "whole", uninterrupted)
     # the lab clock went on: the resumed trials start after the interrupted run's
     on = [r["motors_on"] for r in resumed if r["status"] == 0]
     assert on == sorted(on)
     runs = [json.loads(line) for line in (results / "cut" / "runs.jsonl").read_text().splitlines()]
     assert [r["exit"] for r in runs] == [130, 0]
     assert runs[1]["stream"]["stalls"] == 0 and runs[1]["stream"]["frames"] > 0
+    assert [r["starts_given_up"] for r in runs] == [0, 0]

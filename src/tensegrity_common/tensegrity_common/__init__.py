@@ -1,6 +1,12 @@
 """What every Tensegrity QD node shares (ROS-light: only rclpy)."""
 
-from tensegrity_common.lockstep import HELD_TOPIC, HOLD_TOPIC, LOCKSTEP_QOS, REST_TOPIC
+from tensegrity_common.lockstep import (
+    HELD_TOPIC,
+    HOLD_TOPIC,
+    LOCKSTEP_QOS,
+    REST_TOPIC,
+    SCHEDULED_TOPIC,
+)
 from tensegrity_common.node_shell import (
     EXECUTOR_ENV,
     SPIN_STEP_S,
@@ -21,6 +27,7 @@ __all__ = [
     "HOLD_TOPIC",
     "LOCKSTEP_QOS",
     "REST_TOPIC",
+    "SCHEDULED_TOPIC",
     "SPIN_STEP_S",
     "answer_coroutines",
     "executor_kind",

@@ -43,6 +43,7 @@ from tensegrity_common import (
     HOLD_TOPIC,
     LOCKSTEP_QOS,
     REST_TOPIC,
+    SCHEDULED_TOPIC,
     init_without_signal_handlers,
     install_stop_handlers,
     make_executor,
@@ -289,6 +290,9 @@ class SimLabNode(Node):
         self.scheduler: frozenset[tuple[int, ...]] = frozenset()  # the schedule's publishers
         self.rest_request: float | None = None  # a new schedule the physics thread has not seen
         self.create_subscription(Float64, REST_TOPIC, self.on_rest, LOCKSTEP_QOS)
+        # how each schedule began (start pose or a resumed experiment's snapshot): the planner
+        # re-centres before a resumed run's first trial as the uninterrupted run did
+        self.scheduled_pub = self.create_publisher(String, SCHEDULED_TOPIC, LOCKSTEP_QOS)
 
         struts = [
             StrutSpec(
@@ -635,10 +639,12 @@ class SimLabNode(Node):
                 if frame % resume.phase_period == resume.phase:  # where the snapshot was taken
                     reset_pending, self.resume = False, None
                     owed, applied, quiet_since, start_frame = self.restore(resume, frame)
+                    self.publish_scheduled(rest, True, start_frame)
             elif reset_pending and on_stream and frame % step_period == 0:
                 owed, quiet_since, reset_pending = 0, frame, False
                 self.start_schedule(sim_time)
                 start_frame = frame + rest_frames
+                self.publish_scheduled(rest, False, start_frame)
             until = self.hold_until
             if until is None and drive_active:  # released without an end hold (a failed drive)
                 drive_active = False
@@ -815,6 +821,12 @@ class SimLabNode(Node):
             None if snapshot.quiet_frames is None else frame - int(snapshot.quiet_frames),
             None if snapshot.start_in is None else frame + snapshot.start_in,
         )
+
+    def publish_scheduled(self, rest: float, restored: bool, start_frame: int | None) -> None:
+        """Tell the planner how its schedule began (SCHEDULED_TOPIC, JSON; lab s)."""
+        self.scheduled_pub.publish(String(data=json.dumps({
+            "rest": rest, "restored": restored,
+            "start": None if start_frame is None else start_frame / self.frequency})))  # fmt: skip
 
     def start_schedule(self, sim_time: float) -> None:
         """A new schedule: the robot back at its start pose (seed), as at the lab's start."""

@@ -231,6 +231,8 @@ class ExperimentRunner:
                     self.log.warning("lab_schedule: the lab does not schedule drive starts "
                                      "(not the simulated lab?); cooldowns on the lab clock")  # fmt: skip
                     self.lab_schedule = False
+                elif self.resumed:
+                    self.continue_schedule()
             if self.recentring is not None and getattr(self.lab, "pose_at", None) is None:
                 self.log.warning("re-centring: the lab tracks no pose (not the graph?): off")
                 self.recentring = None
@@ -253,6 +255,23 @@ class ExperimentRunner:
         walked = f", {self.recentre_steps} re-centring steps" if self.recentring else ""
         self.log.info(f"experiment {exp.experiment_id} done: {len(exp.records)} trials{walked}")
         return True
+
+    def continue_schedule(self) -> None:
+        """A resumed run on the schedule: the lab restored its snapshot of the last drive's end.
+
+        The robot is then where that drive left it and the next drive starts at the lab's
+        ``start``: the cooldown's end, as in the uninterrupted run, so re-centring reads the same
+        pose before the first trial and walks back as that run did. (The start pose, or no answer
+        from the lab: a new schedule, nothing to re-centre from.)
+        """
+        begun = getattr(self.lab, "schedule_begun", None)
+        answer = begun() if begun is not None else None
+        if not answer or not answer.get("restored") or answer.get("start") is None:
+            return
+        start = float(answer["start"])
+        self.ready_at, self.last_off = start, start - self.experiment.config.cooldown
+        self.log.info(f"the lab continues from its snapshot: the next drive starts at "
+                      f"t={start:.3f} s")  # fmt: skip
 
     def repair_bag(self, spec: TrialSpec) -> str:
         """Repair the interrupted trial's bag if a dead recorder left it unclosed; a detail note."""
@@ -394,7 +413,8 @@ class ExperimentRunner:
 
         (Deterministic mode: a frame of the physics held on the schedule, so a seed's decisions
         repeat.) Before the run's first drive: the pose now, or, on the schedule (the lab puts
-        the robot at its start pose), none.
+        the robot at its start pose), none; a resumed run on the schedule knows the cooldown's
+        end from the lab (:meth:`continue_schedule`).
         """
         if self.ready_at is None:
             return None if self.lab_schedule else self.lab.pose_at(self.lab.now())  # type: ignore[attr-defined]

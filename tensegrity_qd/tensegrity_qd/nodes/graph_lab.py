@@ -37,7 +37,7 @@ from rclpy.serialization import deserialize_message
 from rclpy.task import Future
 from std_msgs.msg import Float64, String
 
-from tensegrity_common import LOCKSTEP_QOS, REST_TOPIC, helper_node
+from tensegrity_common import LOCKSTEP_QOS, REST_TOPIC, SCHEDULED_TOPIC, helper_node
 from tensegrity_msgs.action import DriveMotors
 from tensegrity_msgs.msg import MotorState, RigidBodyArray
 from tensegrity_msgs.srv import ComputeBehavior, RecordTrial
@@ -136,6 +136,8 @@ class GraphLab(Node):
         self.stop_event = threading.Event()
         self.pending_close: Future | None = None
         self.rest_pub = self.create_publisher(Float64, REST_TOPIC, LOCKSTEP_QOS)
+        self.schedule_answer: dict[str, Any] | None = None  # how the lab began the schedule
+        self.create_subscription(String, SCHEDULED_TOPIC, self.on_scheduled, LOCKSTEP_QOS)
         self.active_drive: Any = None  # goal handle of the running drive
         self._mocap_raw: bytes | None = None
         self._mocap_recent: deque[tuple[float, bytes]] = deque(maxlen=MOCAP_HISTORY)  # pose_at
@@ -400,8 +402,31 @@ class GraphLab(Node):
         """
         if self.rest_pub.get_subscription_count() == 0:
             return False
+        self.schedule_answer = None
         self.rest_pub.publish(Float64(data=float(rest)))
         return True
+
+    def on_scheduled(self, msg: String) -> None:
+        """The simulated lab began a schedule (SCHEDULED_TOPIC): start pose or a snapshot."""
+        with contextlib.suppress(ValueError):
+            answer = json.loads(msg.data)
+            if isinstance(answer, dict):
+                self.schedule_answer = answer
+
+    def schedule_begun(self, timeout: float = 10.0) -> dict[str, Any] | None:
+        """How the lab began the schedule last sent: ``{"restored": bool, "start": lab s}``.
+
+        ``restored``: the robot is where a resumed experiment's snapshot left it, the next drive
+        starts at ``start``; None when the lab said nothing within ``timeout`` wall s.
+        """
+        deadline = time.monotonic() + timeout
+        while self.schedule_answer is None:
+            if self.stop_event.is_set():
+                raise LabStopped(self.stop_cause("the lab's schedule"))
+            if time.monotonic() > deadline:
+                return None
+            time.sleep(0.01)
+        return self.schedule_answer
 
     def close_recording(self, spec: TrialSpec, status: int, reason: str = "") -> None:
         """CLOSE the bag (with the abort cause); it overlaps the cooldown (the next OPEN waits)."""

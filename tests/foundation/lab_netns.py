@@ -85,6 +85,23 @@ def _runner(pid: int | None = None) -> Any:
     return run
 
 
+def _udp_reaches(sender: int, receiver: int, address: str) -> bool:
+    """A datagram from ``sender``'s namespace arrives at ``address`` in ``receiver``'s."""
+    listen = ("import socket; s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); "
+              f"s.bind(('{address}', 7399)); s.settimeout(5); print(s.recvfrom(64)[0].decode())")  # fmt: skip
+    server = subprocess.Popen(
+        ["nsenter", "-t", str(receiver), "-n", sys.executable, "-c", listen],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(0.5)
+    send = ("import socket; s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); "
+            f"s.sendto(b'probe', ('{address}', 7399))")  # fmt: skip
+    subprocess.run(["nsenter", "-t", str(sender), "-n", sys.executable, "-c", send], check=True)
+    out, _ = server.communicate(timeout=10)
+    return out.strip() == "probe"
+
+
 def main() -> None:
     work = Path(sys.argv[1])
     work.mkdir(parents=True, exist_ok=True)
@@ -137,8 +154,12 @@ def main() -> None:
         inside(f"ip addr add {host}/24 scope global dev {veth}")
         inside(f"ip link set {veth} up")
         interfaces[role] = inside("ip -o -4 addr")
-        ready.touch()
     interfaces["switch"] = run("ip -o -4 addr")
+    # the control: the outsider's namespace does reach the server's address (UDP), so what it
+    # does not see it is kept from by the profile, not by a broken network
+    reach = _udp_reaches(procs["outsider"].pid, procs["server"].pid, "127.0.0.2")
+    for role in HOSTS:
+        (work / f"{role}.ready").touch()
     seen: dict[str, set[tuple[str, str, str]]] = {r: set() for r in procs}
     deadline = time.monotonic() + 90.0
     done_at = None
@@ -174,6 +195,7 @@ def main() -> None:
         "results": results,
         "sockets": {r: sorted(list(s)) for r, s in seen.items()},
         "returncodes": {r: p.returncode for r, p in procs.items()},
+        "outsider_reaches_server": reach,
     }
     (work / "report.json").write_text(json.dumps(report, indent=1))
 

@@ -113,6 +113,7 @@ def test_two_lab_hosts_talk_through_the_profile_and_nobody_else(tmp_path: Path) 
     assert {"lab_server", "lab_client"} <= set(server["nodes"]) & set(client["nodes"])
 
     # --- isolation: a host in neither list, and the default profile on the server's own host
+    assert report["outsider_reaches_server"], "control: the outsider's network reaches the server"
     for role in ("outsider", "local"):
         seen = results[role]
         assert seen["nodes"] == [f"lab_{role}"], (role, seen["nodes"])

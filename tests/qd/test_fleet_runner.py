@@ -126,3 +126,30 @@ def test_fleet_refusals(tmp_path: Path) -> None:
         FleetRunner({"a": FakeLab()}, config(), tmp_path, "exp")
     with pytest.raises(ConfigurationError, match=r"run by a fleet \(robots a, b\)"):
         ExperimentRunner(FakeLab(), config(), tmp_path, "exp")
+
+
+class ScheduledLab(FakeLab):
+    """A fake simulated lab that takes a schedule of drive starts (deterministic mode)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.schedules: list[float] = []
+
+    def schedule_starts(self, rest: float) -> bool:
+        self.schedules.append(rest)
+        return True
+
+    def start_recording(self, spec: TrialSpec, path: Path, metadata: dict[str, str]) -> Any:
+        self.open_recording(spec, path, metadata)
+        return lambda: None
+
+
+def test_each_robot_gets_its_schedule_of_drive_starts(tmp_path: Path) -> None:
+    """Deterministic mode: every robot's lab is told the cooldown first and 0 at the end."""
+    labs = {"robot_1": ScheduledLab(), "robot_2": ScheduledLab()}
+    runner = FleetRunner(labs, config(n_shared=2, n_arm=2, threshold=0, cooldown=1.5), tmp_path,
+                         "exp", report=False, lab_schedule=True)  # fmt: skip
+    assert runner.run()
+    for lab in labs.values():
+        assert lab.schedules == [1.5, 0.0]
+        assert any(c[0] == "drive" for c in lab.calls)

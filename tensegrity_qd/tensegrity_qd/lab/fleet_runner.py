@@ -151,10 +151,23 @@ class _RobotRunner(ExperimentRunner):
         with self.fleet.lock:
             super().log_progress(r)
 
+    def prepare(self) -> None:
+        """As a one-robot run starts: this robot's schedule of drive starts, its pose tracking."""
+        if self.lab_schedule:
+            schedule = getattr(self.lab, "schedule_starts", None)
+            if schedule is None or not schedule(self.experiment.config.cooldown):
+                self.log.warning("lab_schedule: the lab does not schedule this robot's drive "
+                                 "starts (not the simulated lab?); cooldowns on the lab clock")  # fmt: skip
+                self.lab_schedule = False
+        if self.recentring is not None and getattr(self.lab, "pose_at", None) is None:
+            self.log.warning("re-centring: the lab tracks no pose (not the graph?): off")
+            self.recentring = None
+
     def work(self, stopped: Callable[[], bool]) -> None:
         """Take trials until the budget is done, this robot is lost, or ``stopped()``."""
         fleet = self.fleet
         try:
+            self.prepare()
             while not stopped():
                 failed = self.health()
                 if failed:
@@ -164,6 +177,8 @@ class _RobotRunner(ExperimentRunner):
                 if spec is None:
                     break
                 self.run_trial(spec)
+            if self.lab_schedule:
+                self.lab.schedule_starts(0.0)  # type: ignore[attr-defined]
             self.rest()  # done: whatever follows finds the robot at rest
         except LabStopped as exc:
             if not self.lost:

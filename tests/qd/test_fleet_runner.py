@@ -128,11 +128,11 @@ def test_fleet_refusals(tmp_path: Path) -> None:
         ExperimentRunner(FakeLab(), config(), tmp_path, "exp")
 
 
-class ScheduledLab(FakeLab):
+class ScheduledLab(SlowLab):
     """A fake simulated lab that takes a schedule of drive starts (deterministic mode)."""
 
-    def __init__(self) -> None:
-        super().__init__()
+    def __init__(self, **kw: Any) -> None:
+        super().__init__(**kw)
         self.schedules: list[float] = []
 
     def schedule_starts(self, rest: float) -> bool:
@@ -153,3 +153,13 @@ def test_each_robot_gets_its_schedule_of_drive_starts(tmp_path: Path) -> None:
     for lab in labs.values():
         assert lab.schedules == [1.5, 0.0]
         assert any(c[0] == "drive" for c in lab.calls)
+
+
+def test_an_idle_or_lost_robot_releases_its_schedule(tmp_path: Path) -> None:
+    """One lab clock: a robot with no drive coming must not leave its scheduled start held."""
+    labs = {"robot_1": ScheduledLab(), "robot_2": ScheduledLab(die_at_drive=2)}
+    runner = FleetRunner(labs, config(n_shared=4, n_arm=3, threshold=0, cooldown=1.5), tmp_path,
+                         "exp", report=False, lab_schedule=True)  # fmt: skip
+    assert runner.run()
+    assert labs["robot_2"].schedules == [1.5, 0.0]  # lost: released
+    assert labs["robot_1"].schedules[0] == 1.5 and labs["robot_1"].schedules[-1] == 0.0

@@ -22,6 +22,7 @@ folder and the re-evaluation phase (``reeval_k``).
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -88,6 +89,7 @@ class _RobotRunner(ExperimentRunner):
         self.fleet, self.robot = fleet, robot
         self.bag_metadata = {"robot": robot}
         self.lost = ""  # why this robot dropped out ("" while it is in the fleet)
+        self.scheduled = False  # the lab holds this robot's scheduled drive starts
 
     def health(self, settle: float = 0.0) -> str:
         """The lab's failed part ("" when every part looks up), awaited ``settle`` wall s."""
@@ -159,9 +161,26 @@ class _RobotRunner(ExperimentRunner):
                 self.log.warning("lab_schedule: the lab does not schedule this robot's drive "
                                  "starts (not the simulated lab?); cooldowns on the lab clock")  # fmt: skip
                 self.lab_schedule = False
+            self.scheduled = self.lab_schedule
         if self.recentring is not None and getattr(self.lab, "pose_at", None) is None:
             self.log.warning("re-centring: the lab tracks no pose (not the graph?): off")
             self.recentring = None
+
+    def release_schedule(self) -> None:
+        """No drive of this robot is coming (idle, lost, done): the lab stops holding for it.
+
+        One lab clock: a scheduled start nobody drives at would hold every robot's physics.
+        """
+        if self.scheduled:
+            self.scheduled = False
+            self.lab.schedule_starts(0.0)  # type: ignore[attr-defined]
+
+    def resume_schedule(self) -> None:
+        """A trial again after idling: the schedule anew (the lab puts the robot at its start)."""
+        if self.lab_schedule and not self.scheduled:
+            self.scheduled = True
+            self.ready_at = None
+            self.lab.schedule_starts(self.experiment.config.cooldown)  # type: ignore[attr-defined]
 
     def work(self, stopped: Callable[[], bool]) -> None:
         """Take trials until the budget is done, this robot is lost, or ``stopped()``."""
@@ -173,16 +192,20 @@ class _RobotRunner(ExperimentRunner):
                 if failed:
                     fleet.lose(self, f"{failed} (before its next trial)")
                     return
-                spec = fleet.next_spec(self.robot, stopped)
+                spec = fleet.next_spec(self.robot, stopped, idle=self.release_schedule)
                 if spec is None:
                     break
+                if not spec.skip:
+                    self.resume_schedule()
                 self.run_trial(spec)
-            if self.lab_schedule:
-                self.lab.schedule_starts(0.0)  # type: ignore[attr-defined]
+            self.release_schedule()
             self.rest()  # done: whatever follows finds the robot at rest
         except LabStopped as exc:
             if not self.lost:
                 fleet.lose(self, exc.cause)
+        finally:
+            with contextlib.suppress(Exception):  # a lost robot's lab must not hold the others
+                self.release_schedule()
 
 
 class FleetRunner:
@@ -255,18 +278,28 @@ class FleetRunner:
         return self._stopped()
 
     # -- under the lock ---------------------------------------------------------------------
-    def next_spec(self, robot: str, stopped: Callable[[], bool]) -> TrialSpec | None:
-        """The next trial of ``robot`` (waits while the budget's last slots run elsewhere)."""
-        with self.changed:
-            while not stopped() and robot in self.dispatcher.robots:
+    def next_spec(self, robot: str, stopped: Callable[[], bool],
+                  idle: Callable[[], None] = lambda: None) -> TrialSpec | None:  # fmt: skip
+        """The next trial of ``robot`` (waits while the budget's last slots run elsewhere).
+
+        ``idle()`` is called once before such a wait (outside the lock).
+        """
+        waited = False
+        while True:
+            with self.changed:
+                if stopped() or robot not in self.dispatcher.robots:
+                    return None
                 spec = self.dispatcher.ask([robot]).get(robot)
                 if spec is not None:
                     self.folder.save()
                     return spec
                 if self.dispatcher.done:
                     return None
-                self.changed.wait(0.2)  # a slot may come back for a retry
-        return None
+                if waited:
+                    self.changed.wait(0.2)  # a slot may come back for a retry
+                    continue
+            waited = True
+            idle()
 
     def _recorded(self, record: TrialRecordData) -> TrialRecordData:
         self.folder.save()

@@ -31,6 +31,13 @@ def test_a_valid_fleet_parses_in_file_order() -> None:
     assert fleet.robots[0].node("motor_driver") == "/robot_1/motor_driver"
 
 
+def test_arena_centre_is_optional_per_robot() -> None:
+    data = two()
+    data["robots"][1]["arena_centre"] = [3, -0.5]
+    fleet = parse_fleet(data)
+    assert [r.arena_centre for r in fleet.robots] == [(0.0, 0.0), (3.0, -0.5)]
+
+
 def test_address_wins_and_is_normalised() -> None:
     data = two()
     data["robots"][0]["struts"][2] = {"name": "strut_3", "address": "aa:bb:cc:dd:ee:03",
@@ -62,6 +69,8 @@ def test_address_wins_and_is_normalised() -> None:
     (lambda d: d["robots"][0].update(parameters={"map_elites": {"seed": 1}}),
      "unknown key 'map_elites'"),
     (lambda d: d.update(robots=[]), "'robots' must be a non-empty list"),
+    (lambda d: d["robots"][1].update(arena_centre=[3.0]), "arena_centre must be [x, y] in m"),
+    (lambda d: d["robots"][1].update(arena_centre=["a", 0]), "arena_centre must be [x, y] in m"),
 ])  # fmt: skip
 def test_bad_fleet_is_refused_naming_the_problem(mutate: Any, message: str) -> None:
     data = two()

@@ -6,6 +6,7 @@ from tensegrity_common.lockstep import (
     LOCKSTEP_QOS,
     REST_TOPIC,
     SCHEDULED_TOPIC,
+    robot_topic,
 )
 from tensegrity_common.node_shell import (
     EXECUTOR_ENV,
@@ -36,6 +37,7 @@ __all__ = [
     "init_without_signal_handlers",
     "install_stop_handlers",
     "make_executor",
+    "robot_topic",
     "shutdown_executor",
     "spin_until_stopped",
 ]

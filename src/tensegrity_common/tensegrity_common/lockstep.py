@@ -9,12 +9,26 @@ drive begins. 0 ends the schedule. When a schedule begins the lab says so on ``S
 (std_msgs/String, JSON ``{"rest", "restored", "start"}``: whether it put the robot at its start
 pose or restored a resumed experiment's snapshot, and the lab time (s) of the next drive's
 scheduled start, null: when it comes).
+
+The names are relative: each resolves in its node's namespace, so a robot with no namespace
+uses ``/sim/lockstep/hold`` etc. (the one-robot lab) and a fleet's robot under ``/robot_2`` uses
+``/robot_2/sim/lockstep/hold``: its own driver, planner client and lab robot
+(``sim_lab`` with ``robots: N`` listens per robot; :func:`robot_topic`).
 """
 
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-HOLD_TOPIC = "/sim/lockstep/hold"  # driver -> lab: do not step past this sim time (0: release)
-HELD_TOPIC = "/sim/lockstep/held"  # lab -> driver: the sim time the physics now holds at
-REST_TOPIC = "/sim/lockstep/rest"  # planner -> lab: rest between drives (s; 0: no schedule)
-SCHEDULED_TOPIC = "/sim/lockstep/scheduled"  # lab -> planner: how the schedule began (JSON)
+HOLD_TOPIC = "sim/lockstep/hold"  # driver -> lab: do not step past this sim time (0: release)
+HELD_TOPIC = "sim/lockstep/held"  # lab -> driver: the sim time the physics now holds at
+REST_TOPIC = "sim/lockstep/rest"  # planner -> lab: rest between drives (s; 0: no schedule)
+SCHEDULED_TOPIC = "sim/lockstep/scheduled"  # lab -> planner: how the schedule began (JSON)
 LOCKSTEP_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def robot_topic(name: str, namespace: str = "") -> str:
+    """Absolute name of a robot's topic (no namespace: ``/sim/lockstep/hold``).
+
+    ``robot_topic(HOLD_TOPIC, "robot_2")`` is ``/robot_2/sim/lockstep/hold``.
+    """
+    ns = namespace.strip("/")
+    return f"/{ns}/{name.lstrip('/')}" if ns else f"/{name.lstrip('/')}"

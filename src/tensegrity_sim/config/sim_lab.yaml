@@ -5,6 +5,10 @@ sim_lab:
     noise: default                # default (the robot's own noise model) | none
     robot: paper2020              # simulated robot: paper2020 (default) | v1 | path to a robot .json
     tracking_noise_m: 0.0
+    robots: 1                     # robots hosted; N > 1: robot_1..robot_N, each its own world,
+                                  # struts R<i>-Strut-<k>, bodies r<i>_strut_<k>, topics /robot_<i>/...
+    robot_spacing: 3.0            # m between the robots' arenas (robot i at ((i - 1) * spacing, 0))
+    fleet_file: ""                # write the fleet file of the robots here ("" = none)
     bodies: [strut_1, strut_2, strut_3]
     qtm_host: 127.0.0.1
     qtm_port: 22223

@@ -603,17 +603,22 @@ class TensegrityPhysics:
         """Reference-strut yaw, unwrapped since reset (sampled every ``sample_period``)."""
         return self._yaw_unwrapped
 
-    def tracked_bodies(self) -> list[BodyPose]:
-        """Poses of the 3 tracked motor struts, with tracking noise if the noise model has it."""
+    def tracked_bodies(self, rng: np.random.Generator | None = None) -> list[BodyPose]:
+        """Poses of the 3 tracked motor struts, with tracking noise if the noise model has it.
+
+        The noise comes from ``rng`` when given (e.g. one seeded per frame), else from the
+        trial's tracking generator (seeded at :meth:`reset`).
+        """
         d, noise = self.data, self._noise
+        track = self._track_rng if rng is None else rng
         out = []
         for name, bid in zip(self._config.body_names, self._body_ids, strict=True):
             pos = d.xpos[bid].copy()
             rot = d.xmat[bid].reshape(3, 3).copy()
             if noise.tracking_noise_m > 0:
-                pos += self._track_rng.normal(0.0, noise.tracking_noise_m, 3)
+                pos += track.normal(0.0, noise.tracking_noise_m, 3)
             if noise.tracking_noise_rad > 0:
-                rotvec = self._track_rng.normal(0.0, noise.tracking_noise_rad, 3)
+                rotvec = track.normal(0.0, noise.tracking_noise_rad, 3)
                 angle = float(np.linalg.norm(rotvec))
                 quat = np.empty(4)
                 mujoco.mju_axisAngle2Quat(quat, rotvec / max(angle, 1e-12), angle)

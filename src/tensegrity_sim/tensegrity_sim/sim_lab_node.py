@@ -10,6 +10,16 @@ faults (``/sim/faults``). Faults of the QTM and BLE side and damage of the robot
 each motor's fraction of its commanded rotor speed, 0 = dead; ``floor_friction``: factor on the
 strut-floor friction; see :class:`tensegrity_sim.physics.Damage`) are parameters, settable at
 start and at runtime.
+
+Several robots (``robots: N``, issue 27): N physics worlds in this one process (measured against
+N worker processes: ``tests/benchmarks/bench_fleet_physics.py``), one ``/clock``, one QTM stream
+carrying every robot's bodies, every robot's struts on the one bus; robot ``i`` is ``robot_i``
+(:mod:`tensegrity_sim.fleet_layout`: names, seeds, its arena's place) and its per-robot topics
+(lockstep, schedule, ground truth, faults, interventions, the pacing stream) are under
+``/robot_i/``. A hold of any robot's driver holds the whole lab; a robot whose scheduled start
+has come before its drive waits there alone (its world frozen) while the others run on: every
+robot's drives stay exact against its own physics, in its own time. One robot (N = 1) is exactly
+the one-robot lab: no namespace, the same names, bytes and determinism.
 """
 
 from __future__ import annotations
@@ -23,6 +33,8 @@ import struct
 import sys
 import threading
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -47,12 +59,24 @@ from tensegrity_common import (
     init_without_signal_handlers,
     install_stop_handlers,
     make_executor,
+    robot_topic,
     spin_until_stopped,
 )
 from tensegrity_msgs.msg import RigidBody, RigidBodyArray
 from tensegrity_sim import lab_state
 from tensegrity_sim.ble_struts import BleStrutLab, StrutSpec
 from tensegrity_sim.dbus_bus import DbusDaemon
+from tensegrity_sim.fleet_layout import (
+    DEFAULT_SPACING,
+    SINGLE_ADDRESSES,
+    SINGLE_BLE_NAMES,
+    SINGLE_BODIES,
+    STRUTS_PER_ROBOT,
+    RobotLayout,
+    fleet_layout,
+    robot_seed,
+    write_fleet_file,
+)
 from tensegrity_sim.physics import (
     Damage,
     NoiseModel,
@@ -64,6 +88,11 @@ from tensegrity_sim.robots import DEFAULT_ROBOT, load_robot
 from tensegrity_sim.start_hold import GIVE_UP, SUPERSEDED, StartHold
 
 INTERVENTIONS_TOPIC = "/lab/interventions"  # std_msgs/String, one per lab-assistant reset
+# A robot's own topics, relative: the one robot's at the root, a fleet's robot_i's under /robot_i
+ROBOT_TOPICS = {"truth": "sim/rigid_bodies", "pose": "sim/robot_pose", "faults": "sim/faults",
+                "interventions": INTERVENTIONS_TOPIC.lstrip("/"),
+                "mocap": "mocap/rigid_bodies"}  # fmt: skip
+PARALLEL_STEPS = 20  # owed steps per robot from which a fleet steps its worlds in threads
 LAB_SAMPLE_PERIOD = 1.0  # s: longest single MuJoCo call of an advance (physics.step chunks)
 CLOCK_REPEAT = 0.1  # wall s: a held lab repeats its /clock (best effort in every node) this often
 PLANNER_CHECK = 0.25  # wall s: a lab held at a scheduled start looks for the planner this often
@@ -133,6 +162,56 @@ def damage_of(motor_gains: Any, floor_friction: Any) -> Damage:
     return Damage(motor_gains=tuple(gains), floor_friction=float(floor_friction))  # type: ignore[arg-type]
 
 
+@dataclasses.dataclass(eq=False)
+class SimRobot:
+    """One robot of the lab: its world, its motors' commands, its lockstep and its schedule.
+
+    ``hold_until``/``rest_request``/``commanded`` are written by ROS and BLE callbacks, the rest
+    only by the physics thread.
+    """
+
+    layout: RobotLayout
+    physics: TensegrityPhysics
+    seed: int
+    damage: Damage
+    reset_seed: int = 0
+    commanded: list[int] = dataclasses.field(default_factory=lambda: [0, 0, 0])
+    interventions: int = 0
+    hold_until: float | None = None  # sim s of the driver's hold; None: none
+    rest_request: float | None = None  # a new schedule the physics thread has not seen
+    scheduler: frozenset[tuple[int, ...]] = frozenset()  # the publishers of its schedule
+    mocap_stamp: float = math.nan  # newest stamp of this robot's graph mocap stream
+    mocap_seen: float = 0.0  # monotonic time of its last message
+    # the physics thread's state of this robot (the lab loop)
+    owed: int = 0  # physics steps not taken yet
+    applied: tuple[int, int, int] = (0, 0, 0)
+    # its own frame count: the lab's frames its world has advanced through (its step pattern,
+    # schedule and quiet time count in them); a fleet's robot waiting at a scheduled start does
+    # not advance (frozen), one robot always does (the lab holds instead)
+    frame: int = 0
+    bodies: list[Any] = dataclasses.field(default_factory=list)  # its last tracked bodies
+    bodies_frame: int = -1  # the frame they are of (-1: none; a reset invalidates them)
+    quiet_since: int | None = None  # frame since which the motors are off
+    classified: float | None = None  # the hold time last seen, and whether it asked "now"
+    hold_now: bool = False
+    rest: float = 0.0  # the planner's schedule: rest between drives (s)
+    rest_frames: int = 0
+    start_frame: int | None = None  # its next drive starts here at the earliest
+    reset_pending: bool = False  # a new schedule: back at the start pose on a stream frame
+    drive_active: bool = False  # a hold "now" began a drive that has not released yet
+    pubs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    offset: np.ndarray | None = None  # m, added to every position it reports (None: at 0)
+
+    @property
+    def label(self) -> str:
+        """How logs name it: '' for the one robot, else 'robot_i: '."""
+        return f"{self.layout.namespace}: " if self.layout.namespace else ""
+
+    def place(self, position: np.ndarray) -> np.ndarray:
+        """A position of its world in the mocap frame (its arena's place)."""
+        return position if self.offset is None else position + self.offset
+
+
 class SimLabNode(Node):
     """Thin ROS shell: steps the physics in a thread, paces it, serves QTM and BLE."""
 
@@ -146,7 +225,12 @@ class SimLabNode(Node):
         noise_name = str(d("noise", "default").value)
         robot_name = str(d("robot", DEFAULT_ROBOT).value)  # tensegrity_sim.robots: name or .json
         tracking_noise = float(d("tracking_noise_m", 0.0).value)
-        self.body_names: list[str] = list(d("bodies", ["strut_1", "strut_2", "strut_3"]).value)
+        # Robots hosted (issue 27): 1 = the one-robot lab; N > 1: robot_1..robot_N
+        # (tensegrity_sim.fleet_layout), each its own world, struts, bodies and arena.
+        robots = d("robots", 1).value
+        spacing = float(d("robot_spacing", DEFAULT_SPACING).value)
+        fleet_file = str(d("fleet_file", "").value)  # write the fleet file of the robots here
+        bodies = list(d("bodies", list(SINGLE_BODIES)).value)
         qtm_host = str(d("qtm_host", "127.0.0.1").value)
         qtm_port = int(d("qtm_port", 22223).value)
         self.frequency = float(d("qtm_frequency", 300.0).value)
@@ -162,12 +246,8 @@ class SimLabNode(Node):
         self.arena_radius = float(d("arena_radius", 1.0).value)
         self.settle_delay = float(d("settle_delay", 1.0).value)
         socket_path = str(d("dbus_socket", "").value) or default_dbus_socket()
-        ble_names = list(d("ble_names", ["TQD-Strut-1", "TQD-Strut-2", "TQD-Strut-3"]).value)
-        ble_addresses = list(
-            d(
-                "ble_addresses", ["C0:FF:EE:00:00:01", "C0:FF:EE:00:00:02", "C0:FF:EE:00:00:03"]
-            ).value
-        )
+        ble_names = list(d("ble_names", list(SINGLE_BLE_NAMES)).value)
+        ble_addresses = list(d("ble_addresses", list(SINGLE_ADDRESSES)).value)
         encoding = str(d("ble_encoding", "ascii").value)
         terminator = str(d("ble_terminator", "").value)
         # Strut safety contract: motor off when no valid command for this long (0 = no watchdog).
@@ -203,12 +283,19 @@ class SimLabNode(Node):
             self.clock_wall_period = 0.0  # real time (or slower): every clock_period
         if pacing_qos not in ("sensor_data", "reliable"):
             raise ValueError(f"pacing_qos must be 'sensor_data' or 'reliable', got {pacing_qos!r}")
-        if len(self.body_names) != 3:
-            raise ValueError(
-                f"bodies needs exactly 3 names (the motor struts), got {self.body_names}"
-            )
-        if len(ble_names) != 3 or len(ble_addresses) != 3:
+        if isinstance(robots, bool) or not isinstance(robots, int) or robots < 1:
+            raise ValueError(f"robots must be an integer >= 1 (robots hosted), got {robots!r}")
+        if robots == 1 and len(bodies) != 3:
+            raise ValueError(f"bodies needs exactly 3 names (the motor struts), got {bodies}")
+        if robots == 1 and (len(ble_names) != 3 or len(ble_addresses) != 3):
             raise ValueError("ble_names and ble_addresses need exactly 3 entries (3 motor struts)")
+        # names, addresses and places of the robots; ValueError names a collision
+        layouts = fleet_layout(robots, bodies, ble_names, ble_addresses, spacing)
+        if robots > 1 and (state_dir or resume_after >= 0):
+            raise ValueError(
+                f"state_dir / resume_after (deterministic resume) are for one robot; robots is "
+                f"{robots} (resuming a fleet run is not supported yet)"
+            )
         robot = load_robot(robot_name)  # ValueError names an unknown robot or a bad file
         if noise_name == "none":
             noise = NoiseModel.none()
@@ -216,91 +303,134 @@ class SimLabNode(Node):
             noise = dataclasses.replace(robot.noise, tracking_noise_m=tracking_noise)
         else:
             raise ValueError(f"noise must be 'default' or 'none', got {noise_name!r}")
-
-        names = (self.body_names[0], self.body_names[1], self.body_names[2])
-        self.damage = damage_of(
+        top_damage = damage_of(
             self.get_parameter("motor_gains").value, self.get_parameter("floor_friction").value
         )
+        # A fleet's robots are damaged each on its own: robot_<i>.motor_gains / .floor_friction
+        # (default: the top-level values), at start and at runtime.
+        self.damage_params: dict[str, tuple[int, str]] = {}
+        damages = [top_damage]
+        if robots > 1:
+            damages = []
+            for layout in layouts:
+                key = layout.namespace
+                gains = d(f"{key}.motor_gains", list(top_damage.motor_gains)).value
+                friction = d(f"{key}.floor_friction", top_damage.floor_friction).value
+                damages.append(damage_of(gains, friction))
+                self.damage_params[f"{key}.motor_gains"] = (layout.index - 1, "motor_gains")
+                self.damage_params[f"{key}.floor_friction"] = (layout.index - 1, "floor_friction")
+        if fleet_file:
+            try:
+                write_fleet_file(fleet_file, layouts)
+            except OSError as exc:
+                raise ValueError(f"fleet_file {fleet_file!r}: cannot write it ({exc})") from None
+
         # The lab steps only up to a frame someone looks at and checks for faults after every such
         # advance; it needs no yaw samples in between (the graph unwraps yaw from the mocap
         # stream), so each advance is one MuJoCo call: fewer GIL round trips on the serial path.
-        config = robot.physics_config(body_names=names, sample_period=LAB_SAMPLE_PERIOD)
-        self.physics = TensegrityPhysics(config, noise, seed, self.damage)
+        # The physics knows its bodies by their model names; the lab streams them by the robot's.
+        config = robot.physics_config(body_names=SINGLE_BODIES, sample_period=LAB_SAMPLE_PERIOD)
+        self.robots: list[SimRobot] = []
+        for layout, damage in zip(layouts, damages, strict=True):
+            if self.stop_requested.is_set():
+                raise StartupInterrupted("building the robots' worlds")
+            own_seed = robot_seed(seed, layout.index)
+            offset = None if layout.centre == (0.0, 0.0) else np.array([*layout.centre, 0.0])
+            self.robots.append(SimRobot(
+                layout, TensegrityPhysics(config, noise, own_seed, damage), own_seed, damage,
+                reset_seed=own_seed, offset=offset))  # fmt: skip
+        self.physics = self.robots[0].physics  # the one robot's (snapshots, resume)
+        self.body_names = [b for r in self.robots for b in r.layout.bodies]
         self.seed = seed
-        self.reset_seed = seed
         self.resume: lab_state.LabSnapshot | None = None
         # a resumed lab continues its clock after every snapshot so far (times never repeat)
         self.first_frame = max(lab_state.frames(self.state_dir), default=0) if self.state_dir else 0
         if resume_after >= 0:
             self.resume = self.find_snapshot(resume_after)
         self.lock = threading.Lock()
-        self.commanded = [0, 0, 0]
         self.stop_event = threading.Event()
+        # a fleet steps its worlds side by side when much is owed (flat out): MuJoCo's mj_step
+        # releases the GIL (bench_fleet_physics.py: 1.4-1.65x over one thread on 2 cores)
+        self.pool = ThreadPoolExecutor(len(self.robots), "physics-robot") if robots > 1 else None
 
         self.clock_pub = self.create_publisher(Clock, "/clock", QoSProfile(depth=10))
-        self.truth_pub = self.create_publisher(
-            RigidBodyArray, "/sim/rigid_bodies", qos_profile_sensor_data
-        )
-        self.pose_pub = self.create_publisher(
-            PoseStamped, "/sim/robot_pose", qos_profile_sensor_data
-        )
-        self.fault_pub = self.create_publisher(String, "/sim/faults", QoSProfile(depth=10))
-        # Each time the lab assistant carries the robot back into the arena: in a real lab a person
-        # does it, so the planner counts it as a human intervention (trial metadata, Table I).
-        self.interventions = 0
-        self.intervention_pub = self.create_publisher(String, INTERVENTIONS_TOPIC, 10)
+        for r in self.robots:
+            t = r.layout.topic
+            r.pubs["truth"] = self.create_publisher(
+                RigidBodyArray, t(ROBOT_TOPICS["truth"]), qos_profile_sensor_data
+            )
+            r.pubs["pose"] = self.create_publisher(
+                PoseStamped, t(ROBOT_TOPICS["pose"]), qos_profile_sensor_data
+            )
+            r.pubs["faults"] = self.create_publisher(
+                String, t(ROBOT_TOPICS["faults"]), QoSProfile(depth=10)
+            )
+            # Each time the lab assistant carries the robot back into the arena: in a real lab a
+            # person does it, so the planner counts it as a human intervention (trial metadata,
+            # Table I).
+            r.pubs["interventions"] = self.create_publisher(
+                String, t(ROBOT_TOPICS["interventions"]), 10
+            )
         # Pacing to the graph: the mocap stream's newest stamp (raw CDR, no deserialisation).
         self.max_mocap_lag = float(d("max_mocap_lag", 0.25).value)
-        self.mocap_stamp = math.nan
-        self.mocap_seen = 0.0  # monotonic time of the last /mocap/rigid_bodies message
         # every pause of the physics (wall s) by kind: logged and written at the end
         self.pauses = {"hold": PauseStats(), "start hold": PauseStats(),
                        "pacing wait": PauseStats()}  # fmt: skip
         self.pacing_gave_up = 0  # pacing waits ended by a quiet stream, not by the graph
         self.clock_repeats = 0  # /clock repeated during a long hold
         self.snapshots = 0
-        self.mocap_event = threading.Event()  # set by every /mocap/rigid_bodies message
+        self.mocap_event = threading.Event()  # set by every robot's /mocap/rigid_bodies message
         if self.max_mocap_lag > 0:
             # reliable on the sim graph (its bridge is): a lost sample (the newest stamp before
             # the lab waits) would hold the lab until the stream counts as quiet (1 s wall)
             pacing = (QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
                       if pacing_qos == "reliable" else qos_profile_sensor_data)  # fmt: skip
-            self.create_subscription(
-                RigidBodyArray, "/mocap/rigid_bodies", self.on_mocap, pacing, raw=True
-            )
+            for r in self.robots:
+                self.create_subscription(
+                    RigidBodyArray, r.layout.topic(ROBOT_TOPICS["mocap"]),
+                    self.robot_callback(self.on_mocap, r), pacing, raw=True,
+                )  # fmt: skip
         # Lockstep with the motor driver (its `sim_lockstep`, tensegrity_driver/sim_lockstep.py):
         # the physics holds where the driver asks (at motors-on before the start is written, at
         # motors-off until the stop is), so a drive is as long in the physics as stamped however
         # fast the lab runs. A hold nobody releases within `lockstep_timeout` wall seconds
-        # (the driver died) is dropped: a dead driver cannot freeze the lab.
+        # (the driver died) is dropped: a dead driver cannot freeze the lab. In a fleet every
+        # robot's driver holds the whole lab (one clock) on its own robot's topics.
         self.lockstep_timeout = float(d("lockstep_timeout", 2.0).value)
-        self.hold_until: float | None = None  # sim seconds; None: no hold
         self.hold_changed = threading.Event()
-        self.held_pub = self.create_publisher(Clock, HELD_TOPIC, LOCKSTEP_QOS)
-        self.create_subscription(Clock, HOLD_TOPIC, self.on_hold, LOCKSTEP_QOS, raw=True)
         # The planner's schedule (deterministic mode, tensegrity_common.lockstep): every drive
         # starts exactly `rest` s after the previous one ended; the lab runs the rest and holds
         # there until the drive begins: never gives up while the planner (the schedule's
         # publisher) is in the ROS graph; once it has been gone `rest_timeout` wall s, runs on.
+        # In a fleet each robot has its own schedule (and planner client); the lab holds while
+        # any robot's scheduled start has come and its drive has not begun.
         self.rest_timeout = float(d("rest_timeout", 20.0).value)
         if not self.rest_timeout >= 0:
             raise ValueError(f"rest_timeout must be >= 0 wall s, got {self.rest_timeout}")
         self.start_gave_up = 0  # scheduled starts given up: the experiment is not exact after
         self.start_superseded = 0  # scheduled starts a new planner's arrival ended
-        self.scheduler: frozenset[tuple[int, ...]] = frozenset()  # the schedule's publishers
-        self.rest_request: float | None = None  # a new schedule the physics thread has not seen
-        self.create_subscription(Float64, REST_TOPIC, self.on_rest, LOCKSTEP_QOS)
-        # how each schedule began (start pose or a resumed experiment's snapshot): the planner
-        # re-centres before a resumed run's first trial as the uninterrupted run did
-        self.scheduled_pub = self.create_publisher(String, SCHEDULED_TOPIC, LOCKSTEP_QOS)
+        for r in self.robots:
+            ns = r.layout.namespace
+            r.pubs["held"] = self.create_publisher(Clock, robot_topic(HELD_TOPIC, ns), LOCKSTEP_QOS)
+            self.create_subscription(Clock, robot_topic(HOLD_TOPIC, ns),
+                                     self.robot_callback(self.on_hold, r), LOCKSTEP_QOS,
+                                     raw=True)  # fmt: skip
+            self.create_subscription(Float64, robot_topic(REST_TOPIC, ns),
+                                     self.robot_callback(self.on_rest, r), LOCKSTEP_QOS)  # fmt: skip
+            # how each schedule began (start pose or a resumed experiment's snapshot): the
+            # planner re-centres before a resumed run's first trial as the uninterrupted run did
+            r.pubs["scheduled"] = self.create_publisher(
+                String, robot_topic(SCHEDULED_TOPIC, ns), LOCKSTEP_QOS
+            )
 
         struts = [
             StrutSpec(
                 name, address, encoding=encoding, terminator=terminator, watchdog_timeout=watchdog
             )
-            for name, address in zip(ble_names, ble_addresses, strict=True)
+            for r in self.robots
+            for name, address in zip(r.layout.ble_names, r.layout.addresses, strict=True)
         ]
-        self.strut_names = ble_names
+        self.strut_names = [s.name for s in struts]
         self.qtm = QtmServer(self.body_names, qtm_host, qtm_port, self.frequency, seed)
         self.qtm.set_frame_number(self.first_frame)
         self.dbus = DbusDaemon(Path(socket_path))
@@ -324,18 +454,31 @@ class SimLabNode(Node):
             self.add_on_set_parameters_callback(self.on_parameters)
             self.thread = threading.Thread(target=self.run, name="physics", daemon=True)
             self.thread.start()
+            fleet = ""
+            if robots > 1:
+                fleet = f", {robots} robots {[r.layout.namespace for r in self.robots]}"
+            if fleet_file:
+                fleet += f", fleet file {fleet_file}"
             self.get_logger().info(
                 f"sim_lab ready: QTM RT on {qtm_host}:{self.qtm.port} "
-                f"({self.frequency:.0f} Hz sim), BLE struts {ble_names} on "
+                f"({self.frequency:.0f} Hz sim), BLE struts {self.strut_names} on "
                 f"DBUS_SYSTEM_BUS_ADDRESS={self.bus_address}, "
                 f"real_time_factor={self.rtf or 'max'}, robot={robot.name}, noise={noise_name}, "
-                f"seed={seed}"
+                f"seed={seed}{fleet}"
             )
         except BaseException:
             self.stop_event.set()
             for server in reversed(started):
                 server.stop()
+            if self.pool is not None:
+                self.pool.shutdown(wait=False)
             raise
+
+    @staticmethod
+    def robot_callback(callback: Callable[[SimRobot, Any], None], robot: SimRobot
+                       ) -> Callable[[Any], None]:  # fmt: skip
+        """A subscription callback of one robot's topic."""
+        return lambda msg: callback(robot, msg)
 
     def check_stop(self, step: str) -> None:
         """Give up start-up (StartupInterrupted) when SIGINT/SIGTERM arrived."""
@@ -343,75 +486,87 @@ class SimLabNode(Node):
             self.get_logger().info(f"stop requested during start-up ({step}): stopping")
             raise StartupInterrupted(step)
 
-    def on_mocap(self, raw: bytes) -> None:
+    def on_mocap(self, robot: SimRobot, raw: bytes) -> None:
         """Remember the header stamp of the newest mocap message (CDR: 4-byte header, sec, nsec)."""
         sec, nanosec = struct.unpack_from("<iI", raw, 4)
-        self.mocap_stamp = sec + nanosec * 1e-9
-        self.mocap_seen = time.monotonic()
+        robot.mocap_stamp = sec + nanosec * 1e-9
+        robot.mocap_seen = time.monotonic()
         self.mocap_event.set()
 
-    def on_hold(self, raw: bytes) -> None:
+    def on_hold(self, robot: SimRobot, raw: bytes) -> None:
         """The driver's hold (rosgraph_msgs/Clock CDR: 4-byte header, sec, nanosec; 0: none)."""
         sec, nanosec = struct.unpack_from("<iI", raw, 4)
-        self.hold_until = sec + nanosec * 1e-9 if (sec or nanosec) else None
+        robot.hold_until = sec + nanosec * 1e-9 if (sec or nanosec) else None
         self.hold_changed.set()
 
-    def on_rest(self, msg: Float64) -> None:
+    def on_rest(self, robot: SimRobot, msg: Float64) -> None:
         """The planner's schedule: rest between drives (s; <= 0 ends the schedule)."""
-        self.scheduler = self.schedule_publishers()  # the planner now: its hold waits for it
-        self.rest_request = float(msg.data) if math.isfinite(msg.data) else 0.0
+        robot.scheduler = self.schedule_publishers(robot)  # the planner now: its hold waits
+        robot.rest_request = float(msg.data) if math.isfinite(msg.data) else 0.0
         self.hold_changed.set()
 
-    def hold_for_drive(self, sim_time: float) -> bool:
-        """At a scheduled start: hold the physics until a drive begins (a driver hold arrives).
+    def hold_for_drive(self, sim_time: float, robots: list[SimRobot]) -> list[SimRobot]:
+        """At scheduled starts: hold the physics until each robot's drive begins (its hold).
 
-        Also ends at a new schedule or at stop. Never gives up while the planner (the publisher
-        of the schedule) is in the ROS graph, however long it is silent; once it has been out of
-        the graph for `rest_timeout` wall s in a row, warned and counted, the lab runs on (False):
-        a dead planner does not freeze the lab, and the experiment from there is not exact. A new
-        publisher of the schedule (a restarted planner; the dead one's entry lingers until its
-        DDS lease runs out) ends the hold at once: its pre-flight waits for mocap frames.
+        A robot stops waiting at a new schedule of its own; all at stop. Never gives a start up
+        while that robot's planner (the publisher of its schedule) is in the ROS graph, however
+        long it is silent; once it has been out of the graph for `rest_timeout` wall s in a row,
+        warned and counted, the lab runs on: a dead planner does not freeze the lab, and that
+        robot's experiment from there is not exact. A new publisher of a robot's schedule (a
+        restarted planner; the dead one's entry lingers until its DDS lease runs out) ends its
+        wait at once: its pre-flight waits for mocap frames. Returns the robots whose drive did
+        not begin.
         """
         self.publish_clock(sim_time)
         start = clock_sent = time.monotonic()
-        watch = StartHold(self.rest_timeout, start)
+        watches = {id(r): StartHold(self.rest_timeout, start) for r in robots}
         checked = -math.inf
         told = 0  # rest_timeouts of the hold reported (a live but silent planner)
-        began = True
         at = sim_time + 1 / self.frequency
+        waiting = list(robots)
+        gave_up: list[SimRobot] = []
         while not self.stop_event.is_set():
             self.hold_changed.clear()
-            if self.hold_until is not None or self.rest_request is not None:
+            waiting = [r for r in waiting if r.hold_until is None and r.rest_request is None]
+            if not waiting:
                 break
             now = time.monotonic()
             if now - checked >= PLANNER_CHECK:
                 checked = now
-                publishers = self.schedule_publishers()
-                if not self.scheduler:  # not in the graph cache yet when the schedule came
-                    self.scheduler = publishers
-                present = bool(publishers & self.scheduler)
-                verdict = watch.decide(now, present, newcomer=bool(publishers - self.scheduler))
-                if verdict == SUPERSEDED:
-                    self.start_superseded += 1
-                    self.get_logger().warning(
-                        f"no drive began at the scheduled start t={at:.3f} s and a new planner "
-                        f"(publisher of {REST_TOPIC}) joined the ROS graph: running on until its "
-                        "schedule (which puts the robot back) arrives"
+                silent = False
+                for r in list(waiting):
+                    publishers = self.schedule_publishers(r)
+                    if not r.scheduler:  # not in the graph cache yet when the schedule came
+                        r.scheduler = publishers
+                    present = bool(publishers & r.scheduler)
+                    verdict = watches[id(r)].decide(
+                        now, present, newcomer=bool(publishers - r.scheduler)
                     )
-                    began = False
+                    topic = robot_topic(REST_TOPIC, r.layout.namespace)
+                    if verdict == SUPERSEDED:
+                        self.start_superseded += 1
+                        self.get_logger().warning(
+                            f"{r.label}no drive began at the scheduled start t={at:.3f} s and a "
+                            f"new planner (publisher of {topic}) joined the ROS graph: running on "
+                            "until its schedule (which puts the robot back) arrives"
+                        )
+                    elif verdict == GIVE_UP:
+                        self.start_gave_up += 1
+                        self.get_logger().warning(
+                            f"{r.label}no drive began at the scheduled start t={at:.3f} s and the "
+                            f"planner (publisher of {topic}) has been out of the ROS graph for "
+                            f"{watches[id(r)].gone_for(now):.1f} s (rest_timeout "
+                            f"{self.rest_timeout:g} s): running on (scheduled start given up, "
+                            f"{self.start_gave_up} so far: the experiment from here is NOT exact)"
+                        )
+                    else:
+                        silent = silent or present
+                        continue
+                    waiting.remove(r)
+                    gave_up.append(r)
+                if not waiting:
                     break
-                if verdict == GIVE_UP:
-                    self.start_gave_up += 1
-                    self.get_logger().warning(
-                        f"no drive began at the scheduled start t={at:.3f} s and the planner "
-                        f"(publisher of {REST_TOPIC}) has been out of the ROS graph for "
-                        f"{watch.gone_for(now):.1f} s (rest_timeout {self.rest_timeout:g} s): "
-                        f"running on (scheduled start given up, {self.start_gave_up} so far: "
-                        "the experiment from here is NOT exact)"
-                    )
-                    began = False
-                    break
-                if present and now - start > (told + 1) * max(self.rest_timeout, 1.0):
+                if silent and now - start > (told + 1) * max(self.rest_timeout, 1.0):
                     told += 1
                     self.get_logger().info(
                         f"still holding at the scheduled start t={at:.3f} s after "
@@ -421,13 +576,14 @@ class SimLabNode(Node):
             clock_sent = self.repeat_clock(sim_time, clock_sent, now)
             self.hold_changed.wait(0.05)
         self.pauses["start hold"].add(time.monotonic() - start)
-        return began
+        return gave_up
 
-    def schedule_publishers(self) -> frozenset[tuple[int, ...]]:
-        """Endpoint GIDs of the publishers of the planner's schedule in the ROS graph now."""
+    def schedule_publishers(self, robot: SimRobot) -> frozenset[tuple[int, ...]]:
+        """Endpoint GIDs of the publishers of a robot's schedule in the ROS graph now."""
         try:
+            topic = robot_topic(REST_TOPIC, robot.layout.namespace)
             return frozenset(tuple(i.endpoint_gid)
-                             for i in self.get_publishers_info_by_topic(REST_TOPIC))  # fmt: skip
+                             for i in self.get_publishers_info_by_topic(topic))  # fmt: skip
         except Exception:  # the context is shutting down: nobody will drive
             return frozenset()
 
@@ -443,49 +599,60 @@ class SimLabNode(Node):
         self.clock_repeats += 1
         return now
 
-    def hold(self, sim_time: float) -> None:
-        """Hold the physics at `sim_time` (on /clock and confirmed) while the driver's hold lasts."""
+    def hold(self, sim_time: float, robots: list[SimRobot]) -> None:
+        """Hold the physics at `sim_time` while the holds of ``robots`` last.
+
+        The time goes out on /clock and is confirmed to each robot's driver.
+        """
         self.publish_clock(sim_time)
-        self.held_pub.publish(Clock(clock=seconds_to_msg(sim_time)))
+        for r in robots:
+            r.pubs["held"].publish(Clock(clock=seconds_to_msg(sim_time)))
         start = clock_sent = time.monotonic()
+        waiting = list(robots)
         while not self.stop_event.is_set():
             self.hold_changed.clear()
-            until = self.hold_until
-            if until is None or until > sim_time + 1e-9:
+            waiting = [r for r in waiting
+                       if r.hold_until is not None and r.hold_until <= sim_time + 1e-9]  # fmt: skip
+            if not waiting:
                 break
             clock_sent = self.repeat_clock(sim_time, clock_sent, time.monotonic())
             if time.monotonic() - start > self.lockstep_timeout:
-                self.get_logger().warning(
-                    f"the motor driver did not release its hold at t={sim_time:.3f} s within "
-                    f"{self.lockstep_timeout:g} s: running on"
-                )
-                self.hold_until = None
+                for r in waiting:
+                    self.get_logger().warning(
+                        f"{r.label}the motor driver did not release its hold at "
+                        f"t={sim_time:.3f} s within {self.lockstep_timeout:g} s: running on"
+                    )
+                    r.hold_until = None
                 break
             self.hold_changed.wait(0.05)
         self.pauses["hold"].add(time.monotonic() - start)
 
     def wait_for_graph(self, sim_time: float) -> None:
-        """Hold the physics while the mocap stream in the graph lags more than `max_mocap_lag`.
+        """Hold the physics while a robot's mocap stream lags more than `max_mocap_lag`.
 
         This makes `real_time_factor: 0` mean "as fast as the graph keeps up" and keeps any
         factor honest on a loaded machine. A stream that stopped (no message for 1 s wall, e.g.
-        the bridge is reconnecting) does not hold the lab.
+        the bridge is reconnecting, or that robot's graph is not up) does not hold the lab.
         """
         start = time.monotonic()
         caught_up = False
+        lagging: list[SimRobot] = []
         while not self.stop_event.is_set():
             self.mocap_event.clear()  # before the check: a message after it wakes the wait
-            lag = sim_time - self.mocap_stamp
-            if lag <= self.max_mocap_lag:
+            lagging = [r for r in self.robots if not sim_time - r.mocap_stamp <= self.max_mocap_lag]
+            if not lagging:
                 caught_up = True
                 break
-            if time.monotonic() - self.mocap_seen >= 1.0:  # the stream went quiet: run on
-                if time.monotonic() - start > 0.1:
+            now = time.monotonic()
+            if all(now - r.mocap_seen >= 1.0 for r in lagging):  # those went quiet: run on
+                if now - start > 0.1:
                     self.pacing_gave_up += 1
+                    lag = max(sim_time - r.mocap_stamp for r in lagging)
+                    who = "".join(f"{r.layout.namespace} " for r in lagging if r.layout.namespace)
                     self.get_logger().info(
-                        f"pacing: the graph's mocap stream lags {lag:.3f} s at t={sim_time:.3f} s "
-                        f"and no message came for 1 s (waited {time.monotonic() - start:.3f} s): "
-                        "running on"
+                        f"pacing: the graph's mocap stream {who}lags {lag:.3f} s at "
+                        f"t={sim_time:.3f} s and no message came for 1 s (waited "
+                        f"{now - start:.3f} s): running on"
                     )
                 break
             self.mocap_event.wait(0.01)
@@ -497,12 +664,13 @@ class SimLabNode(Node):
 
     # -- BLE and faults ----------------------------------------------------------------------
     def on_speed(self, strut_index: int, speed: int) -> None:
-        """A strut's firmware decoded a command: the motor follows it."""
+        """A strut's firmware decoded a command: its robot's motor follows it."""
+        robot = self.robots[strut_index // STRUTS_PER_ROBOT]
         with self.lock:
-            self.commanded[strut_index] = int(speed)
+            robot.commanded[strut_index % STRUTS_PER_ROBOT] = int(speed)
 
     def apply_faults(self, params: list[Parameter]) -> None:
-        """Apply fault-injection parameters to the QTM server and the BLE struts."""
+        """Apply fault-injection parameters to the QTM server, the BLE struts and the robots."""
         for p in params:
             value = p.value
             if p.name == "occluded_bodies":
@@ -521,37 +689,51 @@ class SimLabNode(Node):
                     self.ble.set_ignore_writes(name, name in value)
             elif p.name == "drop_link" and value:
                 self.ble.drop_link(str(value))
-        gains = next((p.value for p in params if p.name == "motor_gains"), None)
-        friction = next((p.value for p in params if p.name == "floor_friction"), None)
-        if gains is not None or friction is not None:
+        changes: dict[int, dict[str, Any]] = {}
+        for p in params:
+            if self.damage_params and p.name in self.damage_params:
+                index, key = self.damage_params[p.name]
+                changes.setdefault(index, {})[key] = p.value
+            elif not self.damage_params and p.name in ("motor_gains", "floor_friction"):
+                changes.setdefault(0, {})[p.name] = p.value
+        for index, change in sorted(changes.items()):
+            robot = self.robots[index]
             with self.lock:  # the physics thread applies it between two mocap frames
-                self.damage = damage_of(
-                    self.damage.motor_gains if gains is None else gains,
-                    self.damage.floor_friction if friction is None else friction,
+                robot.damage = damage_of(
+                    change.get("motor_gains", robot.damage.motor_gains),
+                    change.get("floor_friction", robot.damage.floor_friction),
                 )
-            self.get_logger().warning(f"robot damage now: {self.damage.describe()}")
+            self.get_logger().warning(f"{robot.label}robot damage now: {robot.damage.describe()}")
 
     def on_parameters(self, params: list[Parameter]) -> SetParametersResult:
         """Runtime fault injection (e.g. `ros2 param set /sim_lab occluded_bodies [strut_2]`)."""
         fault_names = {
             "occluded_bodies", "absent_struts", "ignore_writes_struts", "frame_drop_probability",
-            "qtm_measuring", "drop_link", "qtm_restart", "motor_gains", "floor_friction",
+            "qtm_measuring", "drop_link", "qtm_restart",
         }  # fmt: skip
-        others = [p.name for p in params if p.name not in fault_names]
+        damage_names = set(self.damage_params) or {"motor_gains", "floor_friction"}
+        others = [p.name for p in params if p.name not in fault_names | damage_names]
         if others:
+            hint = ""
+            if self.damage_params and {"motor_gains", "floor_friction"} & set(others):
+                hint = " (a fleet's robots are damaged each on its own: robot_<i>.motor_gains, "
+                hint += "robot_<i>.floor_friction)"
             return SetParametersResult(
-                successful=False, reason=f"only fault parameters can change at runtime: {others}"
+                successful=False,
+                reason=f"only fault parameters can change at runtime: {others}{hint}",
             )
         for p in params:
             if p.name in ("drop_link",) and p.value and p.value not in self.strut_names:
                 return SetParametersResult(
                     successful=False, reason=f"unknown strut {p.value!r}; have {self.strut_names}"
                 )
-            if p.name in ("motor_gains", "floor_friction"):
+            if p.name in damage_names:
+                index, key = self.damage_params.get(p.name, (0, p.name))
+                damage = self.robots[index].damage
                 try:
                     damage_of(
-                        p.value if p.name == "motor_gains" else self.damage.motor_gains,
-                        p.value if p.name == "floor_friction" else self.damage.floor_friction,
+                        p.value if key == "motor_gains" else damage.motor_gains,
+                        p.value if key == "floor_friction" else damage.floor_friction,
                     )
                 except ValueError as exc:
                     return SetParametersResult(successful=False, reason=str(exc))
@@ -578,21 +760,29 @@ class SimLabNode(Node):
         change (the owed steps are taken first, so a command acts at its frame's time exactly as
         with frame-by-frame stepping). Frames are handed to the QTM server in batches: flushed
         before every sleep (so real time sends each frame at its time) and at least every
-        `batch_wall_period` of wall time when running flat out.
+        `batch_wall_period` of wall time when running flat out. Every robot's world runs on the
+        one lab clock: a hold of any robot holds them all.
         """
-        physics = self.physics
-        dt = physics.timestep
+        robots = self.robots
+        r0 = robots[0]  # the one robot's: snapshots and resume (refused for a fleet)
+        dt = r0.physics.timestep
         frame_period = 1.0 / self.frequency
         frame = self.first_frame  # 0, or after the snapshots of a resumed experiment
-        owed = 0  # physics steps not taken yet
         sim_time = frame * frame_period  # lab clock (s); physics time restarts at each reset
         next_clock = sim_time
         next_clock_wall = 0.0
-        quiet_since: int | None = frame  # frame since which the motors are off
+        for r in robots:
+            r.frame = frame
+            r.quiet_since = frame  # frame since which the motors are off
+        # A fleet does not hold the lab at a robot's scheduled start: that robot waits there
+        # (its world frozen, its last pose streamed) while the others run on; its drive starts
+        # on its own frame count exactly one rest after its previous one, so it is exact and
+        # deterministic whatever the others and the planner's hand-offs do. One robot: the lab
+        # holds (as ever: the same frames, bytes and stats).
+        freeze = len(robots) > 1
         settle_frames = self.settle_delay * self.frequency
         wall_start = time.monotonic() - (sim_time / self.rtf if self.rtf > 0 else 0.0)
         last_flush = wall_start
-        applied = (0, 0, 0)
         qtm = self.qtm
         self.publish_clock(sim_time)
         # A schedule starts on a frame where the physics' steps per frame begin their pattern
@@ -603,133 +793,165 @@ class SimLabNode(Node):
         # the next frame every mocap stream carries, so a drive starts, and (its length a whole
         # number of streamed frames) ends, on a frame the graph sees, at any stream divisor.
         on_stream = True  # every QTM stream carried the current frame (or none streams)
-        classified: float | None = None  # the hold time last seen, and whether it asked "now"
-        hold_now = False
-        # The planner's schedule (deterministic mode): a drive starts at `start_frame` at the
-        # earliest (`rest` after the previous drive's end); reaching it first, the lab holds.
-        rest = 0.0
-        start_frame: int | None = None
-        reset_pending = False  # a new schedule: the robot back at its start pose on a stream frame
-        drive_active = False  # a driver hold "now" began a drive that has not released yet
-        rest_frames = 0
+        # The planner's schedule (deterministic mode): a drive starts at a robot's `start_frame`
+        # at the earliest (`rest` after its previous drive's end); reaching it first, the lab
+        # holds.
         while not self.stop_event.is_set():
             if snapshot_end is not None:  # the lab as it continues after a drive's end
                 self.save_snapshot(lab_state.LabSnapshot(
                     end_time=snapshot_end, frame=frame, frequency=self.frequency,
                     phase_period=lab_state.phase_period(self.frequency, dt, qtm.divisors),
-                    owed=owed, applied=list(applied),
-                    quiet_frames=None if quiet_since is None else frame - quiet_since, rest=rest,
-                    start_in=None if start_frame is None else start_frame - frame,
-                    seed=self.seed, reset_seed=self.reset_seed, interventions=self.interventions,
-                    qtm_rng=qtm.rng_state(), physics=physics.get_state()))  # fmt: skip
+                    owed=r0.owed, applied=list(r0.applied),
+                    quiet_frames=None if r0.quiet_since is None else frame - r0.quiet_since,
+                    rest=r0.rest,
+                    start_in=None if r0.start_frame is None else r0.start_frame - frame,
+                    seed=r0.seed, reset_seed=r0.reset_seed, interventions=r0.interventions,
+                    qtm_rng=qtm.rng_state(), physics=r0.physics.get_state()))  # fmt: skip
                 snapshot_end = None
-            request = self.rest_request
-            if request is not None:
-                self.rest_request = None
-                rest, start_frame, reset_pending = max(0.0, request), None, request > 0
-                rest_frames = round(rest * self.frequency)
+            for r in robots:
+                request = r.rest_request
+                if request is not None:
+                    r.rest_request = None
+                    r.rest, r.start_frame, r.reset_pending = max(0.0, request), None, request > 0
+                    r.rest_frames = round(r.rest * self.frequency)
             resume = self.resume
-            if reset_pending and resume is not None and abs(resume.rest - rest) > 1e-9:
+            if r0.reset_pending and resume is not None and abs(resume.rest - r0.rest) > 1e-9:
                 self.get_logger().warning(
                     f"resume: the snapshot's rest {resume.rest:g} s is not the schedule's "
-                    f"{rest:g} s: the robot starts afresh instead"
+                    f"{r0.rest:g} s: the robot starts afresh instead"
                 )
                 resume = self.resume = None
-            if reset_pending and resume is not None:
-                if frame % resume.phase_period == resume.phase:  # where the snapshot was taken
-                    reset_pending, self.resume = False, None
-                    owed, applied, quiet_since, start_frame = self.restore(resume, frame)
-                    self.publish_scheduled(rest, True, start_frame)
-            elif reset_pending and on_stream and frame % step_period == 0:
-                owed, quiet_since, reset_pending = 0, frame, False
-                self.start_schedule(sim_time)
-                start_frame = frame + rest_frames
-                self.publish_scheduled(rest, False, start_frame)
-            until = self.hold_until
-            if until is None and drive_active:  # released without an end hold (a failed drive)
-                drive_active = False
-                start_frame = frame + rest_frames if rest else None
-            if until is not None:
-                if until != classified:  # a new hold: at a time already reached, it means now
-                    classified, hold_now = until, until <= sim_time + 1e-9
-                    if not hold_now:  # a drive's end: a drive runs (even one started unheld)
-                        drive_active, start_frame = True, None
-                if hold_now:  # on a frame every stream carries, not before a scheduled start
-                    due = on_stream and not reset_pending and (
-                        start_frame is None or frame >= start_frame
-                    )
-                else:
-                    due = (frame + 1) * frame_period > until + 0.5 * frame_period
-                if due:
-                    qtm.flush()  # the graph sees every frame so far while the lab holds
-                    if hold_now:
-                        drive_active, start_frame = True, None
-                    self.hold(sim_time)  # the frame at `until` (or the current one) was the last
-                    if drive_active and self.hold_until is None:  # released at the drive's end
-                        drive_active = False
-                        start_frame = frame + rest_frames if rest else None
-                        if not hold_now and rest and self.state_dir is not None:
+            for r in robots:
+                if r.reset_pending and resume is not None and r is r0:
+                    if frame % resume.phase_period == resume.phase:  # where the snapshot was taken
+                        r.reset_pending, self.resume = False, None
+                        r.owed, r.applied, r.quiet_since, r.start_frame = self.restore(
+                            resume, frame
+                        )
+                        self.publish_scheduled(r, frame, True)
+                elif r.reset_pending and on_stream and r.frame % step_period == 0:
+                    r.owed, r.quiet_since, r.reset_pending = 0, r.frame, False
+                    self.start_schedule(r, sim_time)
+                    r.start_frame = r.frame + r.rest_frames
+                    self.publish_scheduled(r, frame, False)
+            due: list[SimRobot] = []  # robots whose hold stops the lab at this frame
+            starts: list[SimRobot] = []  # robots whose scheduled start is the next frame
+            for r in robots:
+                until = r.hold_until
+                if until is None and r.drive_active:  # released without an end hold (failed)
+                    r.drive_active = False
+                    r.start_frame = r.frame + r.rest_frames if r.rest else None
+                if until is not None:
+                    if until != r.classified:  # a new hold: at a time already reached, it is now
+                        r.classified, r.hold_now = until, until <= sim_time + 1e-9
+                        self.get_logger().debug(
+                            f"{r.label}hold {until:.4f} at frame {frame} ({sim_time:.4f} s): "
+                            f"{'now' if r.hold_now else 'end'}; start frame {r.start_frame}"
+                        )
+                        if not r.hold_now:  # a drive's end: a drive runs (even one started unheld)
+                            r.drive_active, r.start_frame = True, None
+                    if r.hold_now:  # on a frame every stream carries, not before a scheduled start
+                        is_due = on_stream and not r.reset_pending and (
+                            r.start_frame is None or r.frame >= r.start_frame
+                        )
+                    else:
+                        is_due = (frame + 1) * frame_period > until + 0.5 * frame_period
+                    if is_due:
+                        due.append(r)
+                elif (
+                    not freeze
+                    and r.start_frame is not None
+                    and r.frame + 1 >= r.start_frame
+                    and qtm.next_on_every_stream()
+                ):  # the scheduled start is the next frame: hold before it until the drive begins
+                    starts.append(r)
+            if due:
+                qtm.flush()  # the graph sees every frame so far while the lab holds
+                for r in due:
+                    if r.hold_now:
+                        r.drive_active, r.start_frame = True, None
+                self.hold(sim_time, due)  # the frame at `until` (or the current one) was the last
+                for r in due:
+                    if r.drive_active and r.hold_until is None:  # released at the drive's end
+                        r.drive_active = False
+                        r.start_frame = r.frame + r.rest_frames if r.rest else None
+                        if not r.hold_now and r.rest and self.state_dir is not None:
                             snapshot_end = sim_time  # a drive that reached its end
-            elif (
-                start_frame is not None
-                and frame + 1 >= start_frame
-                and qtm.next_on_every_stream()
-            ):  # the scheduled start is the next frame: hold before it until the drive begins
+            if starts:
+                self.get_logger().debug(
+                    f"scheduled start(s) at frame {frame + 1}: "
+                    + ", ".join(r.layout.namespace or "robot" for r in starts)
+                )
                 qtm.flush()
-                if not self.hold_for_drive(sim_time):
-                    start_frame = None  # nobody drove: run on
+                for r in self.hold_for_drive(sim_time, starts):
+                    r.start_frame = None  # nobody drove: run on
                 continue
-            with self.lock:
-                wanted = (self.commanded[0], self.commanded[1], self.commanded[2])
-                damage = self.damage
-            if damage != physics.damage:
-                physics.damage = damage
-            if wanted != applied:
-                owed = self.advance(owed, sim_time)
-                physics.set_speeds(wanted)
-                applied = wanted
-            owed += round((frame + 1) * frame_period / dt) - round(frame * frame_period / dt)
+            for r in robots:
+                with self.lock:
+                    wanted = (r.commanded[0], r.commanded[1], r.commanded[2])
+                    damage = r.damage
+                if damage != r.physics.damage:
+                    r.physics.damage = damage
+                if wanted != r.applied:
+                    self.advance([r], sim_time)
+                    r.physics.set_speeds(wanted)
+                    r.applied = wanted
+            moving: list[SimRobot] = []  # the robots whose world advances into the next frame
+            for r in robots:
+                if freeze and r.start_frame is not None and r.frame >= r.start_frame:
+                    continue  # at its scheduled start, its drive not begun: it waits there
+                f = r.frame
+                r.owed += round((f + 1) * frame_period / dt) - round(f * frame_period / dt)
+                r.frame += 1
+                moving.append(r)
             frame += 1
             sim_time = frame * frame_period
             streamed = qtm.wants_next_frame()
             truth = frame % self.ground_truth_divisor == 0
-            # Lab assistant: put the robot back when it left the arena and sits still.
-            check_arena = False
-            if any(applied):
-                quiet_since = None
-            elif quiet_since is None:
-                quiet_since = frame
-            elif frame - quiet_since > settle_frames:  # in frames: exact at any lab time
-                check_arena = True
-                quiet_since = frame
-            if streamed or truth or check_arena:
-                owed = self.advance(owed, sim_time)
+            # Lab assistant: put a robot back when it left its arena and sits still.
+            checks: list[SimRobot] = []
+            for r in moving:
+                if any(r.applied):
+                    r.quiet_since = None
+                elif r.quiet_since is None:
+                    r.quiet_since = r.frame
+                elif r.frame - r.quiet_since > settle_frames:  # in frames: exact at any lab time
+                    checks.append(r)
+                    r.quiet_since = r.frame
+            if streamed or truth:
+                self.advance(robots, sim_time)
+            elif checks:
+                self.advance(checks, sim_time)
             if streamed:
-                bodies = physics.tracked_bodies()
                 qtm.publish_frame(
-                    round(sim_time * 1e6), [(b.position, b.rotation) for b in bodies], flush=False
+                    round(sim_time * 1e6),
+                    [(r.place(b.position), b.rotation) for r in robots for b in self.tracked(r)],
+                    flush=False,
                 )
             else:
                 qtm.skip_frame()
             on_stream = qtm.on_every_stream()
             if truth:
-                self.publish_truth(sim_time, frame, physics.tracked_bodies())
+                for r in robots:
+                    self.publish_truth(r, sim_time, frame, self.tracked(r))
             if sim_time >= next_clock and (
                 not self.clock_wall_period or time.monotonic() >= next_clock_wall
             ):
                 self.publish_clock(sim_time)
                 next_clock = sim_time + self.clock_period
                 next_clock_wall = time.monotonic() + self.clock_wall_period
-            if check_arena:
-                centroid, _ = physics.robot_pose()
+            for r in checks:
+                centroid, _ = r.physics.robot_pose()
                 if math.hypot(centroid[0], centroid[1]) > self.arena_radius:
-                    self.interventions += 1
-                    text = (f"lab assistant: robot at ({centroid[0]:.2f}, {centroid[1]:.2f}) m left "
-                            f"the arena: carried back to the start (human intervention "
-                            f"{self.interventions})")  # fmt: skip
+                    r.interventions += 1
+                    x, y = r.place(centroid)[:2]
+                    text = (f"lab assistant: {r.layout.namespace or 'robot'} at ({x:.2f}, "
+                            f"{y:.2f}) m left {'its' if r.layout.namespace else 'the'} arena: "
+                            f"carried back to the start (human intervention "
+                            f"{r.interventions})")  # fmt: skip
                     self.get_logger().info(text)
-                    self.reset_robot()
-                    self.intervention_pub.publish(String(data=text))
+                    self.reset_robot(r)
+                    r.pubs["interventions"].publish(String(data=text))
             now = time.monotonic()
             if now - last_flush >= self.batch_wall_period:
                 qtm.flush()
@@ -747,15 +969,48 @@ class SimLabNode(Node):
                     wall_start -= ahead
         qtm.flush()
 
-    def advance(self, steps: int, sim_time: float) -> int:
-        """Take `steps` owed physics steps (a fault resets the robot); return 0 (none owed)."""
-        if steps > 0:
+    def tracked(self, robot: SimRobot) -> list[Any]:
+        """A robot's tracked bodies at its current frame.
+
+        One robot: as ever (its trial's tracking generator, a draw per call). A fleet: once per
+        frame of the robot's own count, its tracking noise seeded by (reset seed, that frame), so
+        a robot waiting at a scheduled start (its world frozen) streams the very pose it stopped
+        at and its noise does not depend on how long it waited or which lab frames were looked at.
+        """
+        if len(self.robots) == 1:
+            return robot.physics.tracked_bodies()
+        if robot.bodies_frame != robot.frame:
+            rng = np.random.default_rng([robot.reset_seed, robot.frame, 0x7AC4])
+            robot.bodies = robot.physics.tracked_bodies(rng)
+            robot.bodies_frame = robot.frame
+        return robot.bodies
+
+    def advance(self, robots: list[SimRobot], sim_time: float) -> None:
+        """Take the owed physics steps of ``robots`` (a fault resets that robot).
+
+        A fleet steps its worlds in threads when much is owed (MuJoCo releases the GIL); each
+        world is its own, so the result is the same as one after the other.
+        """
+        todo = [r for r in robots if r.owed > 0]
+        if not todo:
+            return
+
+        def step(r: SimRobot) -> PhysicsFault | None:
             try:
-                self.physics.step(steps * self.physics.timestep)
+                r.physics.step(r.owed * r.physics.timestep)
             except PhysicsFault as exc:
-                self.fault(f"physics fault at t={sim_time:.3f} s: {exc}; robot reset")
-                self.reset_robot()
-        return 0
+                return exc
+            return None
+
+        if self.pool is not None and len(todo) > 1 and max(r.owed for r in todo) >= PARALLEL_STEPS:
+            faults = list(self.pool.map(step, todo))
+        else:
+            faults = [step(r) for r in todo]
+        for r, exc in zip(todo, faults, strict=True):
+            r.owed = 0
+            if exc is not None:
+                self.fault(r, f"physics fault at t={sim_time:.3f} s: {exc}; robot reset")
+                self.reset_robot(r)
 
     def find_snapshot(self, end_time: float) -> lab_state.LabSnapshot | None:
         """The snapshot of the drive that ended at ``end_time`` (None, warned, if unusable)."""
@@ -797,16 +1052,17 @@ class SimLabNode(Node):
     def restore(
         self, snapshot: lab_state.LabSnapshot, frame: int
     ) -> tuple[int, tuple[int, int, int], int | None, int | None]:
-        """Continue from ``snapshot`` at ``frame`` (of its phase).
+        """Continue the one robot from ``snapshot`` at ``frame`` (of its phase).
 
         Returns the loop's owed steps, applied commands, quiet-since frame and next start.
         """
-        self.physics.set_state(snapshot.physics)
+        robot = self.robots[0]
+        robot.physics.set_state(snapshot.physics)
         with self.lock:
-            self.damage = self.physics.damage
+            robot.damage = robot.physics.damage
         self.qtm.set_rng_state(snapshot.qtm_rng)
-        self.seed, self.reset_seed = snapshot.seed, snapshot.reset_seed
-        self.interventions = snapshot.interventions
+        robot.seed, robot.reset_seed = snapshot.seed, snapshot.reset_seed
+        robot.interventions = snapshot.interventions
         a = snapshot.applied
         start = "when it comes" if snapshot.start_in is None else (
             f"at t={(frame + snapshot.start_in) / self.frequency:.3f} s"
@@ -822,73 +1078,87 @@ class SimLabNode(Node):
             None if snapshot.start_in is None else frame + snapshot.start_in,
         )
 
-    def publish_scheduled(self, rest: float, restored: bool, start_frame: int | None) -> None:
-        """Tell the planner how its schedule began (SCHEDULED_TOPIC, JSON; lab s)."""
-        self.scheduled_pub.publish(String(data=json.dumps({
-            "rest": rest, "restored": restored,
-            "start": None if start_frame is None else start_frame / self.frequency})))  # fmt: skip
+    def publish_scheduled(self, robot: SimRobot, frame: int, restored: bool) -> None:
+        """Tell the robot's planner how its schedule began (SCHEDULED_TOPIC, JSON; lab s).
 
-    def start_schedule(self, sim_time: float) -> None:
+        ``start``: the lab time of its next scheduled start (its own frames ahead of the lab's).
+        """
+        start = None if robot.start_frame is None else (
+            (frame + robot.start_frame - robot.frame) / self.frequency
+        )
+        robot.pubs["scheduled"].publish(String(data=json.dumps({
+            "rest": robot.rest, "restored": restored, "start": start})))  # fmt: skip
+
+    def start_schedule(self, robot: SimRobot, sim_time: float) -> None:
         """A new schedule: the robot back at its start pose (seed), as at the lab's start."""
-        self.reset_seed = self.seed
-        self.physics.reset(self.seed)
+        robot.reset_seed = robot.seed
+        robot.physics.reset(robot.seed)
+        robot.bodies_frame = -1
         with self.lock:
-            self.physics.set_speeds(tuple(self.commanded))
+            robot.physics.set_speeds(tuple(robot.commanded))
         self.get_logger().info(
-            f"deterministic schedule from t={sim_time:.3f} s: robot at its start pose, drives "
-            "start exactly one rest after the previous drive's end"
+            f"{robot.label}deterministic schedule from t={sim_time:.3f} s: robot at its start "
+            "pose, drives start exactly one rest after the previous drive's end"
         )
 
-    def reset_robot(self) -> None:
-        """Put the robot back at the origin (seeded, so runs stay reproducible)."""
-        self.reset_seed += 1
-        self.physics.reset(self.reset_seed)
+    def reset_robot(self, robot: SimRobot) -> None:
+        """Put the robot back at the origin of its arena (seeded: runs stay reproducible)."""
+        robot.reset_seed += 1
+        robot.physics.reset(robot.reset_seed)
+        robot.bodies_frame = -1
         with self.lock:
-            self.physics.set_speeds(tuple(self.commanded))
+            robot.physics.set_speeds(tuple(robot.commanded))
 
-    def fault(self, text: str) -> None:
-        """Report a physics fault on /sim/faults and the log."""
+    def fault(self, robot: SimRobot, text: str) -> None:
+        """Report a physics fault of a robot on its faults topic and the log."""
+        text = robot.label + text
         self.get_logger().error(text)
-        self.fault_pub.publish(String(data=text))
+        robot.pubs["faults"].publish(String(data=text))
 
     def publish_clock(self, sim_time: float) -> None:
         """Publish /clock."""
         self.clock_pub.publish(Clock(clock=seconds_to_msg(sim_time)))
 
-    def publish_truth(self, sim_time: float, frame: int, bodies: list[Any]) -> None:
-        """Ground truth: every tracked strut and the robot pose (centroid, reference-strut yaw)."""
+    def publish_truth(self, robot: SimRobot, sim_time: float, frame: int, bodies: list[Any]
+                      ) -> None:  # fmt: skip
+        """Ground truth of a robot in the mocap frame: its struts (QTM names) and its pose.
+
+        The pose is the centroid of its tracked struts and the reference strut's yaw.
+        """
         stamp = seconds_to_msg(sim_time)
         msg = RigidBodyArray()
         msg.header.stamp = stamp
         msg.header.frame_id = self.frame_id
         msg.frame_number = frame
         msg.qtm_timestamp_us = round(sim_time * 1e6)
-        for b in bodies:
-            body = RigidBody(name=b.name, tracked=True, residual=0.0)
+        for name, b in zip(robot.layout.bodies, bodies, strict=True):
+            body = RigidBody(name=name, tracked=True, residual=0.0)
             body.pose.position.x, body.pose.position.y, body.pose.position.z = (
-                float(v) for v in b.position
+                float(v) for v in robot.place(b.position)
             )
             q = rotation_to_quaternion(b.rotation)
             o = body.pose.orientation
             o.x, o.y, o.z, o.w = q
             msg.bodies.append(body)
-        self.truth_pub.publish(msg)
-        centroid, yaw = self.physics.robot_pose()
+        robot.pubs["truth"].publish(msg)
+        centroid, yaw = robot.physics.robot_pose()
         pose = PoseStamped()
         pose.header.stamp = stamp
         pose.header.frame_id = self.frame_id
         pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (
-            float(v) for v in centroid
+            float(v) for v in robot.place(centroid)
         )
         pose.pose.orientation.z = math.sin(yaw / 2)
         pose.pose.orientation.w = math.cos(yaw / 2)
-        self.pose_pub.publish(pose)
+        robot.pubs["pose"].publish(pose)
 
     def close(self) -> None:
         """Stop the physics thread and every server and child process of the lab."""
         self.stop_event.set()
         if self.thread.is_alive():
             self.thread.join(timeout=5)
+        if self.pool is not None:
+            self.pool.shutdown(wait=False)
         for stop in (self.ble.stop, self.qtm.stop, self.dbus.stop):
             try:
                 stop()
@@ -921,8 +1191,11 @@ class SimLabNode(Node):
             "pacing_gave_up": self.pacing_gave_up, "start_gave_up": self.start_gave_up,
             "start_superseded": self.start_superseded,
             "clock_repeats": self.clock_repeats,
-            "snapshots": self.snapshots, "interventions": self.interventions,
+            "snapshots": self.snapshots,
+            "interventions": sum(r.interventions for r in self.robots),
             "qtm_frames_published": self.qtm.frames_published,
+            **({"robots": {r.layout.namespace: {"interventions": r.interventions}
+                           for r in self.robots}} if len(self.robots) > 1 else {}),
         }  # fmt: skip
 
 

@@ -12,6 +12,7 @@ and optional per-robot parameter overrides (robots are built by hand)::
           - {name: strut_3, address: "AA:BB:CC:DD:EE:03", body: r1_strut_3}
         parameters:                       # optional: node -> parameter -> value, this robot only
           behavior_descriptor: {min_tracking_quality: 0.8}
+        arena_centre: [0.0, 0.0]          # optional (m, mocap frame): the centre of its arena
       - namespace: robot_2
         ...
 
@@ -25,6 +26,7 @@ before any node (and so any motor) starts.
 from __future__ import annotations
 
 import copy
+import math
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -44,7 +46,7 @@ FLEET_OWNED = {
 }
 _TOKEN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _ADDRESS = re.compile(r"^[0-9A-F]{2}(:[0-9A-F]{2}){5}$")
-_ROBOT_KEYS = {"namespace", "struts", "parameters"}
+_ROBOT_KEYS = {"namespace", "struts", "parameters", "arena_centre"}
 _STRUT_KEYS = {"name", "ble_name", "address", "body"}
 
 
@@ -74,6 +76,9 @@ class RobotSpec:
     namespace: str  # absolute ROS namespace, e.g. "/robot_1"
     struts: tuple[StrutSpec, ...]
     parameters: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    # m, mocap frame: where its arena is (one QTM volume, the robots' arenas apart; the
+    # simulated fleet places robot i at ((i - 1) * 3 m, 0)); the planner re-centres it there
+    arena_centre: tuple[float, float] = (0.0, 0.0)
 
     @property
     def name(self) -> str:
@@ -142,6 +147,17 @@ def _strut(value: Any, where: str) -> StrutSpec:
     return StrutSpec(name, ble_name, address, body)
 
 
+def _centre(value: Any, where: str) -> tuple[float, float]:
+    if value is None:
+        return (0.0, 0.0)
+    ok = isinstance(value, list | tuple) and len(value) == 2 and all(
+        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value
+    )
+    if not ok:
+        raise FleetError(f"{where}: arena_centre must be [x, y] in m, got {value!r}")
+    return (float(value[0]), float(value[1]))
+
+
 def _parameters(value: Any, where: str) -> dict[str, dict[str, Any]]:
     if value is None:
         return {}
@@ -207,7 +223,8 @@ def parse_fleet(data: Any, source: str = "fleet file") -> Fleet:
             raise FleetError(f"{where}: {len(struts)} struts, but {robots[0].namespace} has "
                              f"{len(robots[0].struts)} (one archive: one parameter set size)")  # fmt: skip
         robots.append(RobotSpec(namespace, struts, _parameters(entry.get("parameters"),
-                                                                f"{where} parameters")))  # fmt: skip
+                                                                f"{where} parameters"),
+                                _centre(entry.get("arena_centre"), where)))  # fmt: skip
     return Fleet(tuple(robots))
 
 

@@ -4,6 +4,7 @@
         [emitter:=gaussian] [emitter_options:='{}'] [seed:=0] [rtf:=0] [mocap_divisor:=auto]
         [duration:=10] [cooldown:=2] [results:=results] [experiment_id:=NAME]
         [live_view:=true] [live_view_port:=8765] [qtm_port:=22223] [params_file:=EXTRA.yaml]
+        [robots:=1]
 
 The launch arguments are `demo`'s flags (`ros2 launch tensegrity_bringup sim_lab.launch.py
 --show-args`); every one is checked, with the planner's own checks, before any node starts (a bad
@@ -11,6 +12,9 @@ one: its error, nothing started, exit 1). The graph ends as `demo`'s does: when 
 done (or any node dies, or on SIGINT) the planner stops first, then every other node (motors
 confirmed at 0, bag closed), the lab last (tensegrity_bringup.launch_graph). Mirrors
 config/sim_graph.yaml, which the `graph` and `demo` executables run where `launch` is absent.
+`robots:=N` (N > 1, `demo --robots N`): one sim_lab hosting N robots, each robot's driver,
+bridge, descriptor and recorder under `/robot_i` (`tensegrity_bringup.fleet_graph`), the planner
+over all of them; one robot's node exiting does not end the graph.
 """
 
 import os
@@ -50,6 +54,7 @@ ARGUMENTS = [  # name, default, description (demo's flag)
     ("live_view_port", "8765", "live_view port on 127.0.0.1"),
     ("qtm_port", "22223", "port of the simulated QTM RT server on 127.0.0.1"),
     ("params_file", "", "an extra params file over config/sim_lab.yaml (any node's parameters)"),
+    ("robots", "1", "simulated robots exploring one archive (robot_1..robot_N; 1: today's graph)"),
 ]  # fmt: skip
 STOP_TIMEOUT = {"map_elites": "20", "sim_lab": "40"}  # s before SIGTERM (others: 20)
 
@@ -90,6 +95,24 @@ def graph(context: LaunchContext) -> list:
                                   "(pick another port or live_view:=false)")  # fmt: skip
     domain = os.environ.get("ROS_DOMAIN_ID", "0")
     bus = f"unix:path=/tmp/tensegrity_qd_sim/domain{domain}/system_bus_socket"
+    robots = checked("robots", arg["robots"], demo.positive_int)
+    fleet = None
+    if robots > 1:  # one params file: each robot's nodes keyed /robot_i/<node>, the lab's robots
+        import tempfile
+        from pathlib import Path
+
+        import yaml
+
+        from tensegrity_bringup.fleet_graph import sim_fleet_params, write_params, write_sim_fleet
+
+        folder = tempfile.mkdtemp(prefix=f"tqd_fleet_{domain}_")
+        fleet_file, fleet = write_sim_fleet(robots, Path(folder))
+        with open(base) as f:
+            one = yaml.safe_load(f)
+        one["qtm_bridge"]["ros__parameters"].update(
+            {"port": qtm_port, "stream_rate": demo.mocap_stream_rate(rtf, divisor)})
+        base = str(write_params(Path(folder) / "fleet_params.yaml",
+                                sim_fleet_params(one, fleet, fleet_file)))
 
     def node(package: str, executable: str, overrides: dict | None = None, **kw: object) -> Node:
         params = [base, *([overrides] if overrides else []), *extra]
@@ -99,21 +122,32 @@ def graph(context: LaunchContext) -> list:
 
     lab = node("tensegrity_sim", "sim_lab", {"real_time_factor": rtf, "seed": planner["seed"],
                                              "qtm_port": qtm_port})  # fmt: skip
-    peers = [
-        node("tensegrity_driver", "motor_driver", additional_env={"DBUS_SYSTEM_BUS_ADDRESS": bus}),
-        node("mocap_bridge", "qtm_bridge", {"port": qtm_port,
-                                            "stream_rate": demo.mocap_stream_rate(rtf, divisor)}),
-        node("tensegrity_qd", "behavior_descriptor"),
-        node("tensegrity_qd", "trial_recorder"),
-        node("tensegrity_live", "viz_publisher"),
-    ]  # fmt: skip
+    if fleet is None:
+        robot_nodes = [
+            node("tensegrity_driver", "motor_driver", additional_env={"DBUS_SYSTEM_BUS_ADDRESS": bus}),
+            node("mocap_bridge", "qtm_bridge", {"port": qtm_port,
+                                                "stream_rate": demo.mocap_stream_rate(rtf, divisor)}),
+            node("tensegrity_qd", "behavior_descriptor"),
+            node("tensegrity_qd", "trial_recorder"),
+        ]  # fmt: skip
+    else:  # each robot's nodes under its namespace, their parameters keyed /robot_i/<node>
+        robot_nodes = [
+            n for r in fleet.robots for n in (
+                node("tensegrity_driver", "motor_driver", namespace=r.name,
+                     additional_env={"DBUS_SYSTEM_BUS_ADDRESS": bus}),
+                node("mocap_bridge", "qtm_bridge", namespace=r.name),
+                node("tensegrity_qd", "behavior_descriptor", namespace=r.name),
+                node("tensegrity_qd", "trial_recorder", namespace=r.name))
+        ]  # fmt: skip
+    peers = [*robot_nodes, node("tensegrity_live", "viz_publisher")]
     if live_view:
         peers.append(node("tensegrity_live", "live_view", {"port": live_port}))
     map_elites = node("tensegrity_qd", "map_elites", planner)
     return [
         LogInfo(msg=f"experiment folder: {planner['results_dir']}/{planner['experiment_id'] or '<new id>'}"
                     f" (ROS_DOMAIN_ID={domain}, QTM port {qtm_port})"),
-        lab, *peers, map_elites, *ordered_end(map_elites, peers, lab),
+        lab, *peers, map_elites,
+        *ordered_end(map_elites, peers, lab, robots=robot_nodes if fleet is not None else ()),
     ]  # fmt: skip
 
 

@@ -277,6 +277,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--recentre-min-elites", type=positive_int, default=5,
                    help="fewer elites so far: too thin to walk back, the assistant does it "
                         "(default 5)")  # fmt: skip
+    p.add_argument("--robots", type=positive_int, default=1,
+                   help="simulated robots exploring one archive together (robot_1..robot_N, "
+                        "each its nodes under its namespace; default 1: today's graph)")  # fmt: skip
     p.add_argument("--no-live-view", action="store_true",
                    help="do not start live_view (the Foxglove WebSocket server)")  # fmt: skip
     p.add_argument("--live-view-port", type=port_number, default=8765,
@@ -316,6 +319,16 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                            tolerance=args.recentre_tolerance, min_elites=args.recentre_min_elites)  # fmt: skip
     except ValueError as exc:
         p.error(str(exc).replace("recentre_", "--recentre-").replace("arena_radius", "--arena-radius"))
+    if args.robots > 1:  # what a fleet does not run yet: refused before anything starts
+        if args.reeval_k:
+            p.error(f"--robots {args.robots}: a fleet does not run the re-evaluation phase yet "
+                    "(--reeval-k); run it with one robot")  # fmt: skip
+        if args.protocol == "repeatability":
+            p.error(f"--robots {args.robots}: the repeatability study runs on one robot")
+        try:
+            import tensegrity_sim.fleet_layout  # noqa: F401 (the simulated fleet's names)
+        except ImportError as exc:
+            p.error(f"--robots {args.robots}: this simulated lab hosts one robot ({exc})")
     if not args.no_live_view and not port_free(args.live_view_port):
         p.error(
             f"--live-view-port {args.live_view_port}: 127.0.0.1:{args.live_view_port} is in use "
@@ -453,6 +466,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     if exp_dir.resolve().parent != results:  # belt and braces after experiment_id()
         print(f"demo: experiment folder {exp_dir} is outside {results}", file=sys.stderr)
         raise SystemExit(2)
+    if args.robots > 1 and (exp_dir / "checkpoint.json").exists():
+        print(f"demo: --robots {args.robots}: experiment {exp_id} already has trials; resuming a "
+              "fleet run is not supported yet (start a new --experiment-id)", file=sys.stderr)  # fmt: skip
+        raise SystemExit(2)
     try:
         exp_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -481,8 +498,8 @@ def run_demo(
                            **({} if args.rest_timeout is None
                               else {"rest_timeout": args.rest_timeout}),
                            **({"robot": args.robot} if args.robot else {})}  # fmt: skip
-    resume_after = last_drive_end(exp_dir)
-    if deterministic:  # snapshots at every drive's end; a resume continues from the last one
+    resume_after = None if args.robots > 1 else last_drive_end(exp_dir)
+    if deterministic and args.robots == 1:  # snapshots at every drive's end; a resume continues from the last one
         lab["state_dir"] = str(exp_dir / SIM_STATE)
         if resume_after is not None:
             lab["resume_after"] = resume_after
@@ -526,7 +543,21 @@ def run_demo(
             budget += (f", then {args.reeval_k} re-runs of every final elite"
                        + (f" (at most {args.reeval_budget})" if args.reeval_budget else ""))  # fmt: skip
     override_file = exp_dir / "demo_params.yaml"
-    override_file.write_text(yaml.safe_dump(overrides))
+    params_files = [share_file("tensegrity_bringup", "config", "sim_lab.yaml"), override_file]
+    fleet = None
+    if args.robots > 1:  # one sim_lab with N robots; each robot's nodes under /robot_i
+        from tensegrity_bringup.fleet_graph import sim_fleet_params, write_params, write_sim_fleet
+
+        fleet_file, fleet = write_sim_fleet(args.robots, exp_dir)
+        base = yaml.safe_load(params_files[0].read_text())
+        for node, section in overrides.items():
+            base.setdefault(node, {}).setdefault("ros__parameters", {}).update(section["ros__parameters"])
+        per_robot = {"qtm_bridge": {"stats_file": str(logs / "qtm_bridge_{robot}_stats.json")}}
+        write_params(override_file, sim_fleet_params(base, fleet, fleet_file, per_robot))
+        params_files = [override_file]
+        budget += f" on {args.robots} robots (fleet file {fleet_file})"
+    else:
+        override_file.write_text(yaml.safe_dump(overrides))
     print(
         f"demo: {args.protocol} protocol, {budget} "
         f"on the simulated lab {f'at {args.rtf:g}x real time' if args.rtf else 'as fast as the graph keeps up'}\n"
@@ -544,6 +575,10 @@ def run_demo(
     code: int | str = "?"
     try:
         nodes, variables = load_graph(share_file("tensegrity_bringup", "config", "sim_graph.yaml"))
+        if fleet is not None:
+            from tensegrity_bringup.fleet_graph import fleet_nodes
+
+            nodes = fleet_nodes(nodes, fleet)
         if args.no_live_view:
             nodes = [n for n in nodes if n.name != "live_view"]
         else:
@@ -556,12 +591,13 @@ def run_demo(
         with experiment_progress(exp_dir, total) as console:
             runner = GraphRunner(
                 nodes,
-                [share_file("tensegrity_bringup", "config", "sim_lab.yaml"), override_file],
+                params_files,
                 variables=variables,
                 env=env,
                 out=console,
                 log_dir=exp_dir / "logs",
                 console_nodes=None if args.verbose else ["map_elites"],
+                fleet=fleet is not None,
             )
             code = run_graph(runner)
     except Interrupted as exc:

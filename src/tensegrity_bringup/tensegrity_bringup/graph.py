@@ -247,8 +247,15 @@ class GraphRunner:
         out: IO[str] | None = None,
         log_dir: Path | None = None,
         console_nodes: Sequence[str] | None = None,
+        fleet: bool = False,
     ) -> None:
+        """The nodes to run with their params files, overrides, environment and log folder.
+
+        ``fleet``: a robot's node (one with a namespace) that exits does not stop the graph (the
+        planner goes on with the other robots; it records that robot's trial aborted).
+        """
         self.nodes = list(nodes)
+        self.fleet = fleet
         self.console_nodes = None if console_nodes is None else set(console_nodes)
         self.params_files = [Path(p) for p in params_files]
         self.overrides = {k: list(v) for k, v in (overrides or {}).items()}
@@ -402,7 +409,13 @@ class GraphRunner:
         while not stop.is_set():
             for r in self.running:
                 code = r.process.poll()
-                if code is None:
+                if code is None or (r.reported and self.fleet and r.spec.namespace):
+                    continue
+                if self.fleet and r.spec.namespace and not r.spec.wait:  # one robot of several
+                    self.report_exit(r, code)
+                    with self._write_lock:
+                        self.out.write(f"[graph] {r.spec.name} (/{r.spec.namespace}) exited: the "
+                                       f"other robots go on\n")  # fmt: skip
                     continue
                 if r.spec.wait or not waited:
                     if code != 0:

@@ -42,6 +42,7 @@ class _End:
     running: set[int] = field(default_factory=set)
     phase: str = "run"
     failures: list[str] = field(default_factory=list)
+    robots: set[int] = field(default_factory=set)  # a fleet's robot nodes: one exiting is no end
 
     def _name(self, action: Action) -> str:
         return self.names.get(id(action), "?")
@@ -59,6 +60,8 @@ class _End:
         action, code = event.action, int(event.returncode)
         self.running.discard(id(action))
         name = self._name(action)
+        if self.phase == "run" and id(action) in self.robots:  # the planner goes on without it
+            return [LogInfo(msg=f"{name} exited with code {code}: the other robots go on")]
         if self.phase == "run":
             self.phase = "planner"
             if action is self.planner:
@@ -114,9 +117,14 @@ class _End:
         return [EmitEvent(event=Shutdown(reason="the graph ended in order"))]
 
 
-def ordered_end(planner: Action, peers: Sequence[Action], lab: Action | None = None) -> list[Any]:
-    """Event handlers that end the graph in order when the planner exits or any node dies."""
-    end = _End(planner, list(peers), lab)
+def ordered_end(planner: Action, peers: Sequence[Action], lab: Action | None = None,
+                robots: Sequence[Action] = ()) -> list[Any]:  # fmt: skip
+    """Event handlers that end the graph in order when the planner exits or any node dies.
+
+    ``robots``: peers that are one robot's of a fleet: one exiting does not end the graph (the
+    planner records that robot's trial aborted and goes on with the others).
+    """
+    end = _End(planner, list(peers), lab, robots={id(a) for a in robots})
     everyone = [planner, *peers, *([lab] if lab is not None else [])]
     handlers: list[Any] = []
     for action in everyone:

@@ -1,0 +1,71 @@
+"""The simulated fleet's graph (``demo --robots N``, ``sim_lab.launch.py robots:=N``), ROS-free.
+
+One ``sim_lab`` hosts N robots (``robots: N``; ``tensegrity_sim.fleet_layout`` names them: robot
+``i`` is namespace ``robot_i``, BLE struts ``R{i}-Strut-{k}``, QTM bodies ``r{i}_strut_{k}``, its
+arena at ``((i - 1) * 3 m, 0)``). Its fleet file is written from that same layout, so every
+robot's nodes (driver, bridge, descriptor, recorder, under ``/robot_i``) find exactly the lab's
+struts and bodies; the planner (``fleet_file``) drives them all. N = 1 is not a fleet: today's
+graph, names and records.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from tensegrity_bringup.graph import NodeSpec
+from tensegrity_qd.lab.fleet import ROBOT_NODES, Fleet, fleet_params, load_fleet, params_yaml
+
+
+def write_sim_fleet(robots: int, folder: Path) -> tuple[Path, Fleet]:
+    """The simulated lab's fleet file of ``robots`` robots in ``folder`` (``fleet.yaml``)."""
+    from tensegrity_sim.fleet_layout import fleet_layout, write_fleet_file
+
+    path = write_fleet_file(folder / "fleet.yaml", fleet_layout(robots))
+    return path, load_fleet(path)
+
+
+def sim_fleet_params(base: Mapping[str, Any], fleet: Fleet, fleet_file: Path,
+                     per_robot: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, Any]:  # fmt: skip
+    """The params file of the fleet's graph from one robot's (``sim_lab.yaml`` + overrides).
+
+    ``per_robot``: node -> parameter -> value with ``{robot}`` in string values replaced by the
+    robot's name (e.g. each bridge's ``stats_file``).
+    """
+    out = fleet_params(base, fleet)
+    out.setdefault("sim_lab", {}).setdefault("ros__parameters", {})["robots"] = len(fleet.robots)
+    planner = out.setdefault("map_elites", {}).setdefault("ros__parameters", {})
+    planner["fleet_file"] = str(fleet_file)
+    for robot in fleet.robots:
+        for node, params in (per_robot or {}).items():
+            target = out[robot.node(node)]["ros__parameters"]
+            for key, value in params.items():
+                target[key] = value.replace("{robot}", robot.name) if isinstance(value, str) else (
+                    copy.deepcopy(value))  # fmt: skip
+    return out
+
+
+def fleet_nodes(nodes: Sequence[NodeSpec], fleet: Fleet) -> list[NodeSpec]:
+    """The graph's nodes, each robot node once per robot, in the graph's order.
+
+    ``robot_1_motor_driver`` runs ``motor_driver`` under ``/robot_1``; the lab first, the
+    planner last.
+    """
+    out: list[NodeSpec] = []
+    for node in nodes:
+        if node.name not in ROBOT_NODES:
+            out.append(node)
+            continue
+        for robot in fleet.robots:
+            out.append(NodeSpec(name=f"{robot.name}_{node.name}", package=node.package,
+                                executable=node.executable, env=dict(node.env),
+                                args=list(node.args), wait=node.wait, namespace=robot.name))  # fmt: skip
+    return out
+
+
+def write_params(path: Path, params: Mapping[str, Any]) -> Path:
+    """Write a params file (no YAML aliases: rcl refuses them)."""
+    path.write_text(params_yaml(params))
+    return path

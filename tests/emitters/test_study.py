@@ -147,3 +147,23 @@ def test_noise_aware_arms_and_corrected_metrics_per_seed(tmp_path: Path, capsys:
         main([str(tmp_path / "bad"), "--world", "analytic:lots"])
     assert "--world must be physics, analytic or analytic:SD" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_grid_runs_the_study_on_another_grid_and_is_part_of_its_settings(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    out = tmp_path / "s"
+    small = ["--world", "analytic", "--protocol", "t:10+10", "--emitter", "random", "surrogate",
+             "--seeds", "0", "--union-trials", "0", "--repro-k", "2", "--workers", "1"]  # fmt: skip
+    assert main([str(out), *small, "--grid", "4", "4", "2"]) == 0
+    capsys.readouterr()
+    stored = json.loads((out / "study.json").read_text())["settings"]["grid"]
+    assert stored["bins"] == [4, 4, 2] and stored["lower"][0] == pytest.approx(-0.36)
+    repro = json.loads((out / "repro" / "t" / "surrogate" / "seed0_k2_n20.json").read_text())
+    bins = [e[0] for e in repro["elites"]]
+    assert bins and max(bins) < 4 * 4 * 2  # the archive's bins are the 4x4x2 grid's
+    # the same folder on the paper's grid is another study: refused, nothing run
+    assert main([str(out), *small]) == 2
+    assert "other settings" in capsys.readouterr().err
+    assert main([str(out), *small, "--grid", "0", "4", "2"]) == 2
+    assert "--grid needs bin counts >= 1" in capsys.readouterr().err
+    assert main([str(out), "--report-only", "--grid", "4", "4", "2"]) == 2
+    assert "to re-bin a report use --bins" in capsys.readouterr().err

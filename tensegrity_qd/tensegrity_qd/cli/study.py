@@ -917,6 +917,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--bins", type=int, nargs=3, metavar=("NX", "NY", "NPSI"),
                    help="with --report-only: the report on another grid (as `rebuild --bins`), "
                         "into OUT/grid_NXxNYxNPSI")  # fmt: skip
+    p.add_argument("--grid", type=int, nargs=3, metavar=("NX", "NY", "NPSI"),
+                   help="run the study on this grid (the emitters aim at its bins; default the "
+                        "paper's 12 12 6, bounds unchanged); stored in OUT/study.json")  # fmt: skip
     return p
 
 
@@ -948,7 +951,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             load_robot(args.robot)  # an unknown robot is refused before anything runs
         # the analytic worlds have no robot: stored as older folders store it, so they resume
         robot = args.robot if args.world == "physics" else LEGACY_ROBOT
-        settings = StudySettings(args.world, args.duration, args.threshold, robot=robot)
+        grid = GridSpec()
+        if args.grid is not None:
+            if args.report_only:
+                raise ValueError("--grid sets the grid a study runs on: to re-bin a report use --bins")
+            if any(n < 1 for n in args.grid):
+                raise ValueError(f"--grid needs bin counts >= 1, got {args.grid}")
+            grid = replace(grid, bins=tuple(args.grid))
+        settings = StudySettings(args.world, args.duration, args.threshold, grid, robot)
         plan = StudyPlan(protocols, tuple(args.emitter), tuple(args.seeds), args.union_trials,
                          args.repro_k, args.repro_seeds, args.repro_sample)  # fmt: skip
         if not args.report_only:

@@ -238,3 +238,44 @@ def start_lab(graph: Graph, params: Path, bus: Path, nodes: Sequence[tuple[str, 
         env = {"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={bus}"} if executable == "motor_driver" else None  # fmt: skip
         graph.start(package, executable, args=["--ros-args", "--params-file", str(base),
                                                "--params-file", str(params)], env=env)  # fmt: skip
+
+
+# ---------------------------------------------------------------- the demo command as a user runs it
+#: The per-trial record fields that one seed must reproduce exactly (trials.jsonl).
+DEMO_RECORD_FIELDS = ("trial_id", "slot", "attempt", "phase", "arm", "parameters", "status", "dx",
+                      "dy", "dpsi", "frames", "bin", "fitness")  # fmt: skip
+
+
+def start_demo(results: Path, seed: int, exp_id: str, args: Sequence[str]) -> subprocess.Popen[bytes]:  # fmt: skip
+    """Start ``demo ARGS --seed SEED`` into ``results/exp_id``; its output in ``results/../exp_id.out``.
+
+    The demo reserves its own ROS domain, as it does for a user.
+    """
+    env = ros_environment(0)
+    env.pop("ROS_DOMAIN_ID")
+    exe = resolve_executable("tensegrity_bringup", "demo")
+    argv = [str(exe), *args, "--seed", str(seed), "--results", str(results), "--experiment-id", exp_id]  # fmt: skip
+    results.mkdir(parents=True, exist_ok=True)
+    log = (results.parent / f"{exp_id}.out").open("ab")
+    return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)  # fmt: skip
+
+
+def finish_demo(process: subprocess.Popen[bytes], results: Path, exp_id: str, timeout: float = 420.0) -> list[dict[str, Any]]:  # fmt: skip
+    """Wait for a demo (killed after ``timeout`` s), assert it exited 0; its trials.jsonl records."""
+    import json
+
+    try:
+        code = process.wait(timeout)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait(10)
+    output = (results.parent / f"{exp_id}.out").read_text(errors="replace")
+    assert code == 0, output[-3000:]
+    lines = (results / exp_id / "trials.jsonl").read_text().splitlines()
+    return [json.loads(line) for line in lines]
+
+
+def demo_fields(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The fields of each record that one seed must reproduce (``DEMO_RECORD_FIELDS``)."""
+    return [{k: r.get(k) for k in DEMO_RECORD_FIELDS} for r in records]

@@ -15,15 +15,13 @@ uninterrupted run.
 from __future__ import annotations
 
 import json
-import os
 import signal
-import subprocess
 import time
 from pathlib import Path
 from typing import Any
 
 import pytest
-from harness import resolve_executable, ros_environment
+from harness import demo_fields, finish_demo, start_demo
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 
@@ -32,20 +30,6 @@ SMALL = ["--n-shared", "6", "--n-arm", "2", "--duration", "4", "--cooldown", "0.
          "--recentre-tolerance", "0.05", "--recentre-min-elites", "3", "--robot", "v1"]  # fmt: skip
 SPACING = 4.5  # s: duration + cooldown
 RECENTRE_FIELDS = ("step", "before_trial", "parameters", "status", "dx", "dy", "dpsi")
-FIELDS = ("trial_id", "slot", "attempt", "phase", "arm", "parameters", "status", "dx", "dy",
-          "dpsi", "frames", "bin", "fitness")  # fmt: skip
-
-
-def start_demo(
-    results: Path, seed: int, exp_id: str, small: list[str] = SMALL
-) -> subprocess.Popen[bytes]:
-    env = ros_environment(0)
-    env.pop("ROS_DOMAIN_ID")  # demo reserves its own domain, as for a user
-    exe = resolve_executable("tensegrity_bringup", "demo")
-    args = [*small, "--seed", str(seed), "--results", str(results), "--experiment-id", exp_id]
-    log = (results.parent / f"{exp_id}.out").open("ab")
-    return subprocess.Popen([str(exe), *args], stdout=log, stderr=subprocess.STDOUT, env=env,
-                            start_new_session=True)  # fmt: skip
 
 
 def recentring(results: Path, exp_id: str) -> list[dict[str, Any]]:
@@ -53,26 +37,13 @@ def recentring(results: Path, exp_id: str) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
 
 
-def finish(process: subprocess.Popen[bytes], results: Path, exp_id: str) -> list[dict[str, Any]]:
-    try:
-        code = process.wait(420)
-    finally:
-        if process.poll() is None:
-            os.killpg(process.pid, 9)
-            process.wait(10)
-    output = (results.parent / f"{exp_id}.out").read_text(errors="replace")
-    assert code == 0, output[-3000:]
-    lines = (results / exp_id / "trials.jsonl").read_text().splitlines()
-    return [json.loads(line) for line in lines]
-
-
 def test_same_seed_same_experiment_other_seed_another(tmp_path: Path) -> None:
     results = tmp_path / "results"
-    first, second = start_demo(results, 4, "a"), start_demo(results, 4, "b")
-    a, b = finish(first, results, "a"), finish(second, results, "b")
+    first, second = start_demo(results, 4, "a", SMALL), start_demo(results, 4, "b", SMALL)
+    a, b = finish_demo(first, results, "a"), finish_demo(second, results, "b")
     robot = [[r for r in records if r["status"] == 0] for records in (a, b)]  # 1: skipped
     assert len(a) >= 4 and len(robot[0]) >= 3 and all(r["status"] in (0, 1) for r in a), a
-    assert [{k: r.get(k) for k in FIELDS} for r in a] == [{k: r.get(k) for k in FIELDS} for r in b]
+    assert demo_fields(a) == demo_fields(b)
     walks = [recentring(results, e) for e in ("a", "b")]
     assert walks[0], "the robot was never re-centred: the test does not check re-centring"
     assert [{k: s[k] for k in RECENTRE_FIELDS} for s in walks[0]] == [
@@ -87,7 +58,7 @@ def test_same_seed_same_experiment_other_seed_another(tmp_path: Path) -> None:
     table = [(results / e / "report" / "table1.csv").read_text() for e in ("a", "b")]
     assert table[0] == table[1]
 
-    other = finish(start_demo(results, 5, "c"), results, "c")
+    other = finish_demo(start_demo(results, 5, "c", SMALL), results, "c")
     assert [(r["parameters"], r["dx"]) for r in other] != [(r["parameters"], r["dx"]) for r in a]
 
 
@@ -146,11 +117,11 @@ def test_resumed_run_equals_uninterrupted(
     walked_before = len(recentring(results, "cut"))
     snapshots = sorted((results / "cut" / "sim_state").glob("end_*.json"))
     assert snapshots, "no lab snapshot written"
-    resumed = finish(start_demo(results, seed, "cut", small), results, "cut")
+    resumed = finish_demo(start_demo(results, seed, "cut", small), results, "cut")
     output = (results.parent / "cut.out").read_text(errors="replace")
     assert "continuing from the lab's snapshot" in (results / "cut" / "logs" / "sim_lab.log"
                                                     ).read_text(), output[-3000:]  # fmt: skip
-    uninterrupted = finish(whole, results, "whole")
+    uninterrupted = finish_demo(whole, results, "whole")
     assert len(by_slot(uninterrupted)) == slots
     assert by_slot(resumed) == by_slot(uninterrupted)
     if walks:  # every walk back, the one the interruption cut too, as in the uninterrupted run

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
 import time
 from pathlib import Path
 from typing import Any
@@ -21,10 +20,11 @@ import pytest
 import yaml
 from harness import (
     Graph,
+    demo_fields,
+    finish_demo,
     free_port,
-    resolve_executable,
-    ros_environment,
     share,
+    start_demo,
     start_lab,
     wait_until,
 )
@@ -35,34 +35,6 @@ REST_TIMEOUT = 2.0  # wall s (shortened from 20)
 PAUSE = 8.0  # wall s the planner is stopped: 4 rest_timeouts
 SMALL = ["--n-shared", "3", "--n-arm", "2", "--duration", "2", "--cooldown", "0.5",
          "--no-live-view", "--rest-timeout", str(REST_TIMEOUT)]  # fmt: skip
-
-
-FIELDS = ("trial_id", "slot", "attempt", "phase", "arm", "parameters", "status", "dx", "dy",
-          "dpsi", "frames", "bin", "fitness")  # fmt: skip
-
-
-def start_demo(results: Path, seed: int, exp_id: str) -> subprocess.Popen[bytes]:
-    env = ros_environment(0)
-    env.pop("ROS_DOMAIN_ID")  # demo reserves its own domain, as for a user
-    exe = resolve_executable("tensegrity_bringup", "demo")
-    args = [*SMALL, "--seed", str(seed), "--results", str(results), "--experiment-id", exp_id]
-    results.mkdir(parents=True, exist_ok=True)
-    log = (results.parent / f"{exp_id}.out").open("ab")
-    return subprocess.Popen([str(exe), *args], stdout=log, stderr=subprocess.STDOUT, env=env,
-                            start_new_session=True)  # fmt: skip
-
-
-def finish(process: subprocess.Popen[bytes], results: Path, exp_id: str) -> list[dict[str, Any]]:
-    try:
-        code = process.wait(420)
-    finally:
-        if process.poll() is None:
-            os.killpg(process.pid, 9)
-            process.wait(10)
-    output = (results.parent / f"{exp_id}.out").read_text(errors="replace")
-    assert code == 0, output[-3000:]
-    lines = (results / exp_id / "trials.jsonl").read_text().splitlines()
-    return [json.loads(line) for line in lines]
 
 
 def child_named(parent: int, name: str) -> int | None:
@@ -89,7 +61,7 @@ def ok_trials(path: Path) -> int:
 
 def test_a_paused_planner_is_waited_for_and_the_run_stays_exact(tmp_path: Path) -> None:
     results = tmp_path / "results"
-    plain, paused = start_demo(results, 2, "plain"), start_demo(results, 2, "paused")
+    plain, paused = start_demo(results, 2, "plain", SMALL), start_demo(results, 2, "paused", SMALL)
     trials = results / "paused" / "trials.jsonl"
     assert wait_until(lambda: ok_trials(trials) >= 1 or paused.poll() is not None, 300)
     planner = child_named(paused.pid, "map_elites")
@@ -101,9 +73,9 @@ def test_a_paused_planner_is_waited_for_and_the_run_stays_exact(tmp_path: Path) 
         assert len(trials.read_text().splitlines()) == stopped_at, "the planner was not stopped"
     finally:
         os.kill(planner, signal.SIGCONT)
-    b, a = finish(paused, results, "paused"), finish(plain, results, "plain")
+    b, a = finish_demo(paused, results, "paused"), finish_demo(plain, results, "plain")
     assert len(a) >= 7 and stopped_at < len(b), (stopped_at, a)
-    assert [{k: r.get(k) for k in FIELDS} for r in b] == [{k: r.get(k) for k in FIELDS} for r in a]
+    assert demo_fields(b) == demo_fields(a)
     runs = [json.loads(line) for line in (results / "paused" / "runs.jsonl").read_text().splitlines()]
     lab = runs[-1]["lab"]
     assert runs[-1]["starts_given_up"] == 0 and lab["start_gave_up"] == 0

@@ -620,14 +620,6 @@ DIVISOR = 6  # the flat-out run's stream: every 6th frame (20 physics steps: thr
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-@pytest.mark.xfail(strict=False, reason=(
-    "open defect (issue 27, CI rehearsal on ad36b61, loaded): a drive sent the moment the previous "
-    "drive's result arrives can start before its scheduled start (seen: 0.047 s after the "
-    "previous motors-off, rest 0.5 s). Probable cause, read from the code and not confirmed: the lab's hold() at a drive's end keeps holding while the "
-    "next drive's hold-now has the same stamp, the driver starts on the held confirmation already "
-    "sent, and the end-of-drive branch (start_frame = frame + rest) is skipped because hold_until "
-    "is not None. The planner waits its cooldown before a drive, so an experiment does not send "
-    "drives back to back; this test's script does"))
 def test_each_robot_is_deterministic_and_exact_against_its_physics(tmp_path: Path) -> None:
     """Two runs of one seed and one drive script through the real drivers' lockstep, one at 2x
     real time streaming every frame, one flat out streaming every 6th (the lab then steps its

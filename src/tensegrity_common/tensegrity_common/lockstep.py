@@ -19,7 +19,7 @@ uses ``/sim/lockstep/hold`` etc. (the one-robot lab) and a fleet's robot under `
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 HOLD_TOPIC = "sim/lockstep/hold"  # driver -> lab: do not step past this sim time (0: release)
-HELD_TOPIC = "sim/lockstep/held"  # lab -> driver: the sim time the physics now holds at
+HELD_TOPIC = "sim/lockstep/held"  # lab -> driver: a hold-now applied: the sim time held at
 REST_TOPIC = "sim/lockstep/rest"  # planner -> lab: rest between drives (s; 0: no schedule)
 SCHEDULED_TOPIC = "sim/lockstep/scheduled"  # lab -> planner: how the schedule began (JSON)
 LOCKSTEP_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)

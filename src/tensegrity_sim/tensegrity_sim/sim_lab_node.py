@@ -66,6 +66,7 @@ from tensegrity_msgs.msg import RigidBody, RigidBodyArray
 from tensegrity_sim import lab_state
 from tensegrity_sim.ble_struts import BleStrutLab, StrutSpec
 from tensegrity_sim.dbus_bus import DbusDaemon
+from tensegrity_sim.drive_hold import DriveHolds
 from tensegrity_sim.fleet_layout import (
     DEFAULT_SPACING,
     SINGLE_ADDRESSES,
@@ -166,8 +167,8 @@ def damage_of(motor_gains: Any, floor_friction: Any) -> Damage:
 class SimRobot:
     """One robot of the lab: its world, its motors' commands, its lockstep and its schedule.
 
-    ``hold_until``/``rest_request``/``commanded`` are written by ROS and BLE callbacks, the rest
-    only by the physics thread.
+    ``holds`` (received)/``rest_request``/``commanded`` are written by ROS and BLE callbacks, the
+    rest only by the physics thread.
     """
 
     layout: RobotLayout
@@ -177,7 +178,8 @@ class SimRobot:
     reset_seed: int = 0
     commanded: list[int] = dataclasses.field(default_factory=lambda: [0, 0, 0])
     interventions: int = 0
-    hold_until: float | None = None  # sim s of the driver's hold; None: none
+    # its driver's holds, every message followed in order (drive_hold.py)
+    holds: DriveHolds = dataclasses.field(default_factory=DriveHolds)
     rest_request: float | None = None  # a new schedule the physics thread has not seen
     scheduler: frozenset[tuple[int, ...]] = frozenset()  # the publishers of its schedule
     mocap_stamp: float = math.nan  # newest stamp of this robot's graph mocap stream
@@ -192,13 +194,10 @@ class SimRobot:
     bodies: list[Any] = dataclasses.field(default_factory=list)  # its last tracked bodies
     bodies_frame: int = -1  # the frame they are of (-1: none; a reset invalidates them)
     quiet_since: int | None = None  # frame since which the motors are off
-    classified: float | None = None  # the hold time last seen, and whether it asked "now"
-    hold_now: bool = False
     rest: float = 0.0  # the planner's schedule: rest between drives (s)
     rest_frames: int = 0
     start_frame: int | None = None  # its next drive starts here at the earliest
     reset_pending: bool = False  # a new schedule: back at the start pose on a stream frame
-    drive_active: bool = False  # a hold "now" began a drive that has not released yet
     pubs: dict[str, Any] = dataclasses.field(default_factory=dict)
     offset: np.ndarray | None = None  # m, added to every position it reports (None: at 0)
 
@@ -496,7 +495,7 @@ class SimLabNode(Node):
     def on_hold(self, robot: SimRobot, raw: bytes) -> None:
         """The driver's hold (rosgraph_msgs/Clock CDR: 4-byte header, sec, nanosec; 0: none)."""
         sec, nanosec = struct.unpack_from("<iI", raw, 4)
-        robot.hold_until = sec + nanosec * 1e-9 if (sec or nanosec) else None
+        robot.holds.receive(sec + nanosec * 1e-9 if (sec or nanosec) else None)
         self.hold_changed.set()
 
     def on_rest(self, robot: SimRobot, msg: Float64) -> None:
@@ -527,7 +526,7 @@ class SimLabNode(Node):
         gave_up: list[SimRobot] = []
         while not self.stop_event.is_set():
             self.hold_changed.clear()
-            waiting = [r for r in waiting if r.hold_until is None and r.rest_request is None]
+            waiting = [r for r in waiting if not r.holds.pending and r.rest_request is None]
             if not waiting:
                 break
             now = time.monotonic()
@@ -602,17 +601,20 @@ class SimLabNode(Node):
     def hold(self, sim_time: float, robots: list[SimRobot]) -> None:
         """Hold the physics at `sim_time` while the holds of ``robots`` last.
 
-        The time goes out on /clock and is confirmed to each robot's driver.
+        The time goes out on /clock; a hold-now (a drive's start) is confirmed to its driver, an
+        end hold is not (the driver waits for /clock there: a confirmation of an end could be
+        taken for that of the next drive's hold-now of the same stamp). Any new message of a
+        robot's driver ends its hold (followed by the loop, in order).
         """
         self.publish_clock(sim_time)
         for r in robots:
-            r.pubs["held"].publish(Clock(clock=seconds_to_msg(sim_time)))
+            if r.holds.now:
+                r.pubs["held"].publish(Clock(clock=seconds_to_msg(sim_time)))
         start = clock_sent = time.monotonic()
         waiting = list(robots)
         while not self.stop_event.is_set():
             self.hold_changed.clear()
-            waiting = [r for r in waiting
-                       if r.hold_until is not None and r.hold_until <= sim_time + 1e-9]  # fmt: skip
+            waiting = [r for r in waiting if r.holds.holding(sim_time)]
             if not waiting:
                 break
             clock_sent = self.repeat_clock(sim_time, clock_sent, time.monotonic())
@@ -622,7 +624,7 @@ class SimLabNode(Node):
                         f"{r.label}the motor driver did not release its hold at "
                         f"t={sim_time:.3f} s within {self.lockstep_timeout:g} s: running on"
                     )
-                    r.hold_until = None
+                    r.holds.drop()
                 break
             self.hold_changed.wait(0.05)
         self.pauses["hold"].add(time.monotonic() - start)
@@ -837,26 +839,12 @@ class SimLabNode(Node):
             due: list[SimRobot] = []  # robots whose hold stops the lab at this frame
             starts: list[SimRobot] = []  # robots whose scheduled start is the next frame
             for r in robots:
-                until = r.hold_until
-                if until is None and r.drive_active:  # released without an end hold (failed)
-                    r.drive_active = False
-                    r.start_frame = r.frame + r.rest_frames if r.rest else None
-                if until is not None:
-                    if until != r.classified:  # a new hold: at a time already reached, it is now
-                        r.classified, r.hold_now = until, until <= sim_time + 1e-9
-                        self.get_logger().debug(
-                            f"{r.label}hold {until:.4f} at frame {frame} ({sim_time:.4f} s): "
-                            f"{'now' if r.hold_now else 'end'}; start frame {r.start_frame}"
-                        )
-                        if not r.hold_now:  # a drive's end: a drive runs (even one started unheld)
-                            r.drive_active, r.start_frame = True, None
-                    if r.hold_now:  # on a frame every stream carries, not before a scheduled start
-                        is_due = on_stream and not r.reset_pending and (
-                            r.start_frame is None or r.frame >= r.start_frame
-                        )
-                    else:
-                        is_due = (frame + 1) * frame_period > until + 0.5 * frame_period
-                    if is_due:
+                if r.holds.pending:  # every message in order: a drive's end is never missed
+                    self.follow_holds(r, frame, sim_time)
+                if r.holds.until is not None:
+                    # a hold-now on a frame every stream carries, not before a scheduled start
+                    if r.holds.due(frame, frame_period, r.frame, r.start_frame,
+                                   on_stream and not r.reset_pending):  # fmt: skip
                         due.append(r)
                 elif (
                     not freeze
@@ -867,16 +855,18 @@ class SimLabNode(Node):
                     starts.append(r)
             if due:
                 qtm.flush()  # the graph sees every frame so far while the lab holds
+                ends = [r for r in due if not r.holds.now]  # the others' drives begin here
                 for r in due:
-                    if r.hold_now:
-                        r.drive_active, r.start_frame = True, None
+                    if r.holds.now:
+                        r.holds.begin()
+                        r.start_frame = None
                 self.hold(sim_time, due)  # the frame at `until` (or the current one) was the last
                 for r in due:
-                    if r.drive_active and r.hold_until is None:  # released at the drive's end
-                        r.drive_active = False
-                        r.start_frame = r.frame + r.rest_frames if r.rest else None
-                        if not r.hold_now and r.rest and self.state_dir is not None:
-                            snapshot_end = sim_time  # a drive that reached its end
+                    # released at the drive's end (and maybe the next drive's hold-now already)
+                    if self.follow_holds(r, frame, sim_time) and r in ends and r.rest and (
+                        self.state_dir is not None
+                    ):
+                        snapshot_end = sim_time  # a drive that reached its end
             if starts:
                 self.get_logger().debug(
                     f"scheduled start(s) at frame {frame + 1}: "
@@ -968,6 +958,20 @@ class SimLabNode(Node):
                 elif ahead < -1.0:  # fell behind by more than a second: do not try to catch up
                     wall_start -= ahead
         qtm.flush()
+
+    def follow_holds(self, r: SimRobot, frame: int, sim_time: float) -> bool:
+        """Follow the robot's new hold messages; True when its drive ended (next start set)."""
+        ended, kinds = r.holds.follow(sim_time)
+        if ended:  # the next drive starts one rest after this end, on the robot's own frames
+            r.start_frame = r.frame + r.rest_frames if r.rest else None
+        elif r.holds.until is not None and not r.holds.now:  # a drive runs (even one unheld)
+            r.start_frame = None
+        self.get_logger().debug(
+            f"{r.label}holds {kinds} at frame {frame} ({sim_time:.4f} s): hold "
+            f"{r.holds.until} {'now' if r.holds.now else 'end'}, drive ended {ended}; start "
+            f"frame {r.start_frame}"
+        )
+        return ended
 
     def tracked(self, robot: SimRobot) -> list[Any]:
         """A robot's tracked bodies at its current frame.

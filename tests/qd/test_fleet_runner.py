@@ -163,3 +163,34 @@ def test_an_idle_or_lost_robot_releases_its_schedule(tmp_path: Path) -> None:
     assert runner.run()
     assert labs["robot_2"].schedules == [1.5, 0.0]  # lost: released
     assert labs["robot_1"].schedules[0] == 1.5 and labs["robot_1"].schedules[-1] == 0.0
+
+
+def fleet_records(folder: Path, walls: dict[str, float], lab_schedule: bool) -> list[dict[str, Any]]:
+    """One fleet run on scheduled fake labs whose drives take ``walls`` wall s: its records."""
+    labs = {robot: ScheduledLab(wall=wall) for robot, wall in walls.items()}
+    runner = FleetRunner(labs, config(n_shared=4, n_arm=6, threshold=0, cooldown=1.5), folder,
+                         "exp", report=False, lab_schedule=lab_schedule)  # fmt: skip
+    assert runner.run()
+    lines = check_every_slot_once(runner, folder / "exp")
+    keys = ("trial_id", "slot", "robot", "arm", "parameters", "parent_trial_id", "dx", "dy")
+    return [{k: x.get(k) for k in keys} for x in lines]
+
+
+def test_deterministic_mode_gives_the_same_records_whatever_robot_finishes_first(
+    tmp_path: Path,
+) -> None:
+    """On the lab's schedule a fleet runs in rounds: the same slots, robots, parents and records
+    whichever robot is the slow one in wall time; told as they come (no schedule) they differ."""
+    slow_first = {"robot_1": 0.03, "robot_2": 0.001}
+    slow_second = {"robot_1": 0.001, "robot_2": 0.03}
+    a = fleet_records(tmp_path / "a", slow_first, lab_schedule=True)
+    b = fleet_records(tmp_path / "b", slow_second, lab_schedule=True)
+    assert a == b
+    assert {x["robot"] for x in a} == {"robot_1", "robot_2"}
+    rounds = [{x["robot"] for x in a[i : i + 2]} for i in range(0, len(a), 2)]
+    assert rounds == [{"robot_1", "robot_2"}] * (len(a) // 2)  # one trial each a round
+    assert all(a[i]["slot"] < a[i + 1]["slot"] for i in range(0, len(a), 2))  # in slot order
+    assert any(x["parent_trial_id"] is not None for x in a)  # emitter slots: parents drawn
+    c = fleet_records(tmp_path / "c", slow_first, lab_schedule=False)
+    d = fleet_records(tmp_path / "d", slow_second, lab_schedule=False)
+    assert [x["robot"] for x in c] != [x["robot"] for x in d]  # the control: wall order decides

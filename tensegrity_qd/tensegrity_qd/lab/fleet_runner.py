@@ -41,6 +41,7 @@ from tensegrity_qd.core import (
 from tensegrity_qd.core.schedulers.fleet import FleetDispatcher, records_by_robot
 from tensegrity_qd.io import ConfigurationError
 from tensegrity_qd.io.folder import ExperimentFolder
+from tensegrity_qd.lab.fleet_rounds import LockstepRounds
 from tensegrity_qd.lab.port import Lab, LabStopped, Recentring
 from tensegrity_qd.lab.runner import OPEN_LEAD_S, ExperimentRunner, Logger, _Quiet
 
@@ -259,6 +260,9 @@ class FleetRunner:
         self.stop_cause = ""
         self._stopped: Callable[[], bool] = lambda: False
         self.recentre_next = 0  # the next re-centring step's number (every robot's)
+        # deterministic mode (the lab's schedule): trials in rounds, told in slot order
+        self.rounds = LockstepRounds(list(labs)) if lab_schedule else None
+        self._told: dict[int, TrialRecordData] = {}  # a round's records, for their robots
         self.robots = {
             robot: _RobotRunner(self, robot, lab, record=record, log=_Prefixed(self.log, robot),
                                 fault_margin=fault_margin, report=False, open_lead=open_lead,
@@ -282,14 +286,22 @@ class FleetRunner:
                   idle: Callable[[], None] = lambda: None) -> TrialSpec | None:  # fmt: skip
         """The next trial of ``robot`` (waits while the budget's last slots run elsewhere).
 
-        ``idle()`` is called once before such a wait (outside the lock).
+        ``idle()`` is called once before such a wait (outside the lock). In rounds (deterministic
+        mode) its spec of the round, the next round opened once the last one is told.
         """
         waited = False
         while True:
             with self.changed:
                 if stopped() or robot not in self.dispatcher.robots:
                     return None
-                spec = self.dispatcher.ask([robot]).get(robot)
+                if self.rounds is None:
+                    spec = self.dispatcher.ask([robot]).get(robot)
+                else:
+                    self._end_round()
+                    if self.rounds.closed(self.dispatcher.robots):
+                        self.rounds.open(self.dispatcher.robots, self.dispatcher.ask)
+                        self.changed.notify_all()
+                    spec = self.rounds.take(robot)
                 if spec is not None:
                     self.folder.save()
                     return spec
@@ -310,9 +322,28 @@ class FleetRunner:
         return record
 
     def tell(self, outcome: TrialOutcome) -> TrialRecordData:
-        """Record a finished trial (checkpoint and trials.jsonl once)."""
+        """Record a finished trial (checkpoint and trials.jsonl once).
+
+        In rounds: held back until every robot of the round has its outcome (or the run stops),
+        then the round's told in slot order; returns this trial's record then.
+        """
         with self.changed:
-            return self._recorded(self.dispatcher.tell(outcome))
+            if self.rounds is None or not self.rounds.holds(outcome.trial_id):
+                return self._recorded(self.dispatcher.tell(outcome))
+            self.rounds.hold(outcome)
+            while outcome.trial_id not in self._told:
+                self._end_round()
+                if outcome.trial_id not in self._told:
+                    self.changed.wait(0.2)
+            return self._told.pop(outcome.trial_id)
+
+    def _end_round(self) -> None:
+        """Tell the round's held outcomes in slot order once it is closed (or the run stops)."""
+        assert self.rounds is not None
+        if self.rounds.held and (self.rounds.closed(self.dispatcher.robots) or self.stopping()):
+            for held in self.rounds.release():
+                self._told[held.trial_id] = self._recorded(self.dispatcher.tell(held))
+            self.changed.notify_all()
 
     def lose(self, member: _RobotRunner, cause: str) -> TrialRecordData | None:
         """``member``'s robot dropped out: its trial (if any) recorded ABORTED naming it."""

@@ -18,6 +18,7 @@ from tensegrity_qd.core import (
     TrialSpec,
     run_outcomes,
 )
+from tensegrity_qd.core.schedulers.base import fill_archives
 from tensegrity_qd.core.schedulers.fleet import FleetDispatcher, records_by_robot
 
 
@@ -46,10 +47,10 @@ def test_one_robot_fleet_is_the_one_robot_experiment() -> None:
 
 
 def run_fleet(robots: list[str], finish_order: str = "fifo",
-              fail: set[int] | None = None) -> FleetDispatcher:  # fmt: skip
+              fail: set[int] | None = None, archive_scope: str = "shared") -> FleetDispatcher:  # fmt: skip
     """Run a whole experiment: each round asks a batch for the free robots, then tells the
     running trials one at a time in ``finish_order`` (fifo | lifo)."""
-    d = FleetDispatcher(Experiment(small(), "e"), robots)
+    d = FleetDispatcher(Experiment(small(), "e"), robots, archive_scope)
     running: list[TrialSpec] = []
     while not d.done:
         free = [r for r in d.robots if d.busy(r) is None]
@@ -134,3 +135,65 @@ def test_records_name_their_robot_only_in_a_fleet() -> None:
     assert "robot" not in r.to_dict()  # one robot's trials.jsonl is as before
     named = TrialRecordData.from_mapping({**r.to_dict(), "robot": "robot_1"})
     assert named.to_dict()["robot"] == "robot_1"
+
+
+def rebuilt(records: list[TrialRecordData]) -> Experiment:
+    """A fresh scheduler's archives filled by ``records`` alone (what ``report`` rebuilds)."""
+    exp = Experiment(small(), "e")
+    fill_archives(exp.stores, records)
+    return exp
+
+
+@pytest.mark.parametrize("scope", ["shared", "per_robot"])
+def test_archive_scope_shared_or_per_robot(scope: str) -> None:
+    """per_robot: each robot's archive is its own trials' and its parents its own elites."""
+    d = run_fleet(["robot_1", "robot_2"], archive_scope=scope)
+    records = d.scheduler.records
+    assert sorted(r.slot for r in records) == list(range(small().total_slots))
+    assert d.scheduler.archives == rebuilt(records).archives  # the pooled view: every trial
+    robot_of = {r.trial_id: r.robot for r in records}
+    crossed = 0
+    for robot, own in records_by_robot(records).items():
+        mine = rebuilt(own).archives
+        parents = [r.parent_trial_id for r in own if r.arm == "map_elites" and r.parent_trial_id is not None]
+        assert len(parents) >= 5, (robot, parents)
+        crossed += sum(robot_of[p] != robot for p in parents)
+        if scope == "per_robot":
+            assert d.robot_archives(robot) == mine  # Table I per robot from its bags = its archive
+            assert all(robot_of[p] == robot for p in parents), (robot, parents)
+            assert any(r.new_elite for r in own if r.arm == "map_elites")
+        else:
+            assert d.robot_archives(robot) == d.scheduler.archives
+            assert mine != d.scheduler.archives  # one robot's trials are not the shared archive
+    if scope == "shared":
+        assert crossed > 0  # parents drawn from the other robot's elites too: one pooled archive
+    else:
+        assert d.own["robot_1"].archives != d.own["robot_2"].archives
+
+
+def test_archive_scope_is_checked() -> None:
+    with pytest.raises(ValueError, match="archive_scope must be one of"):
+        FleetDispatcher(Experiment(small(), "e"), ["robot_1"], "each")
+
+
+def test_a_lost_robot_rejoins_with_its_own_archive() -> None:
+    """A lost robot joins again: its counters and (per_robot) its archive are kept."""
+    d = FleetDispatcher(Experiment(small(), "e"), ["robot_1", "robot_2"], "per_robot")
+    for _ in range(6):
+        for spec in d.ask([r for r in d.robots if d.busy(r) is None]).values():
+            d.tell(outcome_of(d, spec))
+    before = d.own["robot_2"].archives
+    kept = len(before["map_elites"])
+    assert kept > 0
+    spec = d.ask(["robot_2"])["robot_2"]
+    aborted = d.lose("robot_2", "driver: gone")
+    assert aborted is not None and aborted.status == STATUS_ABORTED and aborted.slot == spec.slot
+    assert "robot_2" not in d.robots
+    with pytest.raises(ValueError, match="not in the fleet"):
+        d.ask(["robot_2"])
+    d.join("robot_2")
+    with pytest.raises(ValueError, match="already in the fleet"):
+        d.join("robot_2")
+    retry = d.ask(["robot_2"])["robot_2"]  # the aborted slot first, same parameters
+    assert (retry.slot, retry.attempt, retry.parameters) == (spec.slot, 1, spec.parameters)
+    assert len(d.own["robot_2"].archives["map_elites"]) == kept

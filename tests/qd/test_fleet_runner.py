@@ -194,3 +194,110 @@ def test_deterministic_mode_gives_the_same_records_whatever_robot_finishes_first
     c = fleet_records(tmp_path / "c", slow_first, lab_schedule=False)
     d = fleet_records(tmp_path / "d", slow_second, lab_schedule=False)
     assert [x["robot"] for x in c] != [x["robot"] for x in d]  # the control: wall order decides
+
+
+def fleet_events(folder: Path) -> list[tuple[str, str]]:
+    """robots.jsonl as (event, robot)."""
+    lines = [json.loads(x) for x in (folder / "robots.jsonl").read_text().splitlines()]
+    return [(x["event"], x["robot"]) for x in lines]
+
+
+def test_a_robot_absent_at_the_start_joins_when_it_is_up(tmp_path: Path) -> None:
+    """allow_join: robot_2 is not up at the start, joins once its pre-flight passes."""
+    labs = {"robot_1": SlowLab(wall=0.03), "robot_2": SlowLab(wall=0.03)}
+    runner: FleetRunner
+    polls: list[int] = []
+
+    def joinable(robot: str) -> str:
+        polls.append(len(runner.experiment.records))
+        return "" if len(runner.experiment.records) >= 4 else "driver: no /motors/drive server"
+
+    runner = FleetRunner(labs, config(n_shared=4, n_arm=8, threshold=0), tmp_path, "exp",
+                         report=False, joinable=joinable, join_period=0.01)  # fmt: skip
+    assert runner.run(absent={"robot_2": "did not come up: no /motors/drive action server"})
+    lines = check_every_slot_once(runner, tmp_path / "exp")
+    assert polls and polls[-1] >= 4 and polls[0] < 4  # polled while absent, joined when up
+    first = min(x["trial_id"] for x in lines if x["robot"] == "robot_2")
+    assert first >= 4 and [x["robot"] for x in lines[:4]] == ["robot_1"] * 4
+    assert sum(x["robot"] == "robot_2" for x in lines) >= 3  # it took its share after joining
+    assert fleet_events(tmp_path / "exp") == [("up", "robot_1"), ("absent", "robot_2"),
+                                              ("joined", "robot_2")]  # fmt: skip
+    joined = json.loads((tmp_path / "exp" / "robots.jsonl").read_text().splitlines()[-1])
+    assert joined["records"] >= 4 and joined["cause"] == ""
+
+
+def test_a_lost_robot_rejoins_when_it_is_up_again(tmp_path: Path) -> None:
+    """A robot lost mid-trial (its driver restarted) joins again: nothing lost or told twice."""
+    labs = {"robot_1": SlowLab(wall=0.03), "robot_2": SlowLab(wall=0.03, die_at_drive=2)}
+    runner = FleetRunner(labs, config(n_shared=4, n_arm=8, threshold=0), tmp_path, "exp",
+                         report=False, joinable=lambda robot: "", join_period=0.01)  # fmt: skip
+    assert runner.run()
+    lines = check_every_slot_once(runner, tmp_path / "exp")
+    (aborted,) = [x for x in lines if x["status"] == STATUS_ABORTED]
+    assert aborted["robot"] == "robot_2"
+    assert aborted["status_detail"].startswith("robot robot_2 lost: driver: no /motors/state")
+    assert len([x for x in lines if x["slot"] == aborted["slot"] and x["status"] in DONE]) == 1
+    later = [x for x in lines if x["robot"] == "robot_2" and x["trial_id"] > aborted["trial_id"]]
+    assert later and all(x["status"] in DONE for x in later)  # it ran trials again
+    assert fleet_events(tmp_path / "exp") == [("up", "robot_1"), ("up", "robot_2"),
+                                              ("lost", "robot_2"), ("joined", "robot_2")]  # fmt: skip
+
+
+def test_without_joining_a_lost_robot_stays_out(tmp_path: Path) -> None:
+    labs = {"robot_1": SlowLab(wall=0.03), "robot_2": SlowLab(wall=0.03, die_at_drive=2)}
+    runner = FleetRunner(labs, config(n_shared=4, n_arm=8, threshold=0), tmp_path, "exp",
+                         report=False)  # fmt: skip
+    assert runner.run()
+    lines = check_every_slot_once(runner, tmp_path / "exp")
+    (aborted,) = [x for x in lines if x["status"] == STATUS_ABORTED]
+    assert not [x for x in lines if x["robot"] == "robot_2" and x["trial_id"] > aborted["trial_id"]]
+    assert fleet_events(tmp_path / "exp") == [("up", "robot_1"), ("up", "robot_2"),
+                                              ("lost", "robot_2")]  # fmt: skip
+
+
+def test_no_robot_back_within_join_timeout_stops_the_run(tmp_path: Path) -> None:
+    labs = {"robot_1": SlowLab(die_at_drive=2), "robot_2": SlowLab(die_at_drive=2)}
+    runner = FleetRunner(labs, config(n_shared=6, n_arm=9, threshold=0), tmp_path, "exp",
+                         report=False, joinable=lambda robot: "driver: gone", join_period=0.01,
+                         join_timeout=0.3)  # fmt: skip
+    started = time.monotonic()
+    assert not runner.run()
+    assert time.monotonic() - started >= 0.3  # it waited for a robot to come back
+    assert runner.stop_cause.startswith("every robot was lost: robot_1: driver")
+
+
+def test_per_robot_archives_in_the_runner(tmp_path: Path) -> None:
+    labs = {"robot_1": SlowLab(), "robot_2": SlowLab()}
+    runner = FleetRunner(labs, config(n_shared=4, n_arm=8, threshold=0), tmp_path, "exp",
+                         report=False, archive_scope="per_robot",
+                         extra={"archive_scope": "per_robot"})  # fmt: skip
+    assert runner.run()
+    check_every_slot_once(runner, tmp_path / "exp")
+    d = runner.dispatcher
+    for robot, records in records_by_robot(runner.experiment.records).items():
+        ok = {r.trial_id for r in records if r.status == STATUS_OK}
+        kept = {e.trial_id for e in d.robot_archives(robot)["random"].elites()}
+        assert kept and kept <= ok  # its archive holds its own trials only
+    with pytest.raises(ConfigurationError, match="archive_scope must be one of"):
+        FleetRunner(labs, config(), tmp_path, "exp2", archive_scope="pooled")
+    assert not (tmp_path / "exp2").exists()  # refused before the folder is made
+
+
+@pytest.mark.parametrize("lab_schedule", [False, True])
+def test_a_lost_robot_rejoins_in_rounds_too(tmp_path: Path, lab_schedule: bool) -> None:
+    """Deterministic mode runs in rounds: a robot lost mid-round and back is not awaited for the
+    trial it lost (told ABORTED at once); it takes its spec from a later round."""
+    # robot_1 slow: robot_2 is back while the round it was lost in is still open
+    labs = {"robot_1": ScheduledLab(wall=0.3), "robot_2": ScheduledLab(wall=0.01, die_at_drive=2)}
+    runner = FleetRunner(labs, config(n_shared=4, n_arm=6, threshold=0, cooldown=1.5), tmp_path,
+                         "exp", report=False, lab_schedule=lab_schedule, joinable=lambda r: "",
+                         join_period=0.01)  # fmt: skip
+    result: list[bool] = []
+    worker = threading.Thread(target=lambda: result.append(runner.run()), daemon=True)
+    worker.start()
+    worker.join(60)
+    assert result == [True], "the run did not end (a round waiting for the rejoined robot?)"
+    lines = check_every_slot_once(runner, tmp_path / "exp")
+    (aborted,) = [x for x in lines if x["status"] == STATUS_ABORTED]
+    assert [x for x in lines if x["robot"] == "robot_2" and x["trial_id"] > aborted["trial_id"]]
+    assert fleet_events(tmp_path / "exp")[-1] == ("joined", "robot_2")

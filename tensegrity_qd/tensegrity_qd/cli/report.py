@@ -13,9 +13,10 @@ exits with status 3, after writing everything, when the experiment is incomplete
 budget) or holds an unusable trial nothing made good (data lost, or a budget slot given up),
 unless --allow-incomplete / --allow-unusable accept that. Status 2: nothing to report on.
 
-A fleet's experiment (bags naming their ``robot``): Table I of the shared archive, then one per
-robot (its own trials); ``--robot NAME`` reports that robot's trials alone (the strict check
-stays the whole experiment's).
+A fleet's experiment (bags naming their ``robot``): Table I of the shared archive (with the
+planner's ``archive_scope: per_robot``: of every robot's trials pooled), then one per robot (its
+own trials: under per_robot exactly the archive it explored); ``--robot NAME`` reports that
+robot's trials alone (the strict check stays the whole experiment's).
 """
 
 from __future__ import annotations
@@ -62,6 +63,14 @@ def archive_of(folder: Path) -> tuple[str, dict[str, Any]]:
         data = json.loads(config.read_text()).get("config", {})
         return str(data.get("archive", "grid")), dict(data.get("archive_options") or {})
     return "grid", {}
+
+
+def scope_of(folder: Path) -> str:
+    """A fleet's ``archive_scope`` (``config.json``'s planner; ``shared`` when not named)."""
+    with contextlib.suppress(ValueError, OSError, AttributeError):
+        planner = json.loads((folder / "config.json").read_text()).get("planner", {})
+        return str(planner.get("archive_scope", "shared"))
+    return "shared"
 
 
 def read_bags(folder: Path) -> tuple[dict[int, TrialRecordData | None], list[TrialBag], dict[str, str]]:
@@ -216,12 +225,15 @@ def main(argv: Sequence[str] | None = None) -> None:
     elif len(robots) > 1:
         for robot in robots:
             own = [r for r in records if r.robot == robot]
-            sections += (f"\n## Table I, robot {robot} ({len(own)} trials)\n\n"
+            what = "its own archive, " if scope_of(args.experiment) == "per_robot" else ""
+            sections += (f"\n## Table I, robot {robot} ({what}{len(own)} trials)\n\n"
                          + table_markdown(table_one(own, spec, protocol, kind, options)) + "\n")  # fmt: skip
     with paths.table_md.open("a", encoding="utf-8") as table:  # the notes belong to Table I
         table.write(sections + "\n" + notes)
     if len(robots) > 1 and not args.robot:
-        print("Table I (shared archive, every robot)")
+        print("Table I (every robot's trials pooled; each robot explored its own archive: "
+              "archive_scope per_robot)" if scope_of(args.experiment) == "per_robot"
+              else "Table I (shared archive, every robot)")  # fmt: skip
     print(table_markdown(table_one(records, spec, protocol, kind, options)))
     print(sections, end="")
     print("\n" + notes)

@@ -54,6 +54,14 @@ class LockstepRounds:
         self.taken.add(robot)
         return self.specs[robot]
 
+    def forget(self, robot: str) -> None:
+        """``robot`` was lost (its trial told ABORTED) and joins again: not awaited any more.
+
+        The open round no longer waits for it; it takes a spec from the next round.
+        """
+        self.specs.pop(robot, None)
+        self.taken.discard(robot)
+
     def holds(self, trial_id: int) -> bool:
         """The trial is one of the open round's (its outcome is held back until the round ends)."""
         return any(s.trial_id == trial_id for s in self.specs.values())

@@ -16,6 +16,14 @@ checked before each trial and after each failed one, so a robot whose part died 
 gets no trial, and a dead bridge's tracking loss is the abort it is. When every robot is lost the
 run stops (``stop_cause`` names each).
 
+Joining (``joinable``, the planner's ``allow_join``): a robot not up at the start (``run(absent=)``)
+or lost mid-run is polled every ``join_period`` wall s (``joinable(robot)``: "" when its pre-flight
+passes, else why not); once it is up it joins the dispatch (its own thread again; a lost robot
+only after its old thread has ended, so its aborted trial is told once and retried once). With
+no robot left, the run waits ``join_timeout`` wall s for one before it stops. Every change of
+the fleet is a line of ``robots.jsonl`` in the experiment folder (``up``, ``absent``, ``lost``,
+``joined``: robot, wall time, records so far, cause).
+
 Not supported (refused with the reason, before anything moves): resuming a fleet's experiment
 folder and the re-evaluation phase (``reeval_k``).
 """
@@ -23,6 +31,7 @@ folder and the re-evaluation phase (``reeval_k``).
 from __future__ import annotations
 
 import contextlib
+import json
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -38,13 +47,14 @@ from tensegrity_qd.core import (
     TrialRecordData,
     TrialSpec,
 )
-from tensegrity_qd.core.schedulers.fleet import FleetDispatcher, records_by_robot
+from tensegrity_qd.core.schedulers.fleet import ARCHIVE_SCOPES, FleetDispatcher, records_by_robot
 from tensegrity_qd.io import ConfigurationError
 from tensegrity_qd.io.folder import ExperimentFolder
 from tensegrity_qd.lab.fleet_rounds import LockstepRounds
 from tensegrity_qd.lab.port import Lab, LabStopped, Recentring
 from tensegrity_qd.lab.runner import OPEN_LEAD_S, ExperimentRunner, Logger, _Quiet
 
+ROBOTS_LOG = "robots.jsonl"  # the experiment folder's record of the fleet's changes
 #: after a failed trial, how long a part's silence is awaited before the failure counts as the
 #: trial's own (the bridge's diagnostics come once a second; a dead part is silent PART_SILENT_S)
 HEALTH_SETTLE_S = 4.0
@@ -233,13 +243,25 @@ class FleetRunner:
         lab_schedule: bool = False,
         recentring: Callable[[str], Recentring] | None = None,
         on_recentre: Callable[[TrialSpec, TrialOutcome], None] | None = None,
+        joinable: Callable[[str], str] | None = None,
+        join_period: float = 2.0,
+        join_timeout: float = 60.0,
+        archive_scope: str = "shared",
     ) -> None:
-        """Open a new experiment folder; ConfigurationError names what a fleet cannot run."""
+        """Open a new experiment folder; ConfigurationError names what a fleet cannot run.
+
+        ``joinable`` (None: no robot joins mid-run) and ``archive_scope`` (``shared`` or
+        ``per_robot``, :class:`FleetDispatcher`): see the module.
+        """
         if not labs:
             raise ConfigurationError("a fleet needs at least one robot")
         if getattr(config, "reeval_k", 0) > 0:
             raise ConfigurationError("a fleet does not run the re-evaluation phase yet "
                                      "(reeval_k > 0): run it with one robot")  # fmt: skip
+        if archive_scope not in ARCHIVE_SCOPES:
+            raise ConfigurationError(f"archive_scope must be one of {list(ARCHIVE_SCOPES)} "
+                                     f"(one archive per arm, or each robot its own), got "
+                                     f"{archive_scope!r}")  # fmt: skip
         self.log: Logger = log or _Quiet()
         self.folder = ExperimentFolder.open(Path(results_dir), config, experiment_id,
                                             {**(extra or {}), "robots": list(labs)})  # fmt: skip
@@ -250,7 +272,7 @@ class FleetRunner:
                 "finished); start a new experiment_id"
             )
         try:
-            self.dispatcher = FleetDispatcher(self.experiment, list(labs))
+            self.dispatcher = FleetDispatcher(self.experiment, list(labs), archive_scope)
         except ValueError as exc:
             raise ConfigurationError(str(exc)) from exc
         self.lock = threading.RLock()
@@ -263,6 +285,7 @@ class FleetRunner:
         # deterministic mode (the lab's schedule): trials in rounds, told in slot order
         self.rounds = LockstepRounds(list(labs)) if lab_schedule else None
         self._told: dict[int, TrialRecordData] = {}  # a round's records, for their robots
+        self.joinable, self.join_period, self.join_timeout = joinable, join_period, join_timeout
         self.robots = {
             robot: _RobotRunner(self, robot, lab, record=record, log=_Prefixed(self.log, robot),
                                 fault_margin=fault_margin, report=False, open_lead=open_lead,
@@ -355,25 +378,63 @@ class FleetRunner:
             left = ", ".join(self.dispatcher.robots) or "none"
             self.log.error(f"robot {member.robot} lost: {cause}; "
                            + ("its trial is retried by another robot; " if record else "")
-                           + f"robots left: {left}")  # fmt: skip
+                           + f"robots left: {left}"
+                           + ("; it rejoins when it is up again (allow_join)"
+                              if self.joinable is not None else ""))  # fmt: skip
+            self.fleet_event("lost", member.robot, cause)
             if record is None:
                 self.changed.notify_all()
                 return None
             return self._recorded(record)
 
     # -- the run ------------------------------------------------------------------------------
-    def run(self, stopped: Callable[[], bool] = lambda: False) -> bool:
-        """Run every robot to the end of the budget; False when stopped or every robot was lost."""
+    def fleet_event(self, event: str, robot: str, cause: str = "") -> None:
+        """One line of ``robots.jsonl``: the fleet changed (under the lock)."""
+        with self.lock:
+            line = {"event": event, "robot": robot, "time": round(time.time(), 3),
+                    "records": len(self.experiment.records), "cause": cause}  # fmt: skip
+            with (self.folder.path / ROBOTS_LOG).open("a") as f:
+                f.write(json.dumps(line) + "\n")
+
+    def join(self, robot: str) -> None:
+        """``robot`` (absent at the start or lost) is up: it takes trials from now on."""
+        member = self.robots[robot]
+        with self.changed:
+            self.dispatcher.join(robot)
+            if self.rounds is not None:  # its aborted trial of the open round is told already
+                self.rounds.forget(robot)
+            member.lost = ""
+            self.log.info(f"robot {robot} joined: its pre-flight passed after "
+                          f"{len(self.experiment.records)} records; robots now "
+                          f"{', '.join(self.dispatcher.robots)}")  # fmt: skip
+            self.fleet_event("joined", robot)
+            self.changed.notify_all()
+
+    def run(self, stopped: Callable[[], bool] = lambda: False,
+            absent: Mapping[str, str] | None = None) -> bool:  # fmt: skip
+        """Run every robot to the end of the budget; False when stopped or every robot was lost.
+
+        ``absent``: robots not up at the start -> why (they join when ``joinable`` says so).
+        """
         self._stopped = stopped
         exp = self.experiment
+        absent = dict(absent or {})
+        up = [r for r in self.robots if r not in absent]
         self.log.info(f"experiment {exp.experiment_id} ({exp.config.protocol}) starting on "
-                      f"{len(self.robots)} robots ({', '.join(self.robots)}); "
-                      f"folder {self.folder.path}")  # fmt: skip
-        threads = [threading.Thread(target=m.work, args=(stopped,), name=f"robot-{r}", daemon=True)
-                   for r, m in self.robots.items()]  # fmt: skip
-        for t in threads:
-            t.start()
-        for t in threads:
+                      f"{len(up)} robots ({', '.join(up)}); folder {self.folder.path}"
+                      + (f"; not up yet: {', '.join(absent)}" if absent else ""))  # fmt: skip
+        for robot in self.robots:
+            if robot in absent:
+                with self.lock:
+                    self.dispatcher.lose(robot, absent[robot])  # no trial yet: none aborted
+                    self.robots[robot].lost = absent[robot]
+                self.fleet_event("absent", robot, absent[robot])
+            else:
+                self.fleet_event("up", robot)
+        threads = {r: self._start(r) for r in up}
+        if self.joinable is not None:
+            self._watch_joins(threads, stopped)
+        for t in list(threads.values()):
             t.join()
         if not self.dispatcher.done:
             lost = [f"{r}: {m.lost}" for r, m in self.robots.items() if m.lost]
@@ -388,6 +449,41 @@ class FleetRunner:
                       f"({per_robot})")  # fmt: skip
         return True
 
+    def _start(self, robot: str) -> threading.Thread:
+        thread = threading.Thread(target=self.robots[robot].work, args=(self._stopped,),
+                                  name=f"robot-{robot}", daemon=True)  # fmt: skip
+        thread.start()
+        return thread
+
+    def _watch_joins(self, threads: dict[str, threading.Thread], stopped: Callable[[], bool]) -> None:
+        """Until the budget is done: take in each robot that is up again (see the module)."""
+        assert self.joinable is not None
+        alone_since: float | None = None  # no robot left since (monotonic)
+        while not stopped():
+            with self.lock:
+                if self.dispatcher.done:
+                    return
+            working = [r for r, t in threads.items() if t.is_alive()]
+            for robot, member in self.robots.items():
+                if not member.lost or robot in working or stopped():
+                    continue
+                try:
+                    why = self.joinable(robot)
+                except LabStopped:
+                    return
+                if not why:
+                    self.join(robot)
+                    threads[robot] = self._start(robot)
+                    working.append(robot)
+            if working:
+                alone_since = None
+            elif alone_since is None:
+                alone_since = time.monotonic()
+            elif time.monotonic() - alone_since > self.join_timeout:
+                self.log.error(f"no robot left and none came back within {self.join_timeout:.0f} s")
+                return
+            time.sleep(self.join_period)
+
     def write_report(self) -> None:
         """Table I of the shared archive, then one per robot; logs, never raises."""
         exp, out = self.experiment, self.folder.report_dir
@@ -401,10 +497,14 @@ class FleetRunner:
             paths = write_report(exp.records, out, c.grid, c.protocol, archive=c.archive,
                                  archive_options=c.archive_options)  # fmt: skip
             rows = table_one(exp.records, c.grid, c.protocol, c.archive, c.archive_options)
-            text = "Table I (shared archive, every robot)\n" + table_markdown(rows)
+            own = self.dispatcher.archive_scope == "per_robot"
+            text = ("Table I (every robot's trials pooled; each robot explored its own archive: "
+                    "archive_scope per_robot)\n" if own else
+                    "Table I (shared archive, every robot)\n") + table_markdown(rows)  # fmt: skip
             for robot, records in records_by_robot(exp.records).items():
                 rows = table_one(records, c.grid, c.protocol, c.archive, c.archive_options)
-                text += f"\n\nTable I, robot {robot} (its own trials)\n" + table_markdown(rows)
+                what = "its own archive" if own else "its own trials"
+                text += f"\n\nTable I, robot {robot} ({what})\n" + table_markdown(rows)
             self.log.info(text)
             self.log.info(f"report written: {paths.table_md.parent}")
         except Exception as exc:

@@ -294,23 +294,35 @@ class GraphLab(Node):
         return task.result()  # type: ignore[no-any-return]
 
     def until(
-        self, ready: Callable[[], bool], deadline: float, what: str, poll: float = 0.05
+        self, ready: Callable[[], bool], deadline: float, what: str, poll: float = 0.05,
+        budget: float | None = None,
     ) -> None:
-        """Wait until ``ready()``; LabStopped on shutdown, TimeoutError naming ``what``."""
+        """Wait until ``ready()``; LabStopped on shutdown, TimeoutError naming ``what``.
+
+        ``budget``: the wait's whole time, for the message (default ``server_timeout``).
+        """
         while not ready():
             if self.stop_event.is_set():
                 raise LabStopped(self.stop_cause(what))
             if time.monotonic() > deadline:
-                raise TimeoutError(f"no {what} after {self.server_timeout:.0f} s")
+                waited = self.server_timeout if budget is None else budget
+                raise TimeoutError(f"no {what} after {waited:.0f} s")
             time.sleep(poll)
 
-    def wait_for_servers(self) -> None:
-        """Driver, descriptor (and recorder) up; mocap fully tracked; every strut connected."""
-        deadline = time.monotonic() + self.server_timeout
-        self.until(self.drive_client.server_is_ready, deadline, "/motors/drive action server")
-        self.until(self.compute.service_is_ready, deadline, "/behavior/compute service")
+    def wait_for_servers(self, timeout: float | None = None) -> None:
+        """Driver, descriptor (and recorder) up; mocap fully tracked; every strut connected.
+
+        Within ``timeout`` wall s (default ``server_timeout``); TimeoutError names what is not.
+        """
+        budget = self.server_timeout if timeout is None else timeout
+        deadline = time.monotonic() + budget
+        self.ready["mocap"] = False  # a fresh frame (a pre-flight again: a robot joining)
+        self.until(self.drive_client.server_is_ready, deadline, "/motors/drive action server",
+                   budget=budget)
+        self.until(self.compute.service_is_ready, deadline, "/behavior/compute service", budget=budget)
         if self.record:
-            self.until(self.recorder.service_is_ready, deadline, "/recorder/trial service")
+            self.until(self.recorder.service_is_ready, deadline, "/recorder/trial service",
+                       budget=budget)
         probe = helper_node(self, "preflight")  # keeps 300 Hz
         probe.create_subscription(RigidBodyArray, "mocap/rigid_bodies", self.on_mocap,
                                   qos_profile_sensor_data)  # off the planner's executor  # fmt: skip
@@ -318,11 +330,13 @@ class GraphLab(Node):
         executor.add_node(probe)
         try:
             self.until(lambda: executor.spin_once(timeout_sec=0.05) or self.ready["mocap"],
-                       deadline, "fully tracked mocap frame on /mocap/rigid_bodies")  # fmt: skip
+                       deadline, "fully tracked mocap frame on /mocap/rigid_bodies",
+                       budget=budget)  # fmt: skip
         finally:
             executor.shutdown()
             probe.destroy_node()
-        self.until(lambda: self.ready["motors"], deadline, "motors (all struts connected)")
+        self.until(lambda: self.ready["motors"], deadline, "motors (all struts connected)",
+                   budget=budget)
 
     # -- the Lab port -----------------------------------------------------------------------
     def now(self) -> float:

@@ -44,6 +44,7 @@ from tensegrity_qd.nodes.common import run_node
 from tensegrity_qd.nodes.graph_lab import GraphLab, RobotClient
 
 REPEAT = RepeatabilityConfig
+JOIN_PREFLIGHT_S = 10.0  # wall s a joining robot's pre-flight may take (allow_join)
 #: re-centring parameters (tensegrity_nav.recentre.RecentringSettings) and their defaults
 RECENTRE_PARAMETERS: dict[str, Any] = {
     "arena_radius": 1.0, "arena_centre": [0.0, 0.0], "recentre_radius": 0.7,
@@ -138,6 +139,10 @@ class MapElitesNode(GraphLab):
         # Several robots: their namespaces (or a fleet file naming them); none: one at the root
         robots = d("robots", "", ParameterDescriptor(dynamic_typing=True)).value
         fleet_file = str(d("fleet_file", "").value)
+        # a fleet's robot not up at the start, or lost and up again, joins the dispatch (off: a
+        # robot that does not come up is an error before any motor turns; a lost one stays out)
+        self.allow_join = bool(d("allow_join", False).value)
+        archive_scope = str(d("archive_scope", "shared").value)  # a fleet's: shared | per_robot
         lab_args = (bool(d("record", True).value), float(d("server_timeout", 60.0).value),
                     float(d("drive_timeout_margin", 60.0).value))  # fmt: skip
         # Deterministic mode against the simulated lab (runner.py): drive starts on its schedule.
@@ -180,6 +185,8 @@ class MapElitesNode(GraphLab):
         extra = {"results_dir": str(results_dir), "record": self.record,
                  "yaw_reference": yaw_reference, "recentre": recentre,
                  "use_sim_time": use_sim_time}  # fmt: skip
+        if namespaces:
+            extra.update(archive_scope=archive_scope, allow_join=self.allow_join)
         self.runner: ExperimentRunner | FleetRunner
         if self.robot_clients:
             for client in self.robot_clients.values():
@@ -192,7 +199,9 @@ class MapElitesNode(GraphLab):
                     {**recentre_values, **({"arena_centre": list(centres[robot])}
                                            if centres.get(robot) is not None else {})}))
                 if recentre else None,
-                on_recentre=self.publish_recentre)  # fmt: skip
+                on_recentre=self.publish_recentre, archive_scope=archive_scope,
+                joinable=self.robot_up if self.allow_join else None,
+                join_timeout=lab_args[1])  # fmt: skip
         else:
             if recentring is not None:
                 self.track_pose(bodies, yaw_reference)
@@ -262,10 +271,23 @@ class MapElitesNode(GraphLab):
         )  # fmt: skip
         self.trial_pub.publish(record_to_msg(record, now))
 
-    def wait_for_robots(self) -> None:
+    def robot_up(self, robot: str) -> str:
+        """A robot's pre-flight now ("" when it passes, else why not): may it join (allow_join)."""
+        client = self.robot_clients[robot]
+        failed = client.failed_part()
+        if failed:
+            return failed
+        try:
+            client.wait_for_servers(JOIN_PREFLIGHT_S)
+        except TimeoutError as exc:
+            return str(exc)
+        return ""
+
+    def wait_for_robots(self) -> dict[str, str]:
         """Every robot's pre-flight at once; RuntimeError naming each robot that did not come up.
 
-        Nothing is driven before every robot is up.
+        Nothing is driven before every robot is up; with ``allow_join`` the robots that did not
+        come up are returned (robot -> why) and the others start (none up: the error).
         """
         failed: dict[str, str] = {}
 
@@ -283,18 +305,29 @@ class MapElitesNode(GraphLab):
             t.join()
         if self.stop_event.is_set():
             raise LabStopped()
+        if failed and self.allow_join and len(failed) < len(self.robot_clients):
+            for robot, why in sorted(failed.items()):
+                self.get_logger().warning(f"robot {robot} (/{robot}) did not come up: {why}; "
+                                          "starting without it: it joins when its nodes are "
+                                          "up (allow_join)")  # fmt: skip
+            return {robot: f"did not come up: {why}" for robot, why in failed.items()}
         if failed:
             raise RuntimeError("; ".join(f"robot {r} (/{r}) did not come up: {why}"
                                          for r, why in sorted(failed.items())) + "; no motor was driven")  # fmt: skip
+        return {}
 
     def work(self) -> None:
         """The experiment thread: pre-flight, run, wait for the last bag, stay up if asked."""
         try:
+            absent: dict[str, str] = {}
             if self.robot_clients:
-                self.wait_for_robots()
+                absent = self.wait_for_robots()
             else:
                 self.wait_for_servers()
-            finished = self.runner.run(self.stop_event.is_set)
+            if isinstance(self.runner, FleetRunner):
+                finished = self.runner.run(self.stop_event.is_set, absent)
+            else:
+                finished = self.runner.run(self.stop_event.is_set)
             labs: list[GraphLab] = [*self.robot_clients.values()] or [self]
             for lab in labs:
                 lab.flush_recording(5.0 if self.stop_event.is_set() else 30.0)

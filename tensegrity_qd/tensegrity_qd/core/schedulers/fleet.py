@@ -13,7 +13,14 @@ an arm, so robots exploring together fill it together) for N robots at once:
   both arms equally and no arm is confounded with one hand-built robot.
 * A robot lost mid-trial (``lose``): its trial is recorded ABORTED with the cause and its slot is
   retried by another robot (an abort does not count against ``max_retries``); the others go on.
-  ``join`` adds a robot.
+  ``join`` adds a robot (a new one, or a lost one back: its arm counts and archives kept).
+* ``archive_scope``: ``shared`` (default: the fleet pools every trial of an arm into one archive,
+  so N robots fill one repertoire N times faster; mutation parents come from any robot's elites)
+  or ``per_robot`` (the paper's method applied to each robot: each robot's trials fill its own
+  archive per arm (:meth:`robot_archives`), its mutation parents come from its own elites and its
+  emitter learns from its own trials only; ``new_elite`` in a record is its robot's archive's).
+  Either way the scheduler's archives hold every trial (the pooled view: checkpoint, /qd/query)
+  and the budget (slots) is the fleet's.
 
 Not supported yet (refused at construction): the re-evaluation phase (``reeval_k``) and resuming
 a checkpoint (records of a fleet are in tell order, not trial-id order).
@@ -26,9 +33,19 @@ from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-from tensegrity_qd.core.records import Status, TrialOutcome, TrialRecordData, TrialSpec
+from tensegrity_qd.core.archive import Archive
+from tensegrity_qd.core.records import (
+    ARM_SHARED,
+    PHASE_REEVAL,
+    Status,
+    TrialOutcome,
+    TrialRecordData,
+    TrialSpec,
+)
 from tensegrity_qd.core.schedulers.base import Scheduler
 from tensegrity_qd.core.variation import below_threshold
+
+ARCHIVE_SCOPES = ("shared", "per_robot")
 
 
 @dataclass(frozen=True)
@@ -45,8 +62,15 @@ class _Retry:
 class FleetDispatcher:
     """Batched ask / asynchronous tell of one scheduler over several robots."""
 
-    def __init__(self, scheduler: Scheduler, robots: Iterable[str]) -> None:
+    def __init__(self, scheduler: Scheduler, robots: Iterable[str],
+                 archive_scope: str = "shared") -> None:  # fmt: skip
         """``robots``: their names (namespaces); ValueError naming an unsupported set-up."""
+        if archive_scope not in ARCHIVE_SCOPES:
+            raise ValueError(f"archive_scope must be one of {list(ARCHIVE_SCOPES)}, "
+                             f"got {archive_scope!r}")  # fmt: skip
+        self.archive_scope = archive_scope
+        #: per_robot: each robot's own scheduler state (its stores, emitters, records)
+        self.own: dict[str, Scheduler] = {}
         if scheduler.reeval_k > 0:
             raise ValueError("a fleet does not run the re-evaluation phase yet (reeval_k > 0)")
         if scheduler.records or scheduler.pending is not None:
@@ -73,6 +97,15 @@ class FleetDispatcher:
             raise ValueError(f"robot {robot!r} is already in the fleet")
         self.robots.append(robot)
         self.arms_run.setdefault(robot, Counter())
+        if self.archive_scope == "per_robot" and robot not in self.own:
+            s = self.scheduler
+            self.own[robot] = type(s)(s.config, s.experiment_id)  # type: ignore[arg-type]
+
+    def robot_archives(self, robot: str) -> dict[str, Archive]:
+        """``robot``'s own archive of every arm (per_robot), else the shared ones."""
+        if self.archive_scope == "per_robot":
+            return self.own[robot].archives
+        return self.scheduler.archives
 
     def busy(self, robot: str) -> TrialSpec | None:
         """The trial ``robot`` is running, if any."""
@@ -152,7 +185,12 @@ class FleetDispatcher:
             self._skip_to(k)
             plan, checked = s.slot_of(k)
             s._slot = k  # the slot's own RNG stream: default_rng([seed, k])
-            params, parent = s._propose(plan)
+            own = self.own.get(robot)
+            if own is None:
+                params, parent = s._propose(plan)
+            else:  # from the robot's own archive and emitter
+                own._slot = k
+                params, parent = own._propose(plan)
             parent = checked if checked is not None else parent
         spec = TrialSpec(trial_id=self.next_trial_id, phase=plan.phase, arm=plan.arm,
                          parameters=params, skip=below_threshold(params, s.config.threshold),
@@ -190,6 +228,9 @@ class FleetDispatcher:
         s = self.scheduler
         s._pending, s._slot, s._attempt, s._aborts = spec, spec.slot, attempt, aborts
         record = dataclasses.replace(s.tell(outcome), robot=robot)
+        own = self.own.get(robot)
+        if own is not None:
+            record = self._tell_own(own, record)
         s.records[-1] = record
         if s._slot > spec.slot:  # consumed (OK, skipped, or out of retries)
             self.consumed.add(spec.slot)
@@ -197,6 +238,19 @@ class FleetDispatcher:
             retry = _Retry(spec.slot, s._attempt, s._aborts, spec.parameters, spec.parent_trial_id)
             self.retries = sorted([*self.retries, retry], key=lambda r: r.slot)
         s._slot = self.next_slot
+        return record
+
+
+    @staticmethod
+    def _tell_own(own: Scheduler, record: TrialRecordData) -> TrialRecordData:
+        """Add a record to its robot's own archives and emitters; ``new_elite`` theirs."""
+        if record.status == Status.OK and record.phase != PHASE_REEVAL:
+            targets = list(own.stores) if record.arm == ARM_SHARED else [record.arm]
+            new = [own.stores[a].add(record.parameters, record.dx, record.dy, record.dpsi,
+                                     record.trial_id).new_elite for a in targets]  # fmt: skip
+            record = dataclasses.replace(record, new_elite=any(new))
+        own.records.append(record)
+        own._tell_emitter(record)
         return record
 
 

@@ -56,32 +56,35 @@ class FleetLab:
         return self.tmp / f"bus_{i}"
 
     def start_robots(self, robots: list[int] | None = None) -> None:
-        """Each robot's simulated lab, then its nodes under its namespace."""
-        params = dict(self.params)
-        for i, robot in enumerate(self.robots, 1):
-            params[f"{robot.namespace}/sim_lab"] = {"ros__parameters": {
-                "real_time_factor": 1.0, "qtm_port": self.ports[i - 1], "ground_truth_divisor": 150,
-                "dbus_socket": str(self.bus(i)), "seed": self.seed + i,
-                "ble_names": [s.ble_name for s in robot.struts]}}  # fmt: skip
-        (self.tmp / "fleet_params.yaml").write_text(params_yaml(params))
+        """Each robot's simulated lab, then its nodes under its namespace (robots 1-based)."""
+        params_file = self.tmp / "fleet_params.yaml"
+        if not params_file.exists():
+            params = dict(self.params)
+            for i, robot in enumerate(self.robots, 1):
+                params[f"{robot.namespace}/sim_lab"] = {"ros__parameters": {
+                    "real_time_factor": 1.0, "qtm_port": self.ports[i - 1],
+                    "ground_truth_divisor": 150, "dbus_socket": str(self.bus(i)),
+                    "seed": self.seed + i, "ble_names": [s.ble_name for s in robot.struts]}}  # fmt: skip
+            params_file.write_text(params_yaml(params))
         chosen = robots or list(range(1, self.n + 1))
         for i in chosen:
-            ns = self.robots[i - 1].namespace
-            self.nodes[ns] = {"sim_lab": self.graph.start(
-                "tensegrity_sim", "sim_lab", name=f"sim_lab_{i}", args=[
-                    "--ros-args", "-r", f"__ns:={ns}",
-                    "--params-file", str(self.tmp / "fleet_params.yaml")])}  # fmt: skip
+            self.nodes[self.robots[i - 1].namespace] = {}
+            self.start_node(i, "tensegrity_sim", "sim_lab")
         for i in chosen:
             assert wait_until(self.bus(i).exists, timeout=90), f"robot {i}'s D-Bus did not come up"
         for i in chosen:
-            ns = self.robots[i - 1].namespace
             for package, executable in ROBOT_NODES:
-                env = ({"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={self.bus(i)}"}
-                       if executable == "motor_driver" else None)  # fmt: skip
-                self.nodes[ns][executable] = self.graph.start(
-                    package, executable, env=env, name=f"{executable}_{i}", args=[
-                        "--ros-args", "-r", f"__ns:={ns}",
-                        "--params-file", str(self.tmp / "fleet_params.yaml")])  # fmt: skip
+                self.start_node(i, package, executable)
+
+    def start_node(self, i: int, package: str, executable: str) -> NodeProcess:
+        """Robot ``i``'s node under its namespace (again: a restart, e.g. of its driver)."""
+        ns = self.robots[i - 1].namespace
+        env = ({"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={self.bus(i)}"}
+               if executable == "motor_driver" else None)  # fmt: skip
+        node = self.graph.start(package, executable, env=env, name=f"{executable}_{i}", args=[
+            "--ros-args", "-r", f"__ns:={ns}", "--params-file", str(self.tmp / "fleet_params.yaml")])
+        self.nodes[ns][executable] = node
+        return node
 
     def start_planner(self, **overrides: Any) -> NodeProcess:
         """The planner at the root over every robot of the fleet."""

@@ -1,9 +1,11 @@
-"""The planner drives several robots at once (issue 27): a 2-robot experiment, and 3 robots of
-which one's motor driver is SIGKILLed mid-trial. Each robot's nodes run under /robot_i against
-a simulated lab of its own (fleet_lab.py), on the wall clock; the planner at the root."""
+"""The planner drives several robots at once (issue 27): a 2-robot experiment; 3 robots of which
+one's motor driver or mocap bridge is SIGKILLed mid-trial; a robot joining late and again after
+its driver restarts (allow_join). Each robot's nodes run under /robot_i against a simulated lab
+of its own (fleet_lab.py), on the wall clock; the planner at the root."""
 
 from __future__ import annotations
 
+import json
 import signal
 import threading
 import time
@@ -76,40 +78,50 @@ def test_two_robots_run_one_experiment(graph: Graph, tmp_path: Path) -> None:
         assert f"Robot {robot} only: its own {len(rs)} trials" in table
 
 
-def watch_motors(context: Any, topic: str, driving: threading.Event) -> Any:
-    """Set ``driving`` while the robot's driver reports a drive holding the motors."""
+def watch_motors(context: Any, topic: str, driving: threading.Event,
+                 stamps: list[float] | None = None) -> Any:  # fmt: skip
+    """Set ``driving`` while the robot's driver reports a drive holding the motors.
+
+    ``stamps``: each such report's stamp (the driver's ROS clock) is appended.
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
     from tensegrity_msgs.msg import MotorState
 
     node = rclpy.create_node("fleet_kill_probe", context=context)
-    node.create_subscription(MotorState, topic,
-                             lambda m: driving.set() if m.driving and any(m.speeds) else None, 10)  # fmt: skip
+    def on_state(m: Any) -> None:
+        if m.driving and any(m.speeds):
+            if stamps is not None:
+                stamps.append(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
+            driving.set()
+
+    node.create_subscription(MotorState, topic, on_state, 10)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     threading.Thread(target=executor.spin, daemon=True).start()
     return executor
 
 
+@pytest.mark.parametrize(("node", "part"), [("motor_driver", "driver"), ("qtm_bridge", "mocap bridge")])
 def test_a_robot_killed_mid_trial_is_retried_on_another(
-    graph: Graph, tmp_path: Path, rclpy_context: Any
+    graph: Graph, tmp_path: Path, rclpy_context: Any, node: str, part: str
 ) -> None:
     lab = FleetLab(graph, tmp_path, 3)
     lab.start_robots()
     planner = lab.start_planner(n_shared=6, n_arm=4, experiment_id="fleet3",
                                 **{**SHORT, "duration": 3.0})  # fmt: skip
-    driving = threading.Event()
-    executor = watch_motors(rclpy_context, "/robot_2/motors/state", driving)
+    driving, stamps = threading.Event(), []
+    executor = watch_motors(rclpy_context, "/robot_2/motors/state", driving, stamps)
     try:
         assert wait_until(lambda: (lab.results / "fleet3" / "trials.jsonl").exists()
                           and len(lab.records("fleet3")) >= 2, timeout=300), planner.log()[-3000:]  # fmt: skip
         driving.clear()
         assert driving.wait(60), "robot_2 never drove"
         time.sleep(0.5)  # mid-trial
-        killed = lab.nodes["/robot_2"]["motor_driver"]
+        killed = lab.nodes["/robot_2"][node]
         killed.process.send_signal(signal.SIGKILL)
-        killed_at = time.time()
+        killed_at = stamps[-1]  # robot_2's last driving state before the kill (its clock)
     finally:
         executor.shutdown()
     assert wait_until(lambda: not planner.alive(), timeout=400), "experiment did not finish"
@@ -118,8 +130,8 @@ def test_a_robot_killed_mid_trial_is_retried_on_another(
     check_every_slot_once(records, 6 + 2 * 4)
     (aborted,) = [r for r in records if r["status"] == ABORTED]
     assert aborted["robot"] == "robot_2"
-    assert aborted["status_detail"].startswith("robot robot_2 lost: driver:"), aborted["status_detail"]
-    assert aborted["motors_on"] is None or aborted["motors_on"] < killed_at
+    assert aborted["status_detail"].startswith(f"robot robot_2 lost: {part}:"), aborted["status_detail"]
+    assert aborted["motors_on"] is None or aborted["motors_on"] < killed_at  # began before it
     (retry,) = [r for r in records if r["slot"] == aborted["slot"] and r["status"] == OK]
     assert retry["robot"] in ("robot_1", "robot_3") and retry["attempt"] == 1
     assert retry["parameters"] == aborted["parameters"]
@@ -144,3 +156,75 @@ def test_a_robot_that_never_comes_up_is_named_before_any_drive(graph: Graph, tmp
     assert not trials.exists() or trials.read_text() == ""  # nothing ran
     driver = lab.nodes["/robot_1"]["motor_driver"].log()
     assert "connected to" in driver and " ended: " not in driver  # up, and never drove
+
+
+def fleet_events(exp: Path) -> list[tuple[str, str]]:
+    """The experiment's robots.jsonl as (event, robot)."""
+    lines = [json.loads(x) for x in (exp / "robots.jsonl").read_text().splitlines()]
+    return [(x["event"], x["robot"]) for x in lines]
+
+
+def test_a_robot_joins_late_and_again_after_its_driver_restarts(
+    graph: Graph, tmp_path: Path, rclpy_context: Any
+) -> None:
+    """allow_join: robot_2's nodes start mid-run (it joins), its driver is SIGKILLed mid-trial
+    (its trial retried elsewhere) and restarted (it joins again); every slot once. Per-robot
+    archives (archive_scope per_robot): each robot's parents are its own trials, its Table I
+    from its bags is its own archive's."""
+    lab = FleetLab(graph, tmp_path, 2)
+    lab.start_robots([1])
+    assert lab.nodes["/robot_1"]["motor_driver"].wait_for_log("connected to", timeout=120)
+    planner = lab.start_planner(n_shared=4, n_arm=8, experiment_id="join", allow_join=True,
+                                archive_scope="per_robot", server_timeout=20.0, **SHORT)  # fmt: skip
+    exp = lab.results / "join"
+    driving = threading.Event()
+    executor = watch_motors(rclpy_context, "/robot_2/motors/state", driving)
+    try:
+        assert wait_until(lambda: (exp / "trials.jsonl").exists() and len(lab.records("join")) >= 2,
+                          timeout=300), planner.log()[-3000:]  # fmt: skip
+        log = planner.log()
+        assert "robot robot_2 (/robot_2) did not come up" in log and "(allow_join)" in log, log
+        lab.start_robots([2])  # robot_2's lab and nodes come up mid-run
+        assert planner.wait_for_log("robot robot_2 joined", timeout=180), planner.log()[-3000:]
+        assert wait_until(lambda: any(r["robot"] == "robot_2" and r["status"] == OK
+                                      for r in lab.records("join")), timeout=180)  # fmt: skip
+        driving.clear()
+        assert driving.wait(120), "robot_2 never drove after joining"
+        time.sleep(0.5)  # mid-trial
+        lab.nodes["/robot_2"]["motor_driver"].process.send_signal(signal.SIGKILL)
+        assert planner.wait_for_log("robot robot_2 lost", timeout=120), planner.log()[-3000:]
+        lab.start_node(2, "tensegrity_driver", "motor_driver")  # the driver restarted
+        assert wait_until(lambda: planner.log().count("robot robot_2 joined") >= 2 or not planner.alive(),
+                          timeout=180), planner.log()[-3000:]  # fmt: skip
+    finally:
+        executor.shutdown()
+    assert wait_until(lambda: not planner.alive(), timeout=400), "experiment did not finish"
+    assert planner.process.returncode == 0, planner.log()[-3000:]
+    records = lab.records("join")
+    check_every_slot_once(records, 4 + 2 * 8)
+    assert fleet_events(exp) == [("up", "robot_1"), ("absent", "robot_2"), ("joined", "robot_2"),
+                                 ("lost", "robot_2"), ("joined", "robot_2")]  # fmt: skip
+    (aborted,) = [r for r in records if r["status"] == ABORTED]
+    assert aborted["robot"] == "robot_2"
+    assert aborted["status_detail"].startswith("robot robot_2 lost: driver:"), aborted["status_detail"]
+    assert len([r for r in records if r["slot"] == aborted["slot"] and r["status"] == OK]) == 1
+    mine = [r for r in records if r["robot"] == "robot_2" and r["status"] == OK]
+    assert [r for r in mine if r["trial_id"] < aborted["trial_id"]]  # ran after joining ...
+    assert [r for r in mine if r["trial_id"] > aborted["trial_id"]]  # ... and after rejoining
+    first_joined = json.loads((exp / "robots.jsonl").read_text().splitlines()[2])
+    assert first_joined["records"] >= 2
+    assert min(r["trial_id"] for r in records if r["robot"] == "robot_2") >= first_joined["records"]
+    by_id = {r["trial_id"]: r for r in records}
+    for robot in ("robot_1", "robot_2"):  # per_robot: every mutation parent is the robot's own
+        parents = [r["parent_trial_id"] for r in records if r["robot"] == robot
+                   and r["arm"] == "map_elites" and r["parent_trial_id"] is not None]  # fmt: skip
+        assert all(by_id[p]["robot"] == robot for p in parents), (robot, parents)
+        assert parents or robot == "robot_2", robot  # robot_1 ran mutation trials from its own
+    assert "Table I (every robot's trials pooled" in planner.log()
+    assert "Table I, robot robot_2 (its own archive)" in planner.log()
+
+    from tensegrity_qd.cli.report import main as report_main
+
+    report_main([str(exp), "--out", str(tmp_path / "all")])  # from the bags alone; strict
+    table = (tmp_path / "all" / "table1.md").read_text()
+    assert "## Table I, robot robot_2 (its own archive, " in table, table

@@ -278,6 +278,9 @@ def test_per_robot_archives_in_the_runner(tmp_path: Path) -> None:
         ok = {r.trial_id for r in records if r.status == STATUS_OK}
         kept = {e.trial_id for e in d.robot_archives(robot)["random"].elites()}
         assert kept and kept <= ok  # its archive holds its own trials only
+        own = {tuple(r.parameters) for r in records if r.status == STATUS_OK}
+        walk, _ = runner.robots[robot].repertoire_so_far()  # re-centring: its own elites
+        assert walk and set(walk) <= own, robot
     with pytest.raises(ConfigurationError, match="archive_scope must be one of"):
         FleetRunner(labs, config(), tmp_path, "exp2", archive_scope="pooled")
     assert not (tmp_path / "exp2").exists()  # refused before the folder is made

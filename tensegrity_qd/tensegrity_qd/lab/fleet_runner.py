@@ -155,9 +155,19 @@ class _RobotRunner(ExperimentRunner):
         return super().recentre_step(before, parameters, duration)
 
     def repertoire_so_far(self) -> tuple[list[tuple[int, int, int]], list[tuple[float, float, float]]]:  # fmt: skip
-        """The shared archives' elites (read under the lock: other robots tell meanwhile)."""
+        """The elites this robot walks back with: the shared archives', or (``per_robot``) its own.
+
+        Read under the lock (other robots tell meanwhile); one behavior per parameter set.
+        """
         with self.fleet.lock:
-            return super().repertoire_so_far()
+            if self.fleet.dispatcher.archive_scope != "per_robot":
+                return super().repertoire_so_far()
+            found: dict[tuple[int, int, int], tuple[float, float, float]] = {}
+            archives = self.fleet.dispatcher.robot_archives(self.robot)
+            for arm in sorted(archives):
+                for e in archives[arm].elites():
+                    found.setdefault(tuple(e.parameters), (e.dx, e.dy, e.dpsi))  # type: ignore[arg-type]
+            return list(found), list(found.values())
 
     def log_progress(self, r: TrialRecordData) -> None:
         """One robot's line (slots done: the fleet's)."""

@@ -213,11 +213,20 @@ def float32_pose(
 _BODY_FORMATS: dict[tuple[str, int], struct.Struct] = {}
 
 
-def decode_component(data: bytes, offset: int, component: str, body_count: int) -> list[BodySample]:
-    """Decode `body_count` bodies of a 6DOF component whose body data starts at `offset`.
+def decode_component(
+    data: bytes,
+    offset: int,
+    component: str,
+    body_count: int,
+    indices: Sequence[int] | None = None,
+) -> list[BodySample]:
+    """Decode the bodies of a 6DOF component of `body_count` bodies whose data starts at `offset`.
 
     `offset` is the position right after the component's 16-byte header (what the SDK's
-    `QRTPacket.components[type] + 8` points at). One `struct.unpack_from` for all bodies.
+    `QRTPacket.components[type] + 8` points at). One `struct.unpack_from` for all bodies; only
+    the bodies at `indices` (in that order; None: all) are converted. One QTM stream carries
+    every robot's bodies, so a fleet robot's bridge converts its own 3 of the 3 N, as decoding
+    them all and keeping those does (`tests/mocap/test_conversion.py`).
     """
     kind = component.lower()
     key = (kind, body_count)
@@ -231,7 +240,10 @@ def decode_component(data: bytes, offset: int, component: str, body_count: int) 
     stride = COMPONENTS[kind][2] // 4
     rot_end = 6 if euler else 12
     samples = []
-    for i in range(0, len(values), stride):
+    for index in range(body_count) if indices is None else indices:
+        if not 0 <= index < body_count:
+            raise IndexError(f"body index {index} outside the component's {body_count} bodies")
+        i = index * stride
         samples.append(
             decode_body(
                 values[i : i + 3],

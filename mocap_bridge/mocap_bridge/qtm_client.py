@@ -365,7 +365,7 @@ class QtmStreamClient:
             try:
                 check_packet_layout(packet.data, component, body_count)
                 offset = packet.components[component_type] + 8  # SDK: after size+type words
-                samples = decode_component(packet.data, offset, component, body_count)
+                samples = decode_component(packet.data, offset, component, body_count, indices)
             except ProtocolError as exc:
                 problem.append(exc)
                 connection.disconnect()
@@ -387,7 +387,7 @@ class QtmStreamClient:
                     Frame(
                         packet.framenumber,
                         packet.timestamp,
-                        [samples[i] for i in indices],
+                        samples,
                         received,
                     )
                 )

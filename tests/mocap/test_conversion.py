@@ -293,6 +293,33 @@ def test_fast_decoder_equals_sdk_getters() -> None:
         assert fast[0].tracked and (kind != "6d" or not fast[1].tracked)
 
 
+def test_decoding_selected_bodies_equals_decoding_all() -> None:
+    # a fleet's stream: 4 robots x 3 bodies, robot 2's bridge converts bodies 3..5 only
+    from mocap_bridge.conversion import COMPONENTS, decode_component
+
+    rotations = Rotation.random(12, random_state=11)
+    for kind, (_, _, per_body) in COMPONENTS.items():
+        floats: list[float] = []
+        for i in range(12):
+            floats += [10.0 * i, -2.0 * i, 3.5]
+            if kind.startswith("6deuler"):
+                floats += list(rotations[i].as_euler("XYZ", degrees=True))
+            else:
+                floats += list(rotations[i].as_matrix().flatten(order="F"))
+            if kind.endswith("res"):
+                floats.append(0.1 * i)
+        floats[4 * per_body // 4 : 5 * per_body // 4] = [math.nan] * (per_body // 4)  # body 4 lost
+        data = b"\0" * 8 + struct.pack(f"<{len(floats)}f", *floats)
+        every = decode_component(data, 8, kind, 12)
+        for indices in ((3, 4, 5), (11, 0), ()):
+            chosen = decode_component(data, 8, kind, 12, indices)
+            assert chosen == [every[i] for i in indices]
+        assert not every[4].tracked and every[3].tracked and every[5].tracked
+        assert every[3].position == pytest.approx((0.03, -0.006, 0.0035))
+        with pytest.raises(IndexError, match="body index 12 outside"):
+            decode_component(data, 8, kind, 12, (2, 12))
+
+
 def test_float32_pose_keeps_what_qtm_sent() -> None:
     # QTM sends float32 mm and a float32 matrix: the pose rounded back to float32 differs from the
     # float64 conversion by at most one float32 rounding, and its float64 bytes end in zeros.

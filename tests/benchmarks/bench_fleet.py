@@ -1,18 +1,24 @@
-"""Benchmark: trials per wall hour with 1, 2 (4) simulated robots, side by side in one run.
+"""Benchmark: trials per wall hour with 1, 2, 4 simulated robots, side by side in one run.
 
 Each column is one ``demo --robots N`` (the planner over N robots of one ``sim_lab``, every
 robot's nodes under /robot_i), without the live view, re-centring off. Printed per column:
-robot trials, the wall time between the first and the last trial record (start-up excluded),
-trials per wall hour and its ratio to the 1-robot column of the same mode, and the CPU seconds
-per trial of each robot's nodes (driver, bridge, descriptor, recorder) and of the shared ones
-(sim_lab, planner), from psutil over the run.
+robot trials; trials per wall hour, the sum over robots of (trials - 1) / (its first to its last
+record), so start-up is excluded and N robots finishing together are not counted early; its
+ratio to the 1-robot column of the same mode; the real-time factor each robot kept (sim s of
+trial + cooldown per wall s); the 1-minute load at the column's start and end; and CPU over the
+steady window only (start-up, bag-free report and shut-down excluded): each robot's own nodes
+(driver with its BLE bus process, bridge, descriptor, recorder) in CPU s per trial of that robot,
+between its first and its last record, and the shared nodes (sim_lab: physics + QTM server for
+all robots; planner; demo) in CPU s per robot trial and in cores, between the column's first and
+last record.
 
-Modes: flat out (``--rtf 0``, deterministic, the accelerated graph's divided stream; goal: 2
-robots >= 1.3x one) and real time (``--rtf 1``, 300 Hz unless ``--mocap-divisor``; goals: 2
-robots >= 1.8x, 4 robots >= 3.5x). The machine is shared: compare the columns of one run.
+Modes (``--modes``, comma-separated, run in that order): ``fast`` (``--rtf 0``, deterministic,
+the accelerated graph's 10 Hz stream; goal: 2 robots >= 1.3x one), ``rt`` (``--rtf 1``, 300 Hz;
+goals: 2 robots >= 1.8x, 4 robots >= 3.5x) and ``rt/D`` (``--rtf 1`` with ``--mocap-divisor D``:
+QTM streams every D-th frame, 300/D Hz). The machine is shared: compare the columns of one run.
 
-    python tests/benchmarks/bench_fleet.py [--quick] [--robots 1,2,4] [--modes fast,rt]
-        [--mocap-divisor N] [--n-shared N] [--n-arm N] [--duration S]
+    python tests/benchmarks/bench_fleet.py [--quick] [--robots 1,2,4] [--modes fast,rt,rt/10]
+        [--n-shared N] [--n-arm N] [--duration S] [--cooldown S]
 """
 
 from __future__ import annotations
@@ -33,63 +39,148 @@ import psutil
 from tensegrity_bringup.graph import resolve_executable
 
 NS = re.compile(r"__ns:=/(robot_\d+)")
-NODES = ("sim_lab", "map_elites", "viz_publisher", "live_view", "motor_driver", "qtm_bridge",
-         "behavior_descriptor", "trial_recorder", "demo")  # fmt: skip
+ROBOT_NODES = ("motor_driver", "qtm_bridge", "behavior_descriptor", "trial_recorder")
+NODES = ("sim_lab", "map_elites", "viz_publisher", "live_view", *ROBOT_NODES, "demo")
+ONE_ROBOT = "robot_1"  # a one-robot graph's nodes (no namespace) are its robot's
 
 
-def owner(proc: psutil.Process) -> str:
-    """Which robot a node process is (its ``__ns``), else the shared node's name."""
+def owner(proc: psutil.Process) -> tuple[str, str]:
+    """(robot or "shared", node name) of a graph process; a helper process is its parent's."""
     try:
         cmd = proc.cmdline()
     except psutil.Error:
-        return "?"
+        return "shared", "?"
+    names = [Path(c).name for c in cmd[:2]]
+    node = next((n for n in names if n in NODES), None)
+    if node is None:  # e.g. the driver's BLE bus process (python -m ...bus_process)
+        try:
+            parent = proc.parent()
+        except psutil.Error:
+            parent = None
+        if parent is None or parent.pid == 1:
+            return "shared", "other"
+        robot, parent_node = owner(parent)
+        return robot, parent_node if parent_node != "demo" else "other"
     m = NS.search(" ".join(cmd))
     if m:
-        return m.group(1)
-    # the node's executable: the script a python runs (the params files name nodes too)
-    names = [Path(c).name for c in cmd[:2]]
-    return next((n for n in names if n in NODES), "other")
+        return m.group(1), node
+    return (ONE_ROBOT if node in ROBOT_NODES else "shared"), node
 
 
-def run_demo(robots: int, rtf: float, args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
-    """One demo; its trial rate and CPU per owner."""
-    exp = f"bench-r{robots}-rtf{rtf:g}"
+def parse_mode(text: str, divisor: int) -> tuple[str, float, int]:
+    """(label, rtf, mocap divisor; 0 = the mode's default) of a ``--modes`` entry."""
+    if text == "fast":
+        return "fast", 0.0, 0
+    if text == "rt":
+        return ("rt" if not divisor else f"rt/{divisor}"), 1.0, divisor
+    if text.startswith("rt/") and text[3:].isdigit() and int(text[3:]) >= 1:
+        return text, 1.0, int(text[3:])
+    raise SystemExit(f"bench_fleet: unknown mode {text!r} (fast, rt or rt/D with D >= 1)")
+
+
+def cpu_by_owner(pids: dict[int, tuple[tuple[str, str], float]]) -> dict[tuple[str, str], float]:
+    """CPU seconds summed per (robot, node)."""
+    out: dict[tuple[str, str], float] = {}
+    for key, seconds in pids.values():
+        out[key] = out.get(key, 0.0) + seconds
+    return out
+
+
+def run_demo(robots: int, rtf: float, divisor: int, args: argparse.Namespace,
+             tmp: Path) -> dict[str, Any]:  # fmt: skip
+    """One demo; its trial rate and CPU per owner over the steady window."""
+    exp = f"bench-r{robots}-rtf{rtf:g}-d{divisor}"
     argv = [str(resolve_executable("tensegrity_bringup", "demo")), "--robots", str(robots),
             "--rtf", str(rtf), "--n-shared", str(args.n_shared), "--n-arm", str(args.n_arm),
             "--duration", str(args.duration), "--cooldown", str(args.cooldown), "--seed", "0",
             "--no-live-view", "--no-recentre", "--results", str(tmp), "--experiment-id", exp]  # fmt: skip
-    if args.mocap_divisor:
-        argv += ["--mocap-divisor", str(args.mocap_divisor)]
+    if divisor:
+        argv += ["--mocap-divisor", str(divisor)]
     env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
+    load0 = os.getloadavg()[0]
     demo = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=env)
     trials = tmp / exp / "trials.jsonl"
-    seen: list[tuple[float, int]] = []  # (wall time, records so far)
-    cpu: dict[int, tuple[str, float]] = {}
     root = psutil.Process(demo.pid)
+    cpu: dict[int, tuple[tuple[str, str], float]] = {}
+    # per robot: (wall time, CPU by owner) at its first and at its latest record
+    first: dict[str, tuple[float, dict[tuple[str, str], float]]] = {}
+    last: dict[str, tuple[float, dict[tuple[str, str], float]]] = {}
+    count: dict[str, int] = {}
+    lines = 0
     while demo.poll() is None:
         for proc in [root, *root.children(recursive=True)]:
             try:
                 times = proc.cpu_times()
-                cpu[proc.pid] = (cpu.get(proc.pid, (owner(proc), 0.0))[0],
-                                 times.user + times.system)  # fmt: skip
+                key = cpu[proc.pid][0] if proc.pid in cpu else owner(proc)
+                cpu[proc.pid] = (key, times.user + times.system)
             except psutil.Error:
                 continue
-        n = len(trials.read_text().splitlines()) if trials.exists() else 0
-        if not seen or n != seen[-1][1]:
-            seen.append((time.monotonic(), n))
+        text = trials.read_text() if trials.exists() else ""
+        new = text.splitlines()[lines:] if text.endswith("\n") else text.splitlines()[lines:-1]
+        if new:
+            now, snapshot = time.monotonic(), cpu_by_owner(cpu)
+            for line in new:
+                robot = json.loads(line).get("robot", ONE_ROBOT)
+                count[robot] = count.get(robot, 0) + 1
+                first.setdefault(robot, (now, snapshot))
+                last[robot] = (now, snapshot)
+            lines += len(new)
         time.sleep(0.2)
+    load1 = os.getloadavg()[0]
     records = [json.loads(x) for x in trials.read_text().splitlines()] if trials.exists() else []
-    robot_trials = sum(1 for r in records if r["status"] != 1)
-    first = next((t for t, n in seen if n >= 1), None)
-    wall = (seen[-1][0] - first) if first is not None else float("nan")
-    rate = (len(records) - 1) / wall * 3600 if records and wall > 0 else float("nan")
-    by_owner: dict[str, float] = {}
-    for name, seconds in cpu.values():
-        by_owner[name] = by_owner.get(name, 0.0) + seconds
-    return {"robots": robots, "rtf": rtf, "code": demo.returncode, "trials": len(records),
-            "robot_trials": robot_trials, "wall": wall, "rate": rate, "cpu": by_owner,
-            "per_robot": {r: sum(1 for x in records if x.get("robot", "robot_1") == r)
-                          for r in sorted({x.get("robot", "robot_1") for x in records})}}  # fmt: skip
+    period = args.duration + args.cooldown
+    rate = 0.0
+    per_robot: dict[str, dict[str, Any]] = {}
+    for robot in sorted(count):
+        (t0, c0), (t1, c1) = first[robot], last[robot]
+        n = count[robot] - 1
+        wall = t1 - t0
+        own = {node: c1.get((robot, node), 0.0) - c0.get((robot, node), 0.0)
+               for node in ROBOT_NODES}  # fmt: skip
+        per_robot[robot] = {"trials": count[robot], "wall": wall,
+                            "rtf": n * period / wall if wall > 0 else float("nan"),
+                            "cpu": {k: v / n for k, v in own.items()} if n > 0 else {}}  # fmt: skip
+        if n > 0 and wall > 0:
+            rate += n / wall * 3600
+    shared: dict[str, float] = {}
+    window = 0.0
+    n_window = 0
+    if first:
+        t0, c0 = min(first.values(), key=lambda x: x[0])
+        t1, c1 = max(last.values(), key=lambda x: x[0])
+        window, n_window = t1 - t0, len(records) - 1
+        for (robot, node), seconds in c1.items():
+            if robot == "shared":
+                shared[node] = seconds - c0.get((robot, node), 0.0)
+    return {"robots": robots, "rtf": rtf, "divisor": divisor, "code": demo.returncode,
+            "trials": len(records), "robot_trials": sum(1 for r in records if r["status"] != 1),
+            "rate": rate if rate > 0 else float("nan"), "per_robot": per_robot,
+            "shared": shared, "window": window, "n_window": n_window,
+            "load": (load0, load1)}  # fmt: skip
+
+
+def column_text(r: dict[str, Any], one: float) -> str:
+    """The printed lines of one column."""
+    robots = r["per_robot"]
+    rtfs = ", ".join(f"{v['rtf']:.2f}" for v in robots.values())
+    counts = ", ".join(f"{k} {v['trials']}" for k, v in robots.items())
+    lines = [f"  {r['robots']} robot(s) [load {r['load'][0]:.1f} -> {r['load'][1]:.1f}]: exit "
+             f"{r['code']}, {r['trials']} trials ({counts}); "
+             f"{r['rate']:.0f} trials/wall h = {r['rate'] / one:.2f}x one robot; real-time factor "
+             f"kept per robot {rtfs}"]  # fmt: skip
+    own = [v["cpu"] for v in robots.values() if v["cpu"]]
+    if own:
+        mean = {node: sum(c[node] for c in own) / len(own) for node in ROBOT_NODES}
+        totals = ", ".join(
+            f"{k} {sum(v['cpu'].values()):.2f}" for k, v in robots.items() if v["cpu"]
+        )
+        lines.append(f"    CPU s per trial of each robot's own nodes: {totals} (mean: "
+                     + ", ".join(f"{k} {v:.2f}" for k, v in mean.items()) + ")")  # fmt: skip
+    n = max(1, r["n_window"])
+    window = max(r["window"], 1e-9)
+    lines.append(f"    shared, per robot trial (cores) over {r['window']:.0f} s: " + ", ".join(
+        f"{k} {v / n:.2f} ({v / window:.2f})" for k, v in sorted(r["shared"].items()) if v > 0.2))  # fmt: skip
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -97,8 +188,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="a small budget (4 + 2 x 4 trials of 4 s)")
     p.add_argument("--robots", default="1,2", help="robot counts, e.g. 1,2,4")
-    p.add_argument("--modes", default="fast,rt", help="fast (--rtf 0) and/or rt (--rtf 1)")
-    p.add_argument("--mocap-divisor", type=int, default=0, help="real time: stream every n-th frame")
+    p.add_argument("--modes", default="fast,rt", help="fast, rt, rt/D (real time, divisor D)")
+    p.add_argument("--mocap-divisor", type=int, default=0, help="divisor of the plain rt mode")
     p.add_argument("--n-shared", type=int, default=10)
     p.add_argument("--n-arm", type=int, default=20)
     p.add_argument("--duration", type=float, default=10.0)
@@ -107,31 +198,21 @@ def main() -> None:
     if args.quick:
         args.n_shared, args.n_arm, args.duration = 4, 4, 4.0
     counts = [int(n) for n in args.robots.split(",")]
-    modes = {"fast": 0.0, "rt": 1.0}
-    print(f"load {os.getloadavg()[0]:.1f} (2 cores shared); budget {args.n_shared} + 2 x "
-          f"{args.n_arm} trials of {args.duration:g} s + {args.cooldown:g} s", flush=True)  # fmt: skip
+    modes = [parse_mode(m, args.mocap_divisor) for m in args.modes.split(",")]
+    print(f"{time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}; load "
+          f"{' '.join(f'{x:.1f}' for x in os.getloadavg())} (2 cores shared); budget "
+          f"{args.n_shared} + 2 x {args.n_arm} trials of {args.duration:g} s + "
+          f"{args.cooldown:g} s", flush=True)  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="bench_fleet_") as tmp:
-        for mode in args.modes.split(","):
-            rows = [run_demo(n, modes[mode], args, Path(tmp)) for n in counts]
-            one = rows[0]["rate"] if rows[0]["robots"] == 1 else float("nan")
-            print(f"\n{mode} (--rtf {modes[mode]:g}"
-                  + (f", mocap divisor {args.mocap_divisor}" if args.mocap_divisor else "") + ")")  # fmt: skip
-            for r in rows:
-                robots_cpu = {k: v for k, v in r["cpu"].items() if k.startswith("robot_")}
-                shared = {k: v for k, v in r["cpu"].items() if not k.startswith("robot_")}
-                n = max(1, r["trials"])
-                per_robot_cpu = ", ".join(f"{k} {v / max(1, r['per_robot'].get(k, 0)):.2f}"
-                                          for k, v in sorted(robots_cpu.items()))  # fmt: skip
-                shared_cpu = ", ".join(f"{k} {v / n:.2f}" for k, v in sorted(shared.items()) if v > 0.5)
-                if r["robots"] == 1:  # one robot's nodes run at the root: listed by name
-                    per_robot_cpu = ", ".join(
-                        f"{k} {shared.get(k, 0) / n:.2f}" for k in
-                        ("motor_driver", "qtm_bridge", "behavior_descriptor", "trial_recorder"))  # fmt: skip
-                print(f"  {r['robots']} robot(s): exit {r['code']}, {r['trials']} trials "
-                      f"({r['per_robot']}), {r['wall']:.1f} s wall first->last record, "
-                      f"{r['rate']:.0f} trials/wall h ({r['rate'] / one:.2f}x one robot); CPU s "
-                      f"per trial of its own: {per_robot_cpu}; shared per trial: {shared_cpu}",
-                      flush=True)  # fmt: skip
+        for label, rtf, divisor in modes:
+            rate = 300 // divisor if divisor else (300 if rtf == 1.0 else 10)
+            print(f"\n{label} (--rtf {rtf:g}, QTM stream {rate} Hz)", flush=True)
+            one = float("nan")
+            for n in counts:
+                r = run_demo(n, rtf, divisor, args, Path(tmp))
+                if n == 1:
+                    one = r["rate"]
+                print(column_text(r, one), flush=True)
     sys.exit(0)
 
 

@@ -6,9 +6,9 @@
    real-time mode's stream), the other the divided stream. One drive of a parameter set; both
    descriptors compute the behavior of the same motors-on/off window. They must agree within
    2 mm and 0.5 deg, and the divided descriptor must see its stream's rate with no drops.
-2. Real time (1x, 300 Hz) and flat out (divided stream): in both, a drive is exactly as long in
-   the physics as stamped (the driver's lockstep) and the graph measures what the physics alone
-   gives for that drive.
+2. Real time (1x, 300 Hz), flat out (divided stream) and real time with a divided stream (a
+   fleet's `--mocap-divisor`): in each, a drive is exactly as long in the physics as stamped (the
+   driver's lockstep) and the graph measures what the physics alone gives for that drive.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from ros_client import DriverClient
 from tensegrity_bringup.demo import FAST_MOCAP_DIVISOR, free_port
 
 FAST_RATE = f"FrequencyDivisor:{FAST_MOCAP_DIVISOR}"  # the accelerated graph's stream
+RT_DIVISOR = 10  # a real-time fleet's divided stream (demo --rtf 1 --mocap-divisor 10: 30 Hz)
 
 pytestmark = pytest.mark.integration
 
@@ -162,9 +163,11 @@ DRIVER_FAULT = 2  # DriveMotors.Result.STATUS_DRIVER_FAULT
 
 
 def measure_once(
-    graph: Graph, rclpy_context: Any, fast: bool, speeds: list[int]
+    graph: Graph, rclpy_context: Any, fast: bool, speeds: list[int], divisor: int | None = None
 ) -> tuple[float, float, Any] | None:
     """One lab (seed 3, no noise) + driver + bridge + descriptor; one drive: on, off, behavior.
+
+    ``divisor``: the stream's frequency divisor (default: the mode's, 30 fast, 1 real time).
 
     None when the drive ended in a driver fault (a strut's watchdog stopped it): the planner
     retries such a trial; here the robot has moved, so only a fresh lab starts from rest again.
@@ -174,7 +177,9 @@ def measure_once(
 
     from tensegrity_msgs.srv import ComputeBehavior
 
-    label = "fast" if fast else "rt"
+    label = ("fast" if fast else "rt") + ("" if divisor is None else f"_d{divisor}")
+    stream = (FAST_RATE if fast else "AllFrames") if divisor is None else (
+        f"FrequencyDivisor:{divisor}")  # fmt: skip
     folder = Path(tempfile.mkdtemp(prefix=f"tqd_fid_{label}_", dir="/tmp"))
     sock = folder / "bus.sock"
     port = free_port()
@@ -188,7 +193,7 @@ def measure_once(
     graph.start("tensegrity_driver", "motor_driver", name=f"driver_{label}",
                 parameters={"use_sim_time": True, "sim_lockstep": True},
                 env={"DBUS_SYSTEM_BUS_ADDRESS": f"unix:path={sock}"})  # fmt: skip
-    start_pair(graph, label, port, FAST_RATE if fast else "AllFrames")
+    start_pair(graph, label, port, stream)
     driver = DriverClient(rclpy_context, f"fidelity_client_{label}")
     node = rclpy.create_node(f"fidelity_probe_{label}", context=rclpy_context)
     client = node.create_client(ComputeBehavior, f"/{label}/behavior/compute")
@@ -255,7 +260,7 @@ def physics_behavior(on: float, speeds: list[int], start: float, end: float, rat
 
 @pytest.mark.timeout(300)
 def test_fast_mode_measures_what_real_time_measures(graph: Graph, rclpy_context: Any) -> None:
-    """Real time (1x, 300 Hz) and fast mode (flat out, divided stream): each trial is the physics' own.
+    """Real time (1x, 300 Hz or divided) and fast mode (flat out, divided): each trial is the physics'.
 
     Flat out, the physics runs ahead of the graph; the driver's lockstep holds it at motors-on
     and motors-off, so a drive is exactly as long in the physics as stamped (4.000 s) and the
@@ -270,10 +275,14 @@ def test_fast_mode_measures_what_real_time_measures(graph: Graph, rclpy_context:
     they start on the same physics step.)
     """
     speeds = [240, 180, 130]  # 57 mm in 4 s on the default robot (60 stalls: its dead zone is 119)
-    for fast, rate in ((False, 300.0), (True, 300.0 / FAST_MOCAP_DIVISOR)):
+    # real time 300 Hz, flat out 10 Hz, and real time with a divided stream (30 Hz: a fleet's
+    # `--mocap-divisor 10`, a third of the cost of 300 Hz per robot)
+    for fast, divisor in ((False, None), (True, None), (False, RT_DIVISOR)):
+        rate = 300.0 / (divisor or (FAST_MOCAP_DIVISOR if fast else 1))
         matched = False
         for _ in range(3):  # a driver fault is retried, as the planner does
-            measured = measure_once(graph, rclpy_context, fast=fast, speeds=speeds)
+            measured = measure_once(graph, rclpy_context, fast=fast, speeds=speeds,
+                                    divisor=divisor)  # fmt: skip
             if measured is None:
                 continue
             on, off, got = measured
@@ -287,9 +296,8 @@ def test_fast_mode_measures_what_real_time_measures(graph: Graph, rclpy_context:
             ref = physics_behavior(on, speeds, stamp_s(got.start), stamp_s(got.end), rate)
             err_mm = 1000 * max(abs(got.dx - ref.dx), abs(got.dy - ref.dy))
             err_deg = abs(math.degrees(got.dpsi - ref.dpsi))
-            print(
-                f"{'fast' if fast else 'rt'}: graph vs physics {err_mm:.2f} mm, {err_deg:.2f} deg"
-            )
+            print(f"{'fast' if fast else 'rt'} at {rate:g} Hz: graph vs physics {err_mm:.2f} mm, "
+                  f"{err_deg:.2f} deg")  # fmt: skip
             assert err_mm <= 0.01 and err_deg <= 0.01, (fast, got, ref)
             matched = True
             break

@@ -1,10 +1,16 @@
 """A fleet of simulated robots for the integration tests: each robot's nodes under /robot_i.
 
-Until ``sim_lab`` hosts N robots, each robot has a simulated lab of its own (its own QTM server
-on its own port, so its bodies keep the simulator's names ``strut_k``; its D-Bus socket; BLE names
-``R{i}-Strut-{k}``), all on the wall clock (``lab.yaml``, real time); the planner at the root
-drives every robot through its namespace. (One QTM for every robot names bodies per robot: the
-fleet file refuses a body named twice, so each robot's parameters come from a fleet of its own.)
+Each robot has a simulated lab of its own (its own QTM server on its own port, so its bodies keep
+the simulator's names ``strut_k``; its D-Bus socket; BLE names ``R{i}-Strut-{k}``), all on the
+wall clock (``lab.yaml``, real time); the planner at the root drives every robot through its
+namespace. (One QTM for every robot names bodies per robot: the fleet file refuses a body named
+twice, so each robot's parameters come from a fleet of its own.) Not one ``sim_lab`` with
+``robots: N``, measured side by side on this file (2026-12-24, loaded): on the wall clock one
+real-time lab process hosting 2-3 robots fell up to 27 s behind real time at load 15-33 (its
+frames, stamped on the QTM clock, then lag the drives' windows: "no mocap frames in window" for
+every robot at once, slots given up; 2 of 4 tests failed), and on its one /clock (every node
+``use_sim_time``) every test passed but cost more (448 CPU s for the 5 tests vs 330 with a lab
+per robot at a similar load; the bridge-kill test 280 s vs 58-85 s).
 """
 
 from __future__ import annotations

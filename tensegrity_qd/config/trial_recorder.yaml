@@ -21,8 +21,8 @@ trial_recorder:
       - behavior:tensegrity_msgs/msg/Behavior
       - diagnostics:diagnostic_msgs/msg/DiagnosticArray
       # visualisation topics of tensegrity_live's viz_publisher (a bag shows the live picture)
-      - /viz/markers:visualization_msgs/msg/MarkerArray
-      - /viz/struts:geometry_msgs/msg/PoseArray
+      - viz/markers:visualization_msgs/msg/MarkerArray  # the robot's (relative)
+      - viz/struts:geometry_msgs/msg/PoseArray
       - /viz/archive_image:sensor_msgs/msg/CompressedImage
       - /viz/navigation:visualization_msgs/msg/MarkerArray  # the navigator (tensegrity_nav)
     # Subscribed best-effort (sensor-data style; matches reliable and best-effort publishers).

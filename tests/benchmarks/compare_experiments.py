@@ -3,8 +3,9 @@
     python tests/benchmarks/compare_experiments.py EXP_A EXP_B
 
 Prints, and exits 1 unless everything matches:
-- trial records (``trials.jsonl``): each trial's parameters, status, behavior, frames, bin and
-  fitness compared as JSON text (to the last bit); the first differing trial and its fields;
+- trial records (``trials.jsonl``): each trial's robot (a fleet's), parameters, status, behavior,
+  frames, bin and fitness compared as JSON text (to the last bit); the first differing trial and
+  its fields;
 - re-centring steps (``recentre.jsonl``) likewise;
 - Table I (``report/table1.md``, notes included) byte for byte;
 - per folder: runs, wall time, scheduled starts given up, stalls, trials lost to tracking
@@ -19,8 +20,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-TRIAL = ("trial_id", "slot", "attempt", "phase", "arm", "parameters", "status", "dx", "dy", "dpsi",
-         "frames", "bin", "fitness")  # fmt: skip
+TRIAL = ("trial_id", "slot", "attempt", "robot", "phase", "arm", "parameters", "status", "dx",
+         "dy", "dpsi", "frames", "bin", "fitness")  # fmt: skip
 STEP = ("step", "before_trial", "parameters", "status", "dx", "dy", "dpsi")
 
 

@@ -12,6 +12,7 @@ s after the motors-off, or the lab kept holding and confirmed nothing.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import threading
@@ -79,7 +80,12 @@ def test_a_quick_hand_off_starts_one_rest_after_the_end(robots: int, tmp_path: P
             node.create_subscription(Clock, "/clock", on_clock, 10)
             executor = SingleThreadedExecutor(context=context)
             executor.add_node(node)
-            threading.Thread(target=executor.spin, daemon=True).start()
+
+            def spin() -> None:
+                with contextlib.suppress(Exception):  # ends at the context's shutdown
+                    executor.spin()
+
+            threading.Thread(target=spin, daemon=True).start()
             assert wait_until(lambda: bool(hold.get_subscription_count()
                                            and rest.get_subscription_count()), 60.0)  # fmt: skip
 

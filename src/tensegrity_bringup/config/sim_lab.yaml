@@ -63,8 +63,9 @@ trial_recorder:
     # reliable /mocap/rigid_bodies on this graph: a queue deep enough for the backlog of a
     # recorder starved on a busy machine at speed (1000 lost frames mid-trial under load)
     queue_depth: 10000
-    best_effort_topics: [/mocap/strut_1/pose, /mocap/strut_2/pose, /mocap/strut_3/pose,
-                         /sim/rigid_bodies, /sim/robot_pose, /motors/telemetry]
+    # the robot's topics, relative (a fleet's robot_i: /robot_i/sim/rigid_bodies)
+    best_effort_topics: [mocap/strut_1/pose, mocap/strut_2/pose, mocap/strut_3/pose,
+                         sim/rigid_bodies, sim/robot_pose, motors/telemetry]
 viz_publisher:
   ros__parameters:
     use_sim_time: true

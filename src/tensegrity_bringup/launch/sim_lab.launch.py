@@ -139,7 +139,9 @@ def graph(context: LaunchContext) -> list:
                 node("tensegrity_qd", "behavior_descriptor", namespace=r.name),
                 node("tensegrity_qd", "trial_recorder", namespace=r.name))
         ]  # fmt: skip
-    peers = [*robot_nodes, node("tensegrity_live", "viz_publisher")]
+    views = [node("tensegrity_live", "viz_publisher")] if fleet is None else [
+        node("tensegrity_live", "viz_publisher", namespace=r.name) for r in fleet.robots]  # fmt: skip
+    peers = [*robot_nodes, *views]
     if live_view:
         peers.append(node("tensegrity_live", "live_view", {"port": live_port}))
     map_elites = node("tensegrity_qd", "map_elites", planner)

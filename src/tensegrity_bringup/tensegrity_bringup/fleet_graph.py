@@ -18,6 +18,10 @@ from typing import Any
 from tensegrity_bringup.graph import NodeSpec
 from tensegrity_qd.lab.fleet import ROBOT_NODES, Fleet, fleet_params, load_fleet, params_yaml
 
+#: started once per robot too, beside its own nodes: its live picture (viz/markers, viz/struts,
+#: viz/base_link under /robot_i; its recorder's bags hold them), parameters as the one robot's
+ROBOT_VIEW_NODES = ("viz_publisher",)
+
 
 def write_sim_fleet(robots: int, folder: Path) -> tuple[Path, Fleet]:
     """The simulated lab's fleet file of ``robots`` robots in ``folder`` (``fleet.yaml``)."""
@@ -35,6 +39,11 @@ def sim_fleet_params(base: Mapping[str, Any], fleet: Fleet, fleet_file: Path,
     robot's name (e.g. each bridge's ``stats_file``).
     """
     out = fleet_params(base, fleet)
+    for robot in fleet.robots:
+        for node in ROBOT_VIEW_NODES:
+            section = base.get(node) or {}
+            out[robot.node(node)] = {"ros__parameters": copy.deepcopy(
+                dict(section.get("ros__parameters") or {}))}  # fmt: skip
     out.setdefault("sim_lab", {}).setdefault("ros__parameters", {})["robots"] = len(fleet.robots)
     planner = out.setdefault("map_elites", {}).setdefault("ros__parameters", {})
     planner["fleet_file"] = str(fleet_file)
@@ -55,7 +64,7 @@ def fleet_nodes(nodes: Sequence[NodeSpec], fleet: Fleet) -> list[NodeSpec]:
     """
     out: list[NodeSpec] = []
     for node in nodes:
-        if node.name not in ROBOT_NODES:
+        if node.name not in (*ROBOT_NODES, *ROBOT_VIEW_NODES):
             out.append(node)
             continue
         for robot in fleet.robots:

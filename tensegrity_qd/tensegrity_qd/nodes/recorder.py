@@ -75,9 +75,10 @@ DEFAULT_TOPICS = [
     "/qd/archive_status:tensegrity_msgs/msg/ArchiveStatus",
     "behavior:tensegrity_msgs/msg/Behavior",
     "diagnostics:diagnostic_msgs/msg/DiagnosticArray",
-    # visualisation topics of tensegrity_live's viz_publisher (a bag shows the live picture)
-    "/viz/markers:visualization_msgs/msg/MarkerArray",
-    "/viz/struts:geometry_msgs/msg/PoseArray",
+    # visualisation topics of tensegrity_live's viz_publisher (a bag shows the live picture): the
+    # robot's relative (a fleet's robot_i: /robot_i/viz/markers), the archive's absolute
+    "viz/markers:visualization_msgs/msg/MarkerArray",
+    "viz/struts:geometry_msgs/msg/PoseArray",
     "/viz/archive_image:sensor_msgs/msg/CompressedImage",
     # the navigator's picture of an episode (target, plan, predicted vs measured step, path)
     "/viz/navigation:visualization_msgs/msg/MarkerArray",
@@ -88,8 +89,8 @@ DEFAULT_TOPICS = [
 # poses, no reader of the bags uses it; a real lab has none) is sampled at 2 Hz: 21 true poses per
 # 10 s trial against the full-rate mocap stream, 17 kB less per trial than its 10 Hz.
 DEFAULT_MAX_RATES = [
-    "/viz/markers:2",
-    "/viz/struts:2",
+    "viz/markers:2",
+    "viz/struts:2",
     "/viz/archive_image:0.2",
     "sim/rigid_bodies:2",
     "sim/robot_pose:2",

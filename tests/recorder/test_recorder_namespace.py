@@ -1,0 +1,73 @@
+"""A fleet robot's recorder (under /robot_1, the simulated fleet's parameters): the robot's names.
+
+The shipped sim_lab.yaml, made into a fleet's params file as `demo --robots 2` does: the
+recorder subscribes its robot's ground truth best effort, its own picture (viz/markers,
+viz/struts under /robot_1, where that robot's viz_publisher draws) and nothing of a robot at the
+root. Before the fix the bags of a fleet had no /viz/markers: the recorder listened at the root.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+from harness import Graph, share, wait_until
+
+READY = "trial_recorder ready"
+
+
+def test_a_fleet_robots_recorder_subscribes_its_own_topics(
+    graph: Graph, rclpy_context: Any, tmp_path: Path
+) -> None:
+    import rclpy
+    from rclpy.qos import ReliabilityPolicy
+
+    from tensegrity_bringup.fleet_graph import sim_fleet_params, write_params, write_sim_fleet
+
+    fleet_file, fleet = write_sim_fleet(2, tmp_path)
+    base = yaml.safe_load(share("tensegrity_bringup", "config", "sim_lab.yaml").read_text())
+    params = write_params(tmp_path / "fleet_params.yaml", sim_fleet_params(base, fleet, fleet_file))
+    proc = graph.start("tensegrity_qd", "trial_recorder", args=[
+        "--ros-args", "-r", "__ns:=/robot_1", "--params-file", str(params)])  # fmt: skip
+    assert proc.wait_for_log(READY, 30.0), proc.log()
+    node = rclpy.create_node("namespace_probe", context=rclpy_context)
+    try:
+        def reliability(topic: str) -> list[Any]:
+            return [i.qos_profile.reliability for i in node.get_subscriptions_info_by_topic(topic)
+                    if i.node_name == "trial_recorder"]  # fmt: skip
+
+        want = {
+            "/robot_1/sim/rigid_bodies": ReliabilityPolicy.BEST_EFFORT,
+            "/robot_1/sim/robot_pose": ReliabilityPolicy.BEST_EFFORT,
+            "/robot_1/motors/telemetry": ReliabilityPolicy.BEST_EFFORT,
+            "/robot_1/mocap/strut_1/pose": ReliabilityPolicy.BEST_EFFORT,
+            "/robot_1/mocap/rigid_bodies": ReliabilityPolicy.RELIABLE,  # the sim graph's bridge
+            "/robot_1/motors/state": ReliabilityPolicy.RELIABLE,
+            "/robot_1/viz/markers": ReliabilityPolicy.RELIABLE,
+            "/robot_1/viz/struts": ReliabilityPolicy.RELIABLE,
+            "/viz/archive_image": ReliabilityPolicy.RELIABLE,  # the experiment's
+            "/qd/trial": ReliabilityPolicy.RELIABLE,
+        }
+        assert wait_until(lambda: all(reliability(t) for t in want), 30.0), {
+            t: reliability(t) for t in want}  # fmt: skip
+        assert {t: reliability(t) for t in want} == {t: [q] for t, q in want.items()}
+        for root in ("/viz/markers", "/viz/struts", "/sim/rigid_bodies", "/motors/state"):
+            assert not reliability(root), root  # nothing of a robot at the root
+    finally:
+        node.destroy_node()
+
+
+def test_the_fleet_graph_starts_a_viz_publisher_per_robot(tmp_path: Path) -> None:
+    from tensegrity_bringup.fleet_graph import fleet_nodes, sim_fleet_params, write_sim_fleet
+    from tensegrity_bringup.graph import load_graph
+
+    fleet_file, fleet = write_sim_fleet(2, tmp_path)
+    nodes, _ = load_graph(share("tensegrity_bringup", "config", "sim_graph.yaml"))
+    views = [(n.name, n.namespace) for n in fleet_nodes(nodes, fleet)
+             if n.executable == "viz_publisher"]  # fmt: skip
+    assert views == [("robot_1_viz_publisher", "robot_1"), ("robot_2_viz_publisher", "robot_2")]
+    base = yaml.safe_load(share("tensegrity_bringup", "config", "sim_lab.yaml").read_text())
+    params = sim_fleet_params(base, fleet, fleet_file)
+    for robot in ("robot_1", "robot_2"):
+        assert params[f"/{robot}/viz_publisher"] == base["viz_publisher"]

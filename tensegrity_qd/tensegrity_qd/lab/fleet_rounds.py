@@ -8,7 +8,8 @@ one cooldown after its previous end, in its own time) the fleet runs in rounds i
 asks one spec per robot in the fleet's robot order (pyribs' batched ask), from the archive as the
 previous round left it; a robot's result waits until every robot of the round has its own, then
 the round is told in slot order. Which robot runs which slot, every parameter set and every record
-then follow from the seed alone. The cost: a robot done early in a round waits (its world frozen
+then follow from the seed alone; the round's re-centring walks (before its trials) go one robot
+after the other in robot order, so their steps are numbered and recorded alike. The cost: a robot done early in a round waits (its world frozen
 at its scheduled start) for the round's slowest. A robot lost mid-round is the exception it is
 (its trial aborted and told at once, its slot retried in a later round). ROS-free, no locking:
 :class:`~tensegrity_qd.lab.fleet_runner.FleetRunner` holds its lock around every call.
@@ -30,6 +31,7 @@ class LockstepRounds:
         self.specs: dict[str, TrialSpec] = {}  # robot -> its spec of the open round
         self.taken: set[str] = set()
         self.held: dict[int, TrialOutcome] = {}  # trial id -> outcome, not told yet
+        self.recentred: set[str] = set()  # robots past their re-centring in this round
 
     def closed(self, active: Collection[str]) -> bool:
         """Every robot of the round still in the fleet (``active``) has its outcome."""
@@ -44,6 +46,7 @@ class LockstepRounds:
         free = [r for r in self.order if r in active]
         free += sorted(r for r in active if r not in self.order)  # joined, not in the order
         self.specs, self.taken = ask(free), set()
+        self.recentred = {r for r, s in self.specs.items() if s.skip}  # a skipped trial: no walk
         self.number += 1
         return self.specs
 
@@ -62,6 +65,15 @@ class LockstepRounds:
         self.specs.pop(robot, None)
         self.taken.discard(robot)
 
+    def recentre_turn(self, robot: str, active: Collection[str]) -> bool:
+        """Every robot before ``robot`` in the round (still in the fleet) is past its walk."""
+        for r in self.specs:  # asked in robot order
+            if r == robot:
+                return True
+            if r in active and r not in self.recentred:
+                return False
+        return True
+
     def holds(self, trial_id: int) -> bool:
         """The trial is one of the open round's (its outcome is held back until the round ends)."""
         return any(s.trial_id == trial_id for s in self.specs.values())
@@ -76,5 +88,5 @@ class LockstepRounds:
         """The held outcomes in slot order (then trial id), to be told now; the round is over."""
         slot = {s.trial_id: (s.slot, s.trial_id) for s in self.specs.values()}
         out = sorted(self.held.values(), key=lambda o: slot[o.trial_id])
-        self.held, self.specs, self.taken = {}, {}, set()
+        self.held, self.specs, self.taken, self.recentred = {}, {}, set(), set()
         return out

@@ -146,6 +146,23 @@ class _RobotRunner(ExperimentRunner):
         self.log_progress(record)
         return record
 
+    def recentre(self, before: TrialSpec) -> None:
+        """As one robot's; in rounds after the walks of the robots before it (robot order)."""
+        fleet, rounds = self.fleet, self.fleet.rounds
+        if rounds is None:
+            return super().recentre(before)
+        with fleet.changed:
+            while not rounds.recentre_turn(self.robot, fleet.dispatcher.robots) and not (
+                fleet.stopping()
+            ):
+                fleet.changed.wait(0.2)
+        try:
+            super().recentre(before)
+        finally:
+            with fleet.changed:
+                rounds.recentred.add(self.robot)
+                fleet.changed.notify_all()
+
     def recentre_step(self, before: TrialSpec, parameters: tuple[int, int, int],
                       duration: float) -> TrialOutcome:  # fmt: skip
         """One re-centring drive, its step number the fleet's next (one ``recentre/`` folder)."""

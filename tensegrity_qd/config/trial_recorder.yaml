@@ -47,8 +47,8 @@ trial_recorder:
     # (a replay through viz_publisher redraws them); the simulator's ground truth is sampled at
     # 2 Hz (no bag reader uses it; a real lab has none). The analysis topics are never capped.
     max_rates:
-      - /viz/markers:2
-      - /viz/struts:2
+      - viz/markers:2
+      - viz/struts:2
       - /viz/archive_image:0.2
       - sim/rigid_bodies:2
       - sim/robot_pose:2

@@ -19,7 +19,7 @@ import pytest
 import yaml
 from harness import DEMO_RECORD_FIELDS, finish_demo, start_demo
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(600)]
 
 FLEET = ["--robots", "2", "--n-shared", "4", "--n-arm", "2", "--duration", "4", "--cooldown", "0.5",
          "--no-live-view", "--arena-radius", "0.3", "--recentre-radius", "0.04",

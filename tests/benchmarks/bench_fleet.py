@@ -18,7 +18,7 @@ goals: 2 robots >= 1.8x, 4 robots >= 3.5x) and ``rt/D`` (``--rtf 1`` with ``--mo
 QTM streams every D-th frame, 300/D Hz). The machine is shared: compare the columns of one run.
 
     python tests/benchmarks/bench_fleet.py [--quick] [--robots 1,2,4] [--modes fast,rt,rt/10]
-        [--n-shared N] [--n-arm N] [--duration S] [--cooldown S]
+        [--n-shared N] [--n-arm N] [--duration S] [--cooldown S] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -178,6 +178,11 @@ def column_text(r: dict[str, Any], one: float) -> str:
                      + ", ".join(f"{k} {v:.2f}" for k, v in mean.items()) + ")")  # fmt: skip
     n = max(1, r["n_window"])
     window = max(r["window"], 1e-9)
+    kept = [v["rtf"] for v in robots.values() if v["rtf"] == v["rtf"]]
+    lab = r["shared"].get("sim_lab", 0.0) / window
+    if kept and r["rtf"] == 1.0:  # one process, one physics thread for every robot's world
+        lines.append(f"    sim_lab used {lab:.2f} cores at a real-time factor {min(kept):.2f}: "
+                     f"{lab / max(min(kept), 1e-9):.2f} cores to keep real time")  # fmt: skip
     lines.append(f"    shared, per robot trial (cores) over {r['window']:.0f} s: " + ", ".join(
         f"{k} {v / n:.2f} ({v / window:.2f})" for k, v in sorted(r["shared"].items()) if v > 0.2))  # fmt: skip
     return "\n".join(lines)
@@ -194,6 +199,7 @@ def main() -> None:
     p.add_argument("--n-arm", type=int, default=20)
     p.add_argument("--duration", type=float, default=10.0)
     p.add_argument("--cooldown", type=float, default=2.0)
+    p.add_argument("--keep", type=Path, default=None, help="keep the experiments (logs) here")
     args = p.parse_args()
     if args.quick:
         args.n_shared, args.n_arm, args.duration = 4, 4, 4.0
@@ -203,7 +209,11 @@ def main() -> None:
           f"{' '.join(f'{x:.1f}' for x in os.getloadavg())} (2 cores shared); budget "
           f"{args.n_shared} + 2 x {args.n_arm} trials of {args.duration:g} s + "
           f"{args.cooldown:g} s", flush=True)  # fmt: skip
-    with tempfile.TemporaryDirectory(prefix="bench_fleet_") as tmp:
+    with tempfile.TemporaryDirectory(prefix="bench_fleet_") as scratch:
+        tmp = scratch
+        if args.keep is not None:  # a fresh folder per run: an experiment id met again resumes
+            tmp = str(args.keep / time.strftime("%Y%m%dT%H%M%S", time.gmtime()))
+            Path(tmp).mkdir(parents=True)
         for label, rtf, divisor in modes:
             rate = 300 // divisor if divisor else (300 if rtf == 1.0 else 10)
             print(f"\n{label} (--rtf {rtf:g}, QTM stream {rate} Hz)", flush=True)

@@ -49,7 +49,7 @@ from tensegrity_common import (
 )
 from tensegrity_driver.ble_link import LinkState, LinkTiming, MotorBus, StrutWriteError
 from tensegrity_driver.bus_process import PING_PERIOD_S, MotorBusProcess
-from tensegrity_driver.sim_lockstep import SimLockstep
+from tensegrity_driver.sim_lockstep import SimLockstep, write_stats
 from tensegrity_driver.strut_protocol import (
     COMMAND_UUID,
     DEFAULT_STRUT_NAMES,
@@ -136,6 +136,10 @@ class MotorDriverNode(Node):
         self.lockstep = (
             SimLockstep(self, lockstep_timeout) if bool(p("sim_lockstep", False).value) else None
         )
+        # `stats_file`: JSON of the lockstep's hold counts (holds_unconfirmed: drives started
+        # unheld, the run not exact), written at start and after every unconfirmed hold.
+        self.stats_file = str(p("stats_file", "").value)
+        self._write_stats()
         self.state_pub = self.create_publisher(MotorState, "motors/state", reliable)
         self.telemetry_pub = self.create_publisher(
             StrutTelemetry, "motors/telemetry", qos_profile_sensor_data
@@ -258,6 +262,14 @@ class MotorDriverNode(Node):
         """Context shutdown (SIGINT/SIGTERM): wake a running drive, which stops the motors."""
         self._shutting_down = True
         self._wake.set()
+
+    def _write_stats(self) -> None:
+        if not self.stats_file or self.lockstep is None:
+            return
+        try:
+            write_stats(self.stats_file, self.lockstep.stats())
+        except OSError as exc:
+            self.get_logger().error(f"cannot write {self.stats_file}: {exc}")
 
     # ------------------------------------------------------------ publishing
     def _publish_state(self) -> None:
@@ -424,8 +436,11 @@ class MotorDriverNode(Node):
     ) -> DriveMotors.Result:
         clock = self.get_clock()
         lockstep = self.lockstep
+        held = True
         if lockstep is not None:
-            lockstep.hold_now()  # the start lands at the sim time stamped as motors-on
+            held = lockstep.hold_now()  # the start lands at the sim time stamped as motors-on
+            if not held:  # runs unheld (its record kept), counted: the run is not exact
+                self._write_stats()
         try:
             applied = self.bus.start_drive(speeds)
         except StrutWriteError as exc:
@@ -466,6 +481,8 @@ class MotorDriverNode(Node):
             self._add_fault(f"could not stop {failed}")
         if outcome == "done":
             result.status = DriveMotors.Result.STATUS_SUCCEEDED
+            if not held:
+                result.message = "started unheld: the simulated lab confirmed no hold (not exact)"
             goal_handle.succeed()
         elif outcome == "canceled":
             result.status = DriveMotors.Result.STATUS_CANCELED

@@ -13,21 +13,36 @@ to hold its physics at the two instants that matter:
   (woken by /clock) writes the stop and stamps motors-off with it, then releases (a hold of 0).
 
 Three messages per drive, none per /clock tick. A lab that does not answer (no simulator, or one
-without lockstep) costs ``timeout`` once per drive and the drive goes on unheld (warned). The lab
-drops a hold the driver does not release within its own timeout, so a dead driver cannot freeze
-it.
+without lockstep, or one too slow on a loaded host) costs ``timeout`` once per drive and the drive
+goes on unheld: it is not refused (its trial and record are kept, as valid physics) but counted,
+``holds_unconfirmed`` in the driver's ``stats_file``, and the demo and Table I's notes then say the
+run is NOT exact. The lab drops a hold the driver does not release within its own timeout, so a
+dead driver cannot freeze it.
 """
 
 from __future__ import annotations
 
+import json
+import os
 import threading
 import time
+from pathlib import Path
+from typing import Any
 
 from rclpy.node import Node
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from tensegrity_common import HELD_TOPIC, HOLD_TOPIC, LOCKSTEP_QOS
+
+
+def write_stats(path: str | Path, stats: dict[str, Any]) -> None:
+    """Write ``stats`` as JSON to ``path`` atomically (a reader never sees half a file)."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(stats, indent=1))
+    os.replace(tmp, target)
 
 
 def to_ns(msg: ClockMsg) -> int:
@@ -46,6 +61,13 @@ class SimLockstep:
         self._held = threading.Condition()
         node.create_subscription(ClockMsg, HELD_TOPIC, self._on_held, LOCKSTEP_QOS)
         self.warned = False
+        self.holds_confirmed = 0
+        self.holds_unconfirmed = 0  # drives started unheld: the run is not exact
+
+    def stats(self) -> dict[str, Any]:
+        """The hold-now counts (``holds_unconfirmed``: drives that started unheld)."""
+        return {"holds_confirmed": self.holds_confirmed,
+                "holds_unconfirmed": self.holds_unconfirmed, "timeout_s": self.timeout}  # fmt: skip
 
     def _on_held(self, msg: ClockMsg) -> None:
         with self._held:
@@ -61,7 +83,8 @@ class SimLockstep:
     def hold_now(self) -> bool:
         """Stop the physics where it is; wait until the node's clock shows the held time.
 
-        Returns False (after ``timeout`` wall seconds) when no lab confirmed a hold.
+        Returns False (after ``timeout`` wall seconds, counted in ``holds_unconfirmed``) when no
+        lab confirmed a hold.
         """
         clock = self.node.get_clock()
         asked = clock.now().nanoseconds
@@ -77,13 +100,16 @@ class SimLockstep:
                 self._held.wait(min(left, 0.05))
             held = self._held_ns
         if held < asked:
+            self.holds_unconfirmed += 1
             if not self.warned:
                 self.warned = True
                 self.node.get_logger().warning(
                     f"sim_lockstep: no simulated lab confirmed a hold within {self.timeout:g} s "
-                    "(real struts? set sim_lockstep false); drives run unheld"
+                    "(real struts? set sim_lockstep false); drives run unheld, the run is NOT "
+                    "exact (holds_unconfirmed in the driver's stats_file)"
                 )
             return False
+        self.holds_confirmed += 1
         while clock.now().nanoseconds < held and time.monotonic() < deadline + self.timeout:
             time.sleep(0.0005)  # its /clock message at the held time is on its way
         return True

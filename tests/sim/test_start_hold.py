@@ -95,3 +95,28 @@ def test_a_new_planner_supersedes_the_schedule_at_once() -> None:
     gone = StartHold(timeout=1.0, now=0.0)
     assert gone.decide(0.0, planner_present=False) == HOLD
     assert gone.decide(1.5, planner_present=False) == GIVE_UP
+
+
+def test_unconfirmed_holds_of_every_driver_make_the_run_not_exact(tmp_path: Path) -> None:
+    from tensegrity_bringup.demo import RUNS, figures_text, run_figures
+    from tensegrity_qd.analysis.audit import exactness_note
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    assert run_figures(tmp_path, 0, 1.0, 0)["holds_unconfirmed"] is None  # no driver figures
+    for robot, unheld in (("robot_1", 0), ("robot_2", 3)):  # a fleet: one file per robot
+        (logs / f"motor_driver_{robot}_stats.json").write_text(json.dumps(
+            {"holds_confirmed": 5, "holds_unconfirmed": unheld, "timeout_s": 10.0}))  # fmt: skip
+    figures = run_figures(tmp_path, 0, 12.0, 0)
+    assert figures["holds_unconfirmed"] == 3 and len(figures["drivers"]) == 2
+    line = json.loads((tmp_path / RUNS).read_text().splitlines()[-1])
+    assert line["holds_unconfirmed"] == 3
+    assert "NOT exact: 3 drive(s) started unheld" in figures_text(figures)
+    assert "NOT exact" not in figures_text({**figures, "holds_unconfirmed": 0})
+    runs = [{"starts_given_up": 0, "holds_unconfirmed": 0, "deterministic": True}, line]
+    note = exactness_note(runs)
+    assert "NOT exact: 3 drives started unheld" in note, note
+    clean = exactness_note([*runs[:1], {"starts_given_up": 0, "holds_unconfirmed": None}])
+    assert "NOT exact" not in clean and "no drive started unheld" in clean
+    assert "1 without the drivers' figures" in clean
+    assert "without" not in exactness_note(runs[:1])

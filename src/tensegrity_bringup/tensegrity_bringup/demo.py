@@ -396,7 +396,9 @@ def run_figures(
 
     From trials.jsonl and the stats files the bridge and the lab write at exit; appended to
     ``runs.jsonl`` and returned. ``starts_given_up``: scheduled starts the lab gave up (the
-    run is not exact from the first; None: the lab wrote no figures).
+    run is not exact from the first; None: the lab wrote no figures). ``holds_unconfirmed``:
+    drives every robot's driver started unheld, the lab having confirmed no lockstep hold (not
+    exact either; None: no driver wrote figures).
     """
     records = [r for r in read_records(exp_dir) if int(r.get("trial_id", -1)) >= first_trial]
     figures: dict[str, Any] = {
@@ -414,6 +416,15 @@ def run_figures(
             figures[key] = None
     lab = figures["lab"]
     figures["starts_given_up"] = lab.get("start_gave_up") if isinstance(lab, dict) else None
+    drivers = []
+    for path in sorted((exp_dir / "logs").glob("motor_driver*_stats.json")):
+        try:
+            drivers.append(json.loads(path.read_text()))
+        except (OSError, ValueError):
+            continue
+    figures["drivers"] = drivers or None
+    figures["holds_unconfirmed"] = (sum(int(d.get("holds_unconfirmed") or 0) for d in drivers)
+                                    if drivers else None)  # fmt: skip
     with (exp_dir / RUNS).open("a") as out:
         out.write(json.dumps(figures) + "\n")
     return figures
@@ -443,7 +454,14 @@ def figures_text(f: dict[str, Any]) -> str:
                  "simulated lab (no drive began and the planner was out of the ROS graph for "
                  "rest_timeout): the trials from the first one on are not those of another run "
                  "with this seed")  # fmt: skip
-    elif not f.get("deterministic", True):
+    if f.get("holds_unconfirmed"):
+        text += (f"\ndemo: NOT exact: {f['holds_unconfirmed']} drive(s) started unheld (the "
+                 "simulated lab confirmed no lockstep hold within sim_lockstep_timeout, so their "
+                 "commands landed in the physics later than their stamped motors-on): the trials "
+                 "from the first one on are not those of another run with this seed")  # fmt: skip
+    if not (f.get("starts_given_up") or f.get("holds_unconfirmed")) and not f.get(
+        "deterministic", True
+    ):
         text += "\ndemo: not exact: wall-clock trial starts (--rtf 1 or --wall-clock-starts)"
     return text
 
@@ -508,6 +526,8 @@ def run_demo(
         "qtm_bridge": {"ros__parameters": {
             "port": port, "stream_rate": mocap_stream_rate(args.rtf, args.mocap_divisor),
             "stats_file": str(logs / "qtm_bridge_stats.json")}},
+        "motor_driver": {"ros__parameters": {
+            "stats_file": str(logs / "motor_driver_stats.json")}},
         "live_view": {"ros__parameters": {"port": args.live_view_port}},
         "map_elites": {"ros__parameters": {
             "protocol": args.protocol, "n_shared": n_shared, "n_arm": n_arm,
@@ -552,7 +572,8 @@ def run_demo(
         base = yaml.safe_load(params_files[0].read_text())
         for node, section in overrides.items():
             base.setdefault(node, {}).setdefault("ros__parameters", {}).update(section["ros__parameters"])
-        per_robot = {"qtm_bridge": {"stats_file": str(logs / "qtm_bridge_{robot}_stats.json")}}
+        per_robot = {"qtm_bridge": {"stats_file": str(logs / "qtm_bridge_{robot}_stats.json")},
+                     "motor_driver": {"stats_file": str(logs / "motor_driver_{robot}_stats.json")}}
         write_params(override_file, sim_fleet_params(base, fleet, fleet_file, per_robot))
         params_files = [override_file]
         budget += f" on {args.robots} robots (fleet file {fleet_file})"

@@ -216,13 +216,15 @@ def exactness_note(runs: Iterable[Mapping[str, Any]] | None) -> str:
     """Table I's note line on the simulated lab's deterministic mode, from ``runs.jsonl``.
 
     ``runs``: the demo's per-run instrument figures (None or empty: not recorded, no line).
-    NOT exact when the lab gave up a scheduled start (``starts_given_up``) or a run started its
+    NOT exact when the lab gave up a scheduled start (``starts_given_up``), a driver started a
+    drive unheld (``holds_unconfirmed``: the lab confirmed no lockstep hold) or a run started its
     trials by the wall clock (``deterministic`` false).
     """
     listed = list(runs or [])
     if not listed:
         return ""
     given_up = sum(int(r.get("starts_given_up") or 0) for r in listed)
+    unheld = sum(int(r.get("holds_unconfirmed") or 0) for r in listed)
     wall = sum(1 for r in listed if r.get("deterministic") is False)
     reasons = []
     if given_up:
@@ -230,12 +232,18 @@ def exactness_note(runs: Iterable[Mapping[str, Any]] | None) -> str:
                        "simulated lab (no drive began and the planner was out of the ROS graph "
                        "for rest_timeout): the trials from the first one on are not those of "
                        "another run with this seed")  # fmt: skip
+    if unheld:
+        reasons.append(f"{unheld} drive{'s' if unheld != 1 else ''} started unheld (the simulated "
+                       "lab confirmed no lockstep hold within sim_lockstep_timeout)")  # fmt: skip
     if wall:
         reasons.append(f"{wall} run{'s' if wall != 1 else ''} with wall-clock trial starts")
     if reasons:
         return f"- Deterministic mode: NOT exact: {'; '.join(reasons)} (runs.jsonl).\n"
     unknown = sum(1 for r in listed if r.get("starts_given_up") is None)
+    no_drivers = sum(1 for r in listed if r.get("holds_unconfirmed") is None)
+    missing = [f"{unknown} without the lab's figures"] if unknown else []
+    missing += [f"{no_drivers} without the drivers' figures"] if no_drivers else []
     return (f"- Deterministic mode: no scheduled start given up in {len(listed)} "
-            f"run{'s' if len(listed) != 1 else ''} of the demo"
-            + (f" ({unknown} without the lab's figures)" if unknown else "")
+            f"run{'s' if len(listed) != 1 else ''} of the demo and no drive started unheld"
+            + (f" ({', '.join(missing)})" if missing else "")
             + " (runs.jsonl).\n")

@@ -137,7 +137,7 @@ class MotorDriverNode(Node):
             SimLockstep(self, lockstep_timeout) if bool(p("sim_lockstep", False).value) else None
         )
         # `stats_file`: JSON of the lockstep's hold counts (holds_unconfirmed: drives started
-        # unheld, the run not exact), written at start and after every unconfirmed hold.
+        # unheld, the run not exact), written at start and after every drive's hold-now.
         self.stats_file = str(p("stats_file", "").value)
         self._write_stats()
         self.state_pub = self.create_publisher(MotorState, "motors/state", reliable)
@@ -438,9 +438,9 @@ class MotorDriverNode(Node):
         lockstep = self.lockstep
         held = True
         if lockstep is not None:
+            # An unconfirmed hold: the drive runs unheld (its record kept), counted: not exact.
             held = lockstep.hold_now()  # the start lands at the sim time stamped as motors-on
-            if not held:  # runs unheld (its record kept), counted: the run is not exact
-                self._write_stats()
+            self._write_stats()
         try:
             applied = self.bus.start_drive(speeds)
         except StrutWriteError as exc:

@@ -35,11 +35,34 @@ def check_every_slot_once(records: list[dict[str, Any]], slots: int) -> None:
     assert done == list(range(slots)), done  # every budget slot exactly once
 
 
-def test_two_robots_run_one_experiment(graph: Graph, tmp_path: Path) -> None:
+def robot_records(context: Any, robots: list[str], got: dict[str, set[int]]) -> Any:
+    """Collect the trial ids each robot's own ``/robot_i/qd/trial`` carries into ``got``."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+
+    from tensegrity_msgs.msg import TrialRecord
+
+    node = rclpy.create_node("fleet_record_probe", context=context)
+    latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    for robot in robots:
+        got[robot] = set()
+        node.create_subscription(TrialRecord, f"/{robot}/qd/trial",
+                                 lambda m, r=robot: got[r].add(int(m.trial_id)), latched)  # fmt: skip
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    threading.Thread(target=executor.spin, daemon=True).start()
+    return executor
+
+
+def test_two_robots_run_one_experiment(graph: Graph, rclpy_context: Any, tmp_path: Path) -> None:
     lab = FleetLab(graph, tmp_path, 2)
     lab.start_robots()
+    own: dict[str, set[int]] = {}
+    probe = robot_records(rclpy_context, ["robot_1", "robot_2"], own)
     planner = lab.start_planner(n_shared=4, n_arm=3, experiment_id="fleet2", **SHORT)
     assert wait_until(lambda: not planner.alive(), timeout=400), "experiment did not finish"
+    probe.shutdown()
     assert planner.process.returncode == 0, planner.log()[-3000:]
     records = lab.records("fleet2")
     check_every_slot_once(records, 4 + 2 * 3)
@@ -48,6 +71,8 @@ def test_two_robots_run_one_experiment(graph: Graph, tmp_path: Path) -> None:
         by_robot.setdefault(r["robot"], []).append(r)
     assert set(by_robot) == {"robot_1", "robot_2"}
     exp = lab.results / "fleet2"
+    # each robot's records (and only its) also on its own qd/trial: its archive's picture
+    assert own == {robot: {r["trial_id"] for r in rs} for robot, rs in by_robot.items()}, own
     for robot, rs in by_robot.items():
         ran = [r for r in rs if r["status"] == OK]
         assert ran, (robot, [(r["status"], r["status_detail"]) for r in rs])

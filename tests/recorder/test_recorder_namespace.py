@@ -69,5 +69,7 @@ def test_the_fleet_graph_starts_a_viz_publisher_per_robot(tmp_path: Path) -> Non
     assert views == [("robot_1_viz_publisher", "robot_1"), ("robot_2_viz_publisher", "robot_2")]
     base = yaml.safe_load(share("tensegrity_bringup", "config", "sim_lab.yaml").read_text())
     params = sim_fleet_params(base, fleet, fleet_file)
-    for robot in ("robot_1", "robot_2"):
-        assert params[f"/{robot}/viz_publisher"] == base["viz_publisher"]
+    for robot, image in (("robot_1", "shared"), ("robot_2", "none")):  # one shared archive
+        own = base["viz_publisher"]["ros__parameters"]
+        assert params[f"/{robot}/viz_publisher"] == {
+            "ros__parameters": {**own, "archive_image": image}}  # fmt: skip

@@ -31,12 +31,26 @@ def write_sim_fleet(robots: int, folder: Path) -> tuple[Path, Fleet]:
     return path, load_fleet(path)
 
 
+def archive_images(archive_scope: str, robots: Sequence[str]) -> dict[str, str]:
+    """Each robot's viz_publisher ``archive_image``: one picture per archive of the fleet.
+
+    ``per_robot``: every robot its own (``own``: ``/robot_i/viz/archive_image``); ``shared``:
+    the first robot draws the one archive (``/viz/archive_image``), the others none.
+    """
+    if archive_scope == "per_robot":
+        return {robot: "own" for robot in robots}
+    if archive_scope == "shared":
+        return {robot: "shared" if i == 0 else "none" for i, robot in enumerate(robots)}
+    raise ValueError(f"archive_scope must be shared or per_robot, got {archive_scope!r}")
+
+
 def sim_fleet_params(base: Mapping[str, Any], fleet: Fleet, fleet_file: Path,
                      per_robot: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, Any]:  # fmt: skip
     """The params file of the fleet's graph from one robot's (``sim_lab.yaml`` + overrides).
 
     ``per_robot``: node -> parameter -> value with ``{robot}`` in string values replaced by the
-    robot's name (e.g. each bridge's ``stats_file``).
+    robot's name (e.g. each bridge's ``stats_file``). Each viz_publisher's ``archive_image``
+    follows the planner's ``archive_scope`` (:func:`archive_images`).
     """
     out = fleet_params(base, fleet)
     for robot in fleet.robots:
@@ -47,6 +61,10 @@ def sim_fleet_params(base: Mapping[str, Any], fleet: Fleet, fleet_file: Path,
     out.setdefault("sim_lab", {}).setdefault("ros__parameters", {})["robots"] = len(fleet.robots)
     planner = out.setdefault("map_elites", {}).setdefault("ros__parameters", {})
     planner["fleet_file"] = str(fleet_file)
+    images = archive_images(str(planner.get("archive_scope", "shared")),
+                            [r.name for r in fleet.robots])  # fmt: skip
+    for robot in fleet.robots:
+        out[robot.node("viz_publisher")]["ros__parameters"]["archive_image"] = images[robot.name]
     for robot in fleet.robots:
         for node, params in (per_robot or {}).items():
             target = out[robot.node(node)]["ros__parameters"]

@@ -199,3 +199,25 @@ def encode_png(rgb: RgbImage) -> bytes:
     buffer = io.BytesIO()
     Image.fromarray(rgb).save(buffer, format="PNG", optimize=False)
     return buffer.getvalue()
+
+
+#: viz_publisher's ``archive_image``: which archive it draws, on which topic, from which records.
+ARCHIVE_IMAGES = ("shared", "own", "none")
+
+
+def archive_image_topics(mode: str) -> tuple[str, str] | None:
+    """(image topic, trial-record topic) of an ``archive_image`` mode; None: no image.
+
+    ``shared``: the experiment's archive, ``/viz/archive_image`` from every ``/qd/trial``
+    (one robot, or one viz_publisher of a fleet sharing one archive). ``own``: the robot's own
+    archive (a fleet's ``archive_scope: per_robot``), relative ``viz/archive_image`` from the
+    robot's records on relative ``qd/trial`` (``/robot_1/...`` in namespace ``/robot_1``).
+    ``none``: no image (the other robots of a fleet sharing one archive).
+    """
+    if mode == "shared":
+        return "/viz/archive_image", "/qd/trial"
+    if mode == "own":
+        return "viz/archive_image", "qd/trial"
+    if mode == "none":
+        return None
+    raise ValueError(f"archive_image must be one of {list(ARCHIVE_IMAGES)}, got {mode!r}")

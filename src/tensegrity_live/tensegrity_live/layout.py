@@ -17,6 +17,8 @@ The JSON is the classic layout format both Foxglove and Lichtblick import ("Impo
 ``live_layout --robots robot_1,robot_2 [FILE]``: the layout of a fleet, every robot in the one
 3-D scene (its ``/robot_i/viz/markers``, ``/robot_i/viz/struts`` and its REP 105 body frame
 ``robot_i/base_link`` from ``/robot_i/viz/base_link``, labelled), in both tabs.
+``--archive-scope per_robot`` (the planner's, every robot its own archive): one ``Image`` panel
+per robot (``/robot_i/viz/archive_image``) where the one archive's image is.
 """
 
 from __future__ import annotations
@@ -98,9 +100,32 @@ def check_robots(robots: Sequence[str]) -> list[str]:
     return out
 
 
-def build_layout(robots: Sequence[str] = ()) -> dict[str, Any]:
-    """The layout as a JSON-ready dict; ``robots``: the namespaces of a fleet (none: one robot)."""
+def image_panels(robots: Sequence[str], archive_scope: str) -> dict[str, str]:
+    """Image panel id -> archive image topic: one per archive (per robot with ``per_robot``)."""
+    if archive_scope == "shared":
+        return {IMAGE: ARCHIVE_IMAGE_TOPIC}
+    if archive_scope != "per_robot":
+        raise ValueError(f"archive_scope must be shared or per_robot, got {archive_scope!r}")
+    if not robots:
+        raise ValueError("archive_scope per_robot needs the fleet's robots (--robots)")
+    return {f"{IMAGE}_{r}": f"/{r}{ARCHIVE_IMAGE_TOPIC}" for r in robots}
+
+
+def _row(panels: Sequence[str]) -> Any:
+    """A mosaic row of equal panels (a single panel: itself)."""
+    if len(panels) == 1:
+        return panels[0]
+    return {"direction": "row", "splitPercentage": 100.0 / len(panels), "first": panels[0],
+            "second": _row(panels[1:])}  # fmt: skip
+
+
+def build_layout(robots: Sequence[str] = (), archive_scope: str = "shared") -> dict[str, Any]:
+    """The layout as a JSON-ready dict; ``robots``: the namespaces of a fleet (none: one robot).
+
+    ``archive_scope``: the planner's (``per_robot``: one archive image panel per robot).
+    """
     robots = check_robots(robots)
+    images = image_panels(robots, archive_scope)
     three_d = {
         "cameraState": {
             "distance": 2.2,
@@ -146,7 +171,6 @@ def build_layout(robots: Sequence[str] = ()) -> dict[str, Any]:
         },
         "imageMode": {},
     }
-    image = {"imageMode": {"imageTopic": ARCHIVE_IMAGE_TOPIC}, "cameraTopic": ARCHIVE_IMAGE_TOPIC}
     behavior = _plot(
         "Behavior of each trial (m, m, rad)",
         [
@@ -174,7 +198,8 @@ def build_layout(robots: Sequence[str] = ()) -> dict[str, Any]:
     tree = {
         "direction": "row",
         "splitPercentage": 58,
-        "first": {"direction": "column", "splitPercentage": 68, "first": THREE_D, "second": IMAGE},
+        "first": {"direction": "column", "splitPercentage": 68, "first": THREE_D,
+                  "second": _row(list(images))},
         "second": {
             "direction": "column",
             "splitPercentage": 66,
@@ -216,7 +241,8 @@ def build_layout(robots: Sequence[str] = ()) -> dict[str, Any]:
         "configById": {
             TABS: tabs,
             THREE_D: three_d,
-            IMAGE: image,
+            **{panel: {"imageMode": {"imageTopic": topic}, "cameraTopic": topic}
+               for panel, topic in images.items()},
             PLOT_BEHAVIOR: behavior,
             PLOT_COVERAGE: coverage,
             PLOT_QD: qd,
@@ -233,9 +259,9 @@ def build_layout(robots: Sequence[str] = ()) -> dict[str, Any]:
     }
 
 
-def layout_json(robots: Sequence[str] = ()) -> str:
+def layout_json(robots: Sequence[str] = (), archive_scope: str = "shared") -> str:
     """The layout file's exact text."""
-    return json.dumps(build_layout(robots), indent=2, sort_keys=False) + "\n"
+    return json.dumps(build_layout(robots, archive_scope), indent=2, sort_keys=False) + "\n"
 
 
 def panel_ids(tree: Any, config: dict[str, Any] | None = None) -> list[str]:
@@ -257,9 +283,15 @@ def main(argv: Sequence[str] | None = None) -> None:
         default="",
         help="comma-separated robot namespaces of a fleet (robot_1,robot_2): all in one scene",
     )
+    parser.add_argument(
+        "--archive-scope",
+        default="shared",
+        choices=["shared", "per_robot"],
+        help="the planner's archive_scope: per_robot gives one archive image panel per robot",
+    )
     args = parser.parse_args(argv)
     try:
-        text = layout_json([r for r in args.robots.split(",") if r.strip()])
+        text = layout_json([r for r in args.robots.split(",") if r.strip()], args.archive_scope)
     except ValueError as exc:
         parser.exit(2, f"live_layout: {exc}\n")
     if args.file is None:

@@ -11,7 +11,10 @@ Lichtblick shows the same picture offline):
   ``base_link``, ``robot_1/base_link`` in namespace ``/robot_1``) in the mocap frame: centroid,
   yaw of ``yaw_reference``; Foxglove's 3-D panel draws it as a transform;
 * ``/viz/archive_image`` (sensor_msgs/CompressedImage, PNG): Fig. 5-style heatmaps of every arm,
-  rebuilt after each ``/qd/trial`` and re-sent every ``image_period`` s of the ROS clock.
+  rebuilt after each ``/qd/trial`` and re-sent every ``image_period`` s of the ROS clock
+  (``archive_image``: ``shared``, the default; ``own``: the robot's own archive of a fleet with
+  per-robot archives, relative ``viz/archive_image`` from its records on relative ``qd/trial``;
+  ``none``: no image, a fleet's other robots when they share one archive: one image per archive).
 
 The robot's names are relative (``viz/markers``, ``mocap/rigid_bodies``, ``motors/state``): with
 no namespace they are ``/viz/markers`` etc. as ever; one viz_publisher per robot under
@@ -57,7 +60,7 @@ NODE_NAME = "viz_publisher"
 MARKERS_TOPIC = "viz/markers"
 STRUTS_TOPIC = "viz/struts"
 BASE_LINK_TOPIC = "viz/base_link"
-IMAGE_TOPIC = "/viz/archive_image"
+IMAGE_TOPIC = "/viz/archive_image"  # archive_image shared; own: relative viz/archive_image
 
 
 def bodies_of(msg: Any) -> list[BodyPose]:
@@ -114,6 +117,8 @@ class VizPublisher(Node):
         shape = [int(v) for v in d("grid_shape", [12, 12, 6]).value]
         fitness_max = float(d("fitness_max", 3.0).value)
         image_period = float(d("image_period", 1.0).value)
+        archive_image = str(d("archive_image", "shared").value)  # shared | own | none
+        image_topics = heatmap.archive_image_topics(archive_image)
         if self.marker_rate <= 0 or image_period <= 0:
             raise ValueError("marker_rate and image_period must be > 0")
         if self.strut_length <= 0 or self.strut_radius <= 0:
@@ -133,10 +138,13 @@ class VizPublisher(Node):
 
         self.marker_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, 10)
         self.struts_pub = self.create_publisher(PoseArray, STRUTS_TOPIC, 10)
-        self.image_pub = self.create_publisher(CompressedImage, IMAGE_TOPIC, 2)
+        self.image_pub = (None if image_topics is None
+                          else self.create_publisher(CompressedImage, image_topics[0], 2))  # fmt: skip
         self.frame_pub = self.create_publisher(TransformStamped, BASE_LINK_TOPIC, 10)
         latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.create_subscription(TrialRecord, "/qd/trial", self._on_trial, latched)
+        # the records of the archive drawn (any: the trial label's count when none is drawn)
+        trial_topic = "/qd/trial" if image_topics is None else image_topics[1]
+        self.create_subscription(TrialRecord, trial_topic, self._on_trial, latched)
         self.create_subscription(MotorState, "motors/state", self._on_motor_state, 10)
         self.sampler = helper_node(self, "sampler")  # no executor spins it
         sensor = QoSProfile(depth=1, reliability=qos_profile_sensor_data.reliability)
@@ -150,10 +158,13 @@ class VizPublisher(Node):
         names = ", ".join(
             self.resolve_topic_name(t) for t in (MARKERS_TOPIC, STRUTS_TOPIC, BASE_LINK_TOPIC)
         )
+        image = (f"no archive image (archive_image {archive_image})" if image_topics is None
+                 else f"{self.resolve_topic_name(image_topics[0])} ({archive_image} archive, from "
+                 f"{self.resolve_topic_name(image_topics[1])}) after every trial and every "
+                 f"{image_period:g} s")  # fmt: skip
         self.get_logger().info(
             f"viz_publisher: {names} at {self.marker_rate:g} Hz from "
-            f"{self.resolve_topic_name(mocap_topic)} (frame {self.frame_id}); {IMAGE_TOPIC} "
-            f"after every trial and every {image_period:g} s"
+            f"{self.resolve_topic_name(mocap_topic)} (frame {self.frame_id}); {image}"
         )
 
     def _on_motor_state(self, msg: Any) -> None:
@@ -179,6 +190,8 @@ class VizPublisher(Node):
         self._publish_image(msg.header.stamp)
 
     def _publish_image(self, stamp: Any) -> None:
+        if self.image_pub is None:
+            return
         img = CompressedImage()
         img.header.stamp = stamp
         img.header.frame_id = "archive"
@@ -188,7 +201,7 @@ class VizPublisher(Node):
         self.image_pub.publish(img)
 
     def _republish_image(self) -> None:
-        if self.image is not None:
+        if self.image is not None and self.image_pub is not None:
             self.image.header.stamp = self.get_clock().now().to_msg()
             self.image_pub.publish(self.image)
 

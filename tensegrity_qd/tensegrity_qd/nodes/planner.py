@@ -214,6 +214,10 @@ class MapElitesNode(GraphLab):
             client.experiment_id = self.experiment_id
         latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.trial_pub = self.create_publisher(TrialRecord, "/qd/trial", latched)
+        # A fleet: each robot's records also on its relative qd/trial (/robot_1/qd/trial), for
+        # the picture of its own archive (viz_publisher archive_image own, archive_scope per_robot)
+        self.robot_trial_pubs = {robot: client.create_publisher(TrialRecord, "qd/trial", latched)
+                                 for robot, client in self.robot_clients.items()}  # fmt: skip
         self.status_pub = self.create_publisher(ArchiveStatus, "/qd/archive_status", latched)
         self.create_service(QueryArchive, "/qd/query", self.on_query)
 
@@ -254,7 +258,11 @@ class MapElitesNode(GraphLab):
     def publish_record(self, record: TrialRecordData, exp: Scheduler) -> None:
         """Publish the trial record and every arm's archive statistics."""
         now = self.get_clock().now().to_msg()
-        self.trial_pub.publish(record_to_msg(record, now))
+        msg = record_to_msg(record, now)
+        self.trial_pub.publish(msg)
+        robot_pub = self.robot_trial_pubs.get(record.robot)
+        if robot_pub is not None:
+            robot_pub.publish(msg)
         for arm, archive in exp.archives.items():
             self.status_pub.publish(status_to_msg(exp.experiment_id, arm, archive, now))
 

@@ -120,3 +120,40 @@ def test_unconfirmed_holds_of_every_driver_make_the_run_not_exact(tmp_path: Path
     assert "NOT exact" not in clean and "no drive started unheld" in clean
     assert "1 without the drivers' figures" in clean
     assert "without" not in exactness_note(runs[:1])
+
+
+def test_demo_figures_read_every_fleet_bridge_per_robot_and_summed(tmp_path: Path) -> None:
+    from tensegrity_bringup.demo import RUNS, figures_text, run_figures
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    assert run_figures(tmp_path, 0, 1.0, 0)["stream"] is None  # no bridge figures
+
+    def bridge(frames: int, stalls: int, max_wall_s: float) -> dict[str, float]:
+        return {"frames": frames, "sessions": 1, "stalls": stalls, "interruptions": 0,
+                "stall_timeout_s": 5.0, "frames_dropped": 0, "gaps": frames - 1,
+                "max_wall_s": max_wall_s, "max_clock_s": 0.1, "max_stall_silence_s": max_wall_s,
+                "wall_over_0.5_s": stalls, "wall_over_1_s": stalls}  # fmt: skip
+
+    fleet = {"robot_1": bridge(3000, 0, 0.2), "robot_2": bridge(2900, 1, 6.5),
+             "robot_10": bridge(100, 0, 0.3)}  # fmt: skip
+    for robot, stats in fleet.items():  # the demo's per-robot stats_file of each bridge
+        (logs / f"qtm_bridge_{robot}_stats.json").write_text(json.dumps(stats))
+    (logs / "qtm_bridge_robot_3_stats.json").write_text("{trunc")  # a bridge killed mid-write
+    figures = run_figures(tmp_path, 0, 12.0, 0)
+    assert figures["streams"] == fleet
+    s = figures["stream"]
+    assert (s["bridges"], s["frames"], s["stalls"], s["gaps"]) == (3, 6000, 1, 5997)
+    assert (s["max_wall_s"], s["max_stall_silence_s"], s["stall_timeout_s"]) == (6.5, 6.5, 5.0)
+    line = json.loads((tmp_path / RUNS).read_text().splitlines()[-1])
+    assert line["stream"] == s and line["streams"]["robot_2"]["stalls"] == 1
+    text = figures_text(figures)
+    assert "mocap of 3 robots 6000 frames" in text and "6.500 s wall" in text, text
+    assert "1 stall(s)" in text
+    for robot in fleet:  # a single robot's bridge: its own figures, as before
+        (logs / f"qtm_bridge_{robot}_stats.json").unlink()
+    (logs / "qtm_bridge_robot_3_stats.json").unlink()
+    (logs / "qtm_bridge_stats.json").write_text(json.dumps(fleet["robot_2"]))
+    one = run_figures(tmp_path, 0, 12.0, 0)
+    assert one["stream"] == fleet["robot_2"] and one["streams"] == {"": fleet["robot_2"]}
+    assert "mocap 2900 frames" in figures_text(one)

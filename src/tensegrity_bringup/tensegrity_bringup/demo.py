@@ -389,14 +389,62 @@ def read_records(exp_dir: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
+BRIDGE_STATS = re.compile(r"qtm_bridge(?:_(?P<robot>.+))?_stats\.json")
+# Stream figures a fleet summary adds up; the others (gaps in s, stall timeout) take the largest.
+SUMMED = ("frames", "sessions", "stalls", "interruptions", "frames_dropped", "gaps",
+          "wall_over_0.5_s", "wall_over_1_s")  # fmt: skip
+
+
+def bridge_stats(logs: Path) -> dict[str, dict[str, Any]]:
+    """Every bridge's stats file in `logs` by robot; unreadable files left out.
+
+    Keys: ``robot_i`` for ``qtm_bridge_robot_i_stats.json`` (a fleet), ``""`` for
+    ``qtm_bridge_stats.json``.
+    """
+    stats: dict[str, dict[str, Any]] = {}
+    for path in sorted(logs.glob("qtm_bridge*_stats.json")):
+        match = BRIDGE_STATS.fullmatch(path.name)
+        if match is None:
+            continue
+        try:
+            stats[match["robot"] or ""] = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+    return stats
+
+
+def stream_summary(streams: dict[str, dict[str, Any]] | None) -> dict[str, Any] | None:
+    """The run's stream figures: one robot's as they are, a fleet's summed up.
+
+    Counts (frames, stalls, gaps, ...) added, the others (longest gaps, stall timeout) the
+    largest; ``bridges``: how many robots' figures.
+    """
+    if not streams:
+        return None
+    if len(streams) == 1:
+        return next(iter(streams.values()))
+    summary: dict[str, Any] = {"bridges": len(streams)}
+    for stats in streams.values():
+        for key, value in stats.items():
+            if not isinstance(value, int | float):
+                continue
+            if key in SUMMED:
+                summary[key] = summary.get(key, 0) + value
+            else:
+                summary[key] = max(summary.get(key, value), value)
+    return summary
+
+
 def run_figures(
     exp_dir: Path, first_trial: int, wall: float, code: int | str, deterministic: bool = True
 ) -> dict[str, Any]:
     """Instrument figures of this run: wall time, trials, lost to tracking, frame gaps, pauses.
 
-    From trials.jsonl and the stats files the bridge and the lab write at exit; appended to
-    ``runs.jsonl`` and returned. ``starts_given_up``: scheduled starts the lab gave up (the
-    run is not exact from the first; None: the lab wrote no figures). ``holds_unconfirmed``:
+    From trials.jsonl and the stats files the bridges and the lab write at exit; appended to
+    ``runs.jsonl`` and returned. ``streams``: each bridge's figures by robot (``""``: the one
+    robot of a single-robot run); ``stream``: their :func:`stream_summary`. ``starts_given_up``:
+    scheduled starts the lab gave up (the run is not exact from the first; None: the lab wrote
+    no figures). ``holds_unconfirmed``:
     drives every robot's driver started unheld, the lab having confirmed no lockstep hold (not
     exact either; None: no driver wrote figures).
     """
@@ -409,11 +457,12 @@ def run_figures(
         "aborted": sum(1 for r in records if r.get("status") == 4),
         "deterministic": deterministic,
     }  # fmt: skip
-    for name, key in (("qtm_bridge", "stream"), ("sim_lab", "lab")):
-        try:
-            figures[key] = json.loads((exp_dir / "logs" / f"{name}_stats.json").read_text())
-        except (OSError, ValueError):
-            figures[key] = None
+    figures["streams"] = bridge_stats(exp_dir / "logs") or None
+    figures["stream"] = stream_summary(figures["streams"])
+    try:
+        figures["lab"] = json.loads((exp_dir / "logs" / "sim_lab_stats.json").read_text())
+    except (OSError, ValueError):
+        figures["lab"] = None
     lab = figures["lab"]
     figures["starts_given_up"] = lab.get("start_gave_up") if isinstance(lab, dict) else None
     drivers = []
@@ -436,7 +485,8 @@ def figures_text(f: dict[str, Any]) -> str:
             f"on the robot), {f['lost_to_tracking']} lost to tracking")  # fmt: skip
     s = f.get("stream")
     if s:
-        text += (f"; mocap {s['frames']} frames, longest gap between two {s['max_wall_s']:.3f} s "
+        bridges = f" of {s['bridges']} robots" if s.get("bridges") else ""
+        text += (f"; mocap{bridges} {s['frames']} frames, longest gap between two {s['max_wall_s']:.3f} s "
                  f"wall / {s['max_clock_s']:.3f} s ROS clock, {s['max_stall_silence_s']:.3f} s on "
                  f"both (a stall: > {s['stall_timeout_s']:g} s on both), {s['stalls']} "
                  f"stall(s), {s['wall_over_1_s']} gap(s) > 1 s wall")  # fmt: skip

@@ -6,8 +6,9 @@ ports, one thread per robot: each robot asks for its next trial as soon as it is
 ask: one spec per free robot, from the archive as it is then), runs it exactly as a one-robot
 :class:`~tensegrity_qd.lab.ExperimentRunner` does (its own cooldown, bag, drive, measurement,
 re-centring) and tells the result as it finishes. Every record names its robot (``trials.jsonl``,
-``/qd/trial``, the bag's metadata ``robot``), under one lock: the checkpoint and ``trials.jsonl``
-hold each trial exactly once.
+the bag's metadata ``robot``; a TrialRecord message has no robot field: the planner publishes each
+robot's records on ``/qd/trial`` and also on that robot's ``/robot_i/qd/trial``), under one lock:
+the checkpoint and ``trials.jsonl`` hold each trial exactly once.
 
 A robot whose lab stops (:class:`~tensegrity_qd.lab.LabStopped`: its driver, bridge, descriptor or
 recorder gone) is lost: its trial is recorded ABORTED naming the robot and the cause, the slot is

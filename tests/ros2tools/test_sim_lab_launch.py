@@ -24,7 +24,8 @@ from ros2tools.cli import Launched, Ros2, error_lines, graph_yaml_names, group_a
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-N_SHARED, N_ARM = 3, 8  # 19 trials of 3.5 s at real time: about 67 s to inspect the graph live
+N_SHARED, N_ARM = 3, 16  # 35 trials of 3.5 s at real time: about 2 min to inspect the graph live
+# (19 trials, 74 s, were too few in a CI rehearsal: the experiment ended before `topic echo`)
 TRIALS = N_SHARED + 2 * N_ARM
 EXPERIMENT = "launch"
 MOCAP_DIVISOR = 30  # the accelerated default: 300 / 30 = 10 Hz of sim time

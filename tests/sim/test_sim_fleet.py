@@ -126,7 +126,9 @@ def seen(fleet: Fleet) -> float:
 
 
 def is_moving(d: tuple[float, float]) -> bool:
-    return d[0] > 0.02 or d[1] > math.radians(3.0)
+    # 5 mm / 2 deg: a driven robot moved 19-105 mm in the 1.5-2 s windows (19.4 mm failed the
+    # former 20 mm bound once), a stopped one 0.01-0.02 mm (is_still: < 2 mm)
+    return d[0] > 0.005 or d[1] > math.radians(2.0)
 
 
 def is_still(d: tuple[float, float]) -> bool:

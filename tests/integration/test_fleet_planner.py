@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 import yaml
-from harness import Graph, wait_until
+from harness import Graph, NodeProcess, wait_until
 from integration.fleet_lab import FleetLab
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -33,6 +33,23 @@ def check_every_slot_once(records: list[dict[str, Any]], slots: int) -> None:
     assert sorted(r["trial_id"] for r in records) == list(range(len(records)))  # none lost/twice
     done = sorted(r["slot"] for r in records if r["status"] in (OK, SKIPPED))
     assert done == list(range(slots)), done  # every budget slot exactly once
+
+
+def finished_records(planner: NodeProcess, lab: FleetLab, exp_id: str, slots: int) -> list[dict[str, Any]]:
+    """Wait for the planner to end; assert it exited 0 and ran every slot once; its records."""
+    assert wait_until(lambda: not planner.alive(), timeout=400), "experiment did not finish"
+    assert planner.process.returncode == 0, planner.log()[-3000:]
+    records = lab.records(exp_id)
+    check_every_slot_once(records, slots)
+    return records
+
+
+def the_aborted_trial(records: list[dict[str, Any]], robot: str, cause: str) -> dict[str, Any]:
+    """The one ABORTED record: run by ``robot``, its detail starting 'robot ROBOT lost: CAUSE:'."""
+    (aborted,) = [r for r in records if r["status"] == ABORTED]
+    assert aborted["robot"] == robot
+    assert aborted["status_detail"].startswith(f"robot {robot} lost: {cause}:"), aborted["status_detail"]
+    return aborted
 
 
 def robot_records(context: Any, robots: list[str], got: dict[str, set[int]]) -> Any:
@@ -149,13 +166,8 @@ def test_a_robot_killed_mid_trial_is_retried_on_another(
         killed_at = stamps[-1]  # robot_2's last driving state before the kill (its clock)
     finally:
         executor.shutdown()
-    assert wait_until(lambda: not planner.alive(), timeout=400), "experiment did not finish"
-    assert planner.process.returncode == 0, planner.log()[-3000:]
-    records = lab.records("fleet3")
-    check_every_slot_once(records, 6 + 2 * 4)
-    (aborted,) = [r for r in records if r["status"] == ABORTED]
-    assert aborted["robot"] == "robot_2"
-    assert aborted["status_detail"].startswith(f"robot robot_2 lost: {part}:"), aborted["status_detail"]
+    records = finished_records(planner, lab, "fleet3", 6 + 2 * 4)
+    aborted = the_aborted_trial(records, "robot_2", part)
     assert aborted["motors_on"] is None or aborted["motors_on"] < killed_at  # began before it
     (retry,) = [r for r in records if r["slot"] == aborted["slot"] and r["status"] == OK]
     assert retry["robot"] in ("robot_1", "robot_3") and retry["attempt"] == 1
@@ -223,15 +235,10 @@ def test_a_robot_joins_late_and_again_after_its_driver_restarts(
                           timeout=180), planner.log()[-3000:]  # fmt: skip
     finally:
         executor.shutdown()
-    assert wait_until(lambda: not planner.alive(), timeout=400), "experiment did not finish"
-    assert planner.process.returncode == 0, planner.log()[-3000:]
-    records = lab.records("join")
-    check_every_slot_once(records, 4 + 2 * 8)
+    records = finished_records(planner, lab, "join", 4 + 2 * 8)
     assert fleet_events(exp) == [("up", "robot_1"), ("absent", "robot_2"), ("joined", "robot_2"),
                                  ("lost", "robot_2"), ("joined", "robot_2")]  # fmt: skip
-    (aborted,) = [r for r in records if r["status"] == ABORTED]
-    assert aborted["robot"] == "robot_2"
-    assert aborted["status_detail"].startswith("robot robot_2 lost: driver:"), aborted["status_detail"]
+    aborted = the_aborted_trial(records, "robot_2", "driver")
     assert len([r for r in records if r["slot"] == aborted["slot"] and r["status"] == OK]) == 1
     mine = [r for r in records if r["robot"] == "robot_2" and r["status"] == OK]
     assert [r for r in mine if r["trial_id"] < aborted["trial_id"]]  # ran after joining ...

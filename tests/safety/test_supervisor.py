@@ -272,3 +272,16 @@ def test_default_flags_parse() -> None:
     args = parse_args(["--no-live-view"])
     assert args.experiment_id == "" and args.protocol == "paper" and args.emitter == "gaussian"
     assert args.emitter_options == {}
+
+
+def test_archive_scope_needs_a_fleet(capsys: pytest.CaptureFixture[str]) -> None:
+    """`--archive-scope per_robot` is a fleet's choice: refused with one robot, taken with two."""
+    from tensegrity_bringup.demo import parse_args
+
+    with pytest.raises(SystemExit) as exit_:
+        parse_args(["--no-live-view", "--archive-scope", "per_robot"])
+    assert exit_.value.code == 2
+    assert "--archive-scope per_robot: needs a fleet" in capsys.readouterr().err
+    args = parse_args(["--no-live-view", "--robots", "2", "--archive-scope", "per_robot"])
+    assert args.archive_scope == "per_robot"
+    assert parse_args(["--no-live-view"]).archive_scope == "shared"

@@ -280,6 +280,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--robots", type=positive_int, default=1,
                    help="simulated robots exploring one archive together (robot_1..robot_N, "
                         "each its nodes under its namespace; default 1: today's graph)")  # fmt: skip
+    p.add_argument("--archive-scope", choices=("shared", "per_robot"), default="shared",
+                   help="with --robots N: one archive all robots explore (shared, the paper's "
+                        "method: one repertoire of one robot design) or one per robot "
+                        "(per_robot: each robot's own repertoire, Table I per robot)")  # fmt: skip
     p.add_argument("--no-live-view", action="store_true",
                    help="do not start live_view (the Foxglove WebSocket server)")  # fmt: skip
     p.add_argument("--live-view-port", type=port_number, default=8765,
@@ -325,6 +329,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                     "(--reeval-k); run it with one robot")  # fmt: skip
         if args.protocol == "repeatability":
             p.error(f"--robots {args.robots}: the repeatability study runs on one robot")
+    elif args.archive_scope != "shared":
+        p.error("--archive-scope per_robot: needs a fleet (--robots 2 or more)")
         try:
             import tensegrity_sim.fleet_layout  # noqa: F401 (the simulated fleet's names)
         except ImportError as exc:
@@ -591,6 +597,8 @@ def run_demo(
             "recentre_tolerance": args.recentre_tolerance,
             "recentre_min_elites": args.recentre_min_elites}},
     }  # fmt: skip
+    if args.robots > 1:
+        overrides["map_elites"]["ros__parameters"]["archive_scope"] = args.archive_scope
     if args.protocol != "repeatability":
         overrides["map_elites"]["ros__parameters"].update(
             {"archive": args.archive, "archive_options": json.dumps(args.archive_options),

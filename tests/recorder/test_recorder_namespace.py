@@ -11,15 +11,18 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import pytest
 import yaml
 from harness import Graph, share, wait_until
 
 READY = "trial_recorder ready"
 
 
+@pytest.mark.parametrize("archive_scope", ["shared", "per_robot"])
 def test_a_fleet_robots_recorder_subscribes_its_own_topics(
-    graph: Graph, rclpy_context: Any, tmp_path: Path
+    graph: Graph, rclpy_context: Any, tmp_path: Path, archive_scope: str
 ) -> None:
+    """``per_robot``: its archive picture is its robot's own (``/robot_1/viz/archive_image``)."""
     import rclpy
     from rclpy.qos import ReliabilityPolicy
 
@@ -27,7 +30,9 @@ def test_a_fleet_robots_recorder_subscribes_its_own_topics(
 
     fleet_file, fleet = write_sim_fleet(2, tmp_path)
     base = yaml.safe_load(share("tensegrity_bringup", "config", "sim_lab.yaml").read_text())
+    base["map_elites"]["ros__parameters"]["archive_scope"] = archive_scope
     params = write_params(tmp_path / "fleet_params.yaml", sim_fleet_params(base, fleet, fleet_file))
+    image = "/robot_1/viz/archive_image" if archive_scope == "per_robot" else "/viz/archive_image"
     proc = graph.start("tensegrity_qd", "trial_recorder", args=[
         "--ros-args", "-r", "__ns:=/robot_1", "--params-file", str(params)])  # fmt: skip
     assert proc.wait_for_log(READY, 30.0), proc.log()
@@ -46,13 +51,16 @@ def test_a_fleet_robots_recorder_subscribes_its_own_topics(
             "/robot_1/motors/state": ReliabilityPolicy.RELIABLE,
             "/robot_1/viz/markers": ReliabilityPolicy.RELIABLE,
             "/robot_1/viz/struts": ReliabilityPolicy.RELIABLE,
-            "/viz/archive_image": ReliabilityPolicy.RELIABLE,  # the experiment's
+            image: ReliabilityPolicy.RELIABLE,  # the picture of the archive its trials go to
             "/qd/trial": ReliabilityPolicy.RELIABLE,
         }
         assert wait_until(lambda: all(reliability(t) for t in want), 30.0), {
             t: reliability(t) for t in want}  # fmt: skip
         assert {t: reliability(t) for t in want} == {t: [q] for t, q in want.items()}
-        for root in ("/viz/markers", "/viz/struts", "/sim/rigid_bodies", "/motors/state"):
+        roots = ["/viz/markers", "/viz/struts", "/sim/rigid_bodies", "/motors/state"]
+        if archive_scope == "per_robot":
+            roots.append("/viz/archive_image")  # no viz_publisher sends the shared one then
+        for root in roots:
             assert not reliability(root), root  # nothing of a robot at the root
     finally:
         node.destroy_node()
@@ -73,3 +81,16 @@ def test_the_fleet_graph_starts_a_viz_publisher_per_robot(tmp_path: Path) -> Non
         own = base["viz_publisher"]["ros__parameters"]
         assert params[f"/{robot}/viz_publisher"] == {
             "ros__parameters": {**own, "archive_image": image}}  # fmt: skip
+
+
+def test_a_recorders_archive_image_is_shared_or_own() -> None:
+    from tensegrity_qd.nodes.recorder import archive_image_spec, parse_topic_spec
+
+    specs = [parse_topic_spec("/viz/archive_image:sensor_msgs/msg/CompressedImage"),
+             parse_topic_spec("viz/markers:visualization_msgs/msg/MarkerArray")]  # fmt: skip
+    assert archive_image_spec(specs, "shared") == specs
+    own = archive_image_spec(specs, "own")
+    assert [(s.topic, s.subscribe) for s in own] == [
+        ("/viz/archive_image", "viz/archive_image"), ("/viz/markers", "viz/markers")]
+    with pytest.raises(ValueError, match="archive_image must be one of"):
+        archive_image_spec(specs, "per_robot")

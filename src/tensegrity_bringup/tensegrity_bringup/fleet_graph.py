@@ -50,7 +50,8 @@ def sim_fleet_params(base: Mapping[str, Any], fleet: Fleet, fleet_file: Path,
 
     ``per_robot``: node -> parameter -> value with ``{robot}`` in string values replaced by the
     robot's name (e.g. each bridge's ``stats_file``). Each viz_publisher's ``archive_image``
-    follows the planner's ``archive_scope`` (:func:`archive_images`).
+    follows the planner's ``archive_scope`` (:func:`archive_images`), and each recorder's
+    ``archive_image`` with it (``own``: the robot's own picture in its bags).
     """
     out = fleet_params(base, fleet)
     for robot in fleet.robots:
@@ -65,6 +66,9 @@ def sim_fleet_params(base: Mapping[str, Any], fleet: Fleet, fleet_file: Path,
                             [r.name for r in fleet.robots])  # fmt: skip
     for robot in fleet.robots:
         out[robot.node("viz_publisher")]["ros__parameters"]["archive_image"] = images[robot.name]
+        # its recorder records the picture of the archive its trials go to
+        out.setdefault(robot.node("trial_recorder"), {}).setdefault("ros__parameters", {})[
+            "archive_image"] = "own" if images[robot.name] == "own" else "shared"  # fmt: skip
     for robot in fleet.robots:
         for node, params in (per_robot or {}).items():
             target = out[robot.node(node)]["ros__parameters"]

@@ -35,7 +35,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -139,6 +139,28 @@ def parse_topic_spec(spec: str) -> TopicSpec:
     except (ImportError, AttributeError) as exc:
         raise ValueError(f"topic spec {spec!r}: message type {msgtype} not found ({exc})") from exc
     return TopicSpec(bag_topic(topic), msgtype, msg_class, topic)
+
+
+#: ``archive_image``: whose archive picture the bags hold as ``/viz/archive_image`` (the recorder's
+#: counterpart of viz_publisher's parameter of that name)
+ARCHIVE_IMAGES = ("shared", "own")
+ARCHIVE_IMAGE_TOPIC = "/viz/archive_image"
+
+
+def archive_image_spec(specs: list[TopicSpec], mode: str) -> list[TopicSpec]:
+    """The topics with the archive picture taken from the archive ``mode`` names.
+
+    ``shared``: the experiment's (absolute ``/viz/archive_image``, as listed). ``own``: a fleet
+    robot's own archive (``archive_scope: per_robot``): the recorder subscribes the relative
+    ``viz/archive_image`` (``/robot_1/viz/archive_image`` in ``/robot_1``), still named
+    ``/viz/archive_image`` in its bags. ValueError naming a mode that is neither.
+    """
+    if mode not in ARCHIVE_IMAGES:
+        raise ValueError(f"archive_image must be one of {list(ARCHIVE_IMAGES)}, got {mode!r}")
+    if mode == "shared":
+        return specs
+    return [replace(s, subscribe=ARCHIVE_IMAGE_TOPIC.lstrip("/"))
+            if s.topic == ARCHIVE_IMAGE_TOPIC else s for s in specs]  # fmt: skip
 
 
 def parse_max_rates(specs: list[str], topics: set[str]) -> dict[str, int]:
@@ -255,7 +277,8 @@ class TrialRecorder(Node):
         if self.planner_node and not self.planner_node.startswith("/"):
             self.planner_node = "/" + self.planner_node
 
-        self.specs = [parse_topic_spec(s) for s in topics]
+        archive_image = str(self.declare_parameter("archive_image", "shared").value)
+        self.specs = archive_image_spec([parse_topic_spec(s) for s in topics], archive_image)
         seen: set[str] = set()
         for spec in self.specs:
             if spec.topic in seen:

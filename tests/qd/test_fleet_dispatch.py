@@ -197,3 +197,69 @@ def test_a_lost_robot_rejoins_with_its_own_archive() -> None:
     retry = d.ask(["robot_2"])["robot_2"]  # the aborted slot first, same parameters
     assert (retry.slot, retry.attempt, retry.parameters) == (spec.slot, 1, spec.parameters)
     assert len(d.own["robot_2"].archives["map_elites"]) == kept
+
+
+def drive(d: FleetDispatcher, running: list[TrialSpec], steps: int | None,
+          fail: set[int], abort: set[int]) -> list[TrialRecordData]:  # fmt: skip
+    """Ask for the free robots, tell the oldest running trial; ``steps`` tells (None: to the end)."""
+    out: list[TrialRecordData] = []
+    while not d.done and (steps is None or len(out) < steps):
+        running += d.ask([r for r in d.robots if d.busy(r) is None]).values()
+        spec = running.pop(0)
+        if spec.trial_id in fail:
+            out.append(d.tell(TrialOutcome(spec.trial_id, STATUS_TRACKING_LOST, status_detail="x")))
+        elif spec.trial_id in abort:
+            out.append(d.tell(TrialOutcome(spec.trial_id, STATUS_ABORTED, status_detail="cut")))
+        else:
+            out.append(d.tell(outcome_of(d, spec)))
+    running += d.ask([r for r in d.robots if d.busy(r) is None]).values()
+    return out
+
+
+@pytest.mark.parametrize("scope", ["shared", "per_robot"])
+@pytest.mark.parametrize("cut", [5, 8, 13])
+def test_a_resumed_fleet_continues_as_the_uninterrupted_one(scope: str, cut: int) -> None:
+    """From a checkpoint (records in tell order) and the trials in flight, the same dispatch.
+
+    Failures (one slot out of retries), aborts (not counting against retries) and trials in
+    flight at the cut: both dispatchers then give the very same records to the end.
+    """
+    from tensegrity_qd.core import Scheduler
+
+    robots = ["robot_1", "robot_2", "robot_3"]
+    # slot 1: aborted, then failed 3 times (out of retries: the abort does not count); slot 3:
+    # failed 3 times; slot 2: failed, aborted, done
+    fail, abort = {2, 3, 4, 6, 7, 9, 10, 14}, {1, 5, 12}
+    d = FleetDispatcher(Experiment(small(max_retries=2), "e"), robots, scope)
+    running: list[TrialSpec] = []
+    drive(d, running, cut, fail, abort)
+    assert running and not d.done  # trials in flight at the cut
+    saved = Scheduler.from_dict(d.scheduler.to_dict())  # the checkpoint
+    in_flight = [(d.in_flight[s.trial_id][0], s) for s in running]
+    r = FleetDispatcher(saved, robots, scope, in_flight)
+    assert (r.next_slot, r.next_trial_id, r.consumed, r.retries, r.arms_run) == (
+        d.next_slot, d.next_trial_id, d.consumed, d.retries, d.arms_run)
+    if scope == "per_robot":
+        assert {k: o.archives for k, o in r.own.items()} == {k: o.archives for k, o in d.own.items()}
+    rest = drive(d, list(running), None, fail, abort)
+    resumed = drive(r, list(running), None, fail, abort)
+    assert [x.to_dict() for x in resumed] == [x.to_dict() for x in rest]
+    assert d.done and r.done and r.scheduler.archives == d.scheduler.archives
+    tries = Counter(x.slot for x in d.scheduler.records)
+    assert tries[1] == 4 and tries[3] == 3  # the scenario: retries to the limit, an abort on top
+
+
+def test_a_resume_is_checked() -> None:
+    d = FleetDispatcher(Experiment(small(), "e"), ["robot_1", "robot_2"])
+    running: list[TrialSpec] = []
+    drive(d, running, 2, set(), set())
+    recorded = d.scheduler.records[0]
+    spec = TrialSpec(trial_id=recorded.trial_id, phase=recorded.phase, arm=recorded.arm,
+                     parameters=recorded.parameters, skip=False, parent_trial_id=None,
+                     slot=recorded.slot)  # fmt: skip
+    with pytest.raises(ValueError, match="both recorded and in flight"):
+        FleetDispatcher(d.scheduler, ["robot_1"], "shared", [("robot_1", spec)])
+    one = Experiment(small(), "e")
+    one.ask()
+    with pytest.raises(ValueError, match="pending trial of a one-robot run"):
+        FleetDispatcher(one, ["robot_1"])

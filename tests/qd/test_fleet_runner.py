@@ -122,10 +122,62 @@ def test_fleet_refusals(tmp_path: Path) -> None:
     runner = FleetRunner({"a": FakeLab(), "b": FakeLab()}, config(n_shared=2, n_arm=1), tmp_path,
                          "exp", report=False)  # fmt: skip
     runner.run()
-    with pytest.raises(ConfigurationError, match="resuming with a fleet is not supported"):
-        FleetRunner({"a": FakeLab()}, config(), tmp_path, "exp")
-    with pytest.raises(ConfigurationError, match=r"run by a fleet \(robots a, b\)"):
+    with pytest.raises(ConfigurationError, match=r"run by a fleet \(robots a, b\): resume it "):
         ExperimentRunner(FakeLab(), config(), tmp_path, "exp")
+
+
+class KilledPlanner(BaseException):
+    """The planner process dies in the middle of a drive (nothing of it runs after)."""
+
+
+class DyingLab(SlowLab):
+    """A lab whose planner is killed during drive ``die_at`` (the trial stays in flight)."""
+
+    def __init__(self, die_at: int, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.die_at = die_at
+
+    def drive(self, spec: TrialSpec) -> DriveResult:
+        if self.drives + 1 == self.die_at:
+            self.drives += 1
+            raise KilledPlanner(spec.trial_id)
+        return super().drive(spec)
+
+
+def test_a_cut_fleet_run_resumes_with_nothing_lost_or_counted_twice(tmp_path: Path) -> None:
+    """The planner killed mid-trial (robot_2's trial in flight, robot_1's aborted by the stop):
+    the resumed run records the one in flight aborted, retries both slots, ends every slot once."""
+    cfg = config(n_shared=4, n_arm=8, threshold=0)
+    labs = {"robot_1": SlowLab(), "robot_2": DyingLab(die_at=3)}
+    killed = threading.Event()
+
+    def excepthook(args: threading.ExceptHookArgs) -> None:
+        assert args.exc_type is KilledPlanner
+        killed.set()
+
+    hook, threading.excepthook = threading.excepthook, excepthook
+    try:
+        first = FleetRunner(labs, cfg, tmp_path, "exp", report=False)
+        assert not first.run(stopped=killed.is_set)
+    finally:
+        threading.excepthook = hook
+    folder = tmp_path / "exp"
+    in_flight = json.loads((folder / "in_flight.json").read_text())
+    (cut,) = [x for x in in_flight if x["robot"] == "robot_2"]  # the killed one's, unrecorded
+    cut_id = cut["spec"]["trial_id"]
+    before = [json.loads(x) for x in (folder / "trials.jsonl").read_text().splitlines()]
+    assert cut_id not in {x["trial_id"] for x in before}
+    labs2 = {"robot_1": SlowLab(), "robot_2": SlowLab()}
+    again = FleetRunner(labs2, cfg, tmp_path, "exp", report=False)
+    assert again.run()
+    lines = check_every_slot_once(again, folder)
+    assert lines[:len(before)] == before  # nothing recorded so far changed
+    (told,) = [x for x in lines if x["trial_id"] == cut_id]
+    assert (told["status"], told["robot"]) == (STATUS_ABORTED, "robot_2")
+    assert told["status_detail"].startswith("planner interrupted (resumed)")
+    retried = [x for x in lines if x["slot"] == cut["spec"]["slot"] and x["status"] == STATUS_OK]
+    assert len(retried) == 1 and retried[0]["attempt"] == cut["spec"]["attempt"] + 1
+    assert json.loads((folder / "in_flight.json").read_text()) == []  # none left running
 
 
 class ScheduledLab(SlowLab):

@@ -540,10 +540,6 @@ def main(argv: Sequence[str] | None = None) -> None:
     if exp_dir.resolve().parent != results:  # belt and braces after experiment_id()
         print(f"demo: experiment folder {exp_dir} is outside {results}", file=sys.stderr)
         raise SystemExit(2)
-    if args.robots > 1 and (exp_dir / "checkpoint.json").exists():
-        print(f"demo: --robots {args.robots}: experiment {exp_id} already has trials; resuming a "
-              "fleet run is not supported yet (start a new --experiment-id)", file=sys.stderr)  # fmt: skip
-        raise SystemExit(2)
     try:
         exp_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -293,7 +293,7 @@ class SimLabNode(Node):
         if robots > 1 and (state_dir or resume_after >= 0):
             raise ValueError(
                 f"state_dir / resume_after (deterministic resume) are for one robot; robots is "
-                f"{robots} (resuming a fleet run is not supported yet)"
+                f"{robots} (a resumed fleet run starts from the robots' start poses)"
             )
         robot = load_robot(robot_name)  # ValueError names an unknown robot or a bad file
         if noise_name == "none":

@@ -25,8 +25,17 @@ no robot left, the run waits ``join_timeout`` wall s for one before it stops. Ev
 the fleet is a line of ``robots.jsonl`` in the experiment folder (``up``, ``absent``, ``lost``,
 ``joined``: robot, wall time, records so far, cause).
 
-Not supported (refused with the reason, before anything moves): resuming a fleet's experiment
-folder and the re-evaluation phase (``reeval_k``).
+Resuming (the folder holds a checkpoint): the dispatch continues where it stood
+(:class:`FleetDispatcher` restores it from the records), on the robots given now (the same or
+others: a robot's earlier records stay its own). The trials that were running when the run was
+cut, which ``in_flight.json`` holds from their ask on (the pending spec is durable before
+anything moves, as one robot's), are recorded ABORTED ("planner interrupted (resumed)", their
+bags repaired if a killed recorder left them unclosed) and retried; so are the trials a SIGINT
+aborted. In deterministic mode the resumed run is a new schedule from the robots' start poses
+(one robot's exact resume from the lab's snapshot is not a fleet's).
+
+Not supported (refused with the reason, before anything moves): the re-evaluation phase
+(``reeval_k``).
 """
 
 from __future__ import annotations
@@ -50,12 +59,14 @@ from tensegrity_qd.core import (
 )
 from tensegrity_qd.core.schedulers.fleet import ARCHIVE_SCOPES, FleetDispatcher, records_by_robot
 from tensegrity_qd.io import ConfigurationError
+from tensegrity_qd.io.checkpoint import save_json_atomic
 from tensegrity_qd.io.folder import ExperimentFolder
 from tensegrity_qd.lab.fleet_rounds import LockstepRounds
 from tensegrity_qd.lab.port import Lab, LabStopped, Recentring
 from tensegrity_qd.lab.runner import OPEN_LEAD_S, ExperimentRunner, Logger, _Quiet
 
 ROBOTS_LOG = "robots.jsonl"  # the experiment folder's record of the fleet's changes
+IN_FLIGHT = "in_flight.json"  # the trials running now (robot, spec): a resume records them aborted
 #: after a failed trial, how long a part's silence is awaited before the failure counts as the
 #: trial's own (the bridge's diagnostics come once a second; a dead part is silent PART_SILENT_S)
 HEALTH_SETTLE_S = 4.0
@@ -78,14 +89,13 @@ class _Prefixed:
 
 
 class _SharedFolder:
-    """The experiment folder as one robot sees it: checkpoint writes under the fleet's lock."""
+    """The experiment folder as one robot sees it: the fleet's checkpoint writes (its lock)."""
 
-    def __init__(self, folder: ExperimentFolder, lock: threading.RLock) -> None:
-        self._folder, self._lock = folder, lock
+    def __init__(self, fleet: FleetRunner) -> None:
+        self._folder, self._fleet = fleet.folder, fleet
 
     def save(self) -> None:
-        with self._lock:
-            self._folder.save()
+        self._fleet.save()
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._folder, name)
@@ -96,7 +106,7 @@ class _RobotRunner(ExperimentRunner):
 
     def __init__(self, fleet: FleetRunner, robot: str, lab: Lab, **kw: Any) -> None:
         super().__init__(lab, fleet.folder.experiment.config, fleet.folder.path.parent,
-                         folder=_SharedFolder(fleet.folder, fleet.lock),  # type: ignore[arg-type]
+                         folder=_SharedFolder(fleet),  # type: ignore[arg-type]
                          **kw)  # fmt: skip
         self.fleet, self.robot = fleet, robot
         self.bag_metadata = {"robot": robot}
@@ -293,16 +303,14 @@ class FleetRunner:
         self.log: Logger = log or _Quiet()
         self.folder = ExperimentFolder.open(Path(results_dir), config, experiment_id,
                                             {**(extra or {}), "robots": list(labs)})  # fmt: skip
-        if self.folder.resumed:
-            raise ConfigurationError(
-                f"experiment {self.experiment.experiment_id} already has trials: resuming with a "
-                "fleet is not supported yet (a fleet's records are in the order the robots "
-                "finished); start a new experiment_id"
-            )
+        interrupted = self._load_in_flight() if self.folder.resumed else []
         try:
-            self.dispatcher = FleetDispatcher(self.experiment, list(labs), archive_scope)
+            self.dispatcher = FleetDispatcher(self.experiment, list(labs), archive_scope,
+                                              interrupted)  # fmt: skip
         except ValueError as exc:
-            raise ConfigurationError(str(exc)) from exc
+            raise ConfigurationError(f"cannot resume {self.folder.path}: {exc}"
+                                     if self.folder.resumed else str(exc)) from exc  # fmt: skip
+        self.interrupted = interrupted
         self.lock = threading.RLock()
         self.changed = threading.Condition(self.lock)
         self.on_record = on_record
@@ -327,6 +335,44 @@ class FleetRunner:
     def experiment(self) -> Scheduler:
         """The scheduler (one shared archive per arm)."""
         return self.folder.experiment
+
+    def _load_in_flight(self) -> list[tuple[str, TrialSpec]]:
+        """The trials a cut run left running (``in_flight.json``), none recorded since."""
+        path = self.folder.path / IN_FLIGHT
+        if not path.exists():
+            return []
+        try:
+            items = json.loads(path.read_text())
+            specs = [(str(x["robot"]), TrialSpec.from_mapping(x["spec"])) for x in items]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ConfigurationError(f"cannot resume {self.folder.path}: {path} is unreadable "
+                                     f"({exc!r})") from exc  # fmt: skip
+        recorded = {r.trial_id for r in self.experiment.records}
+        return [(robot, spec) for robot, spec in specs if spec.trial_id not in recorded]
+
+    def save(self) -> None:
+        """Checkpoint and the trials in flight (under the lock): durable before anything moves."""
+        with self.lock:
+            self.folder.save()
+            save_json_atomic(self.folder.path / IN_FLIGHT, [
+                {"robot": robot, "spec": spec.to_dict()}
+                for robot, spec in self.dispatcher.in_flight.values()])  # fmt: skip
+
+    def tell_interrupted(self) -> None:
+        """A resume: the trials the cut run left running, recorded aborted (bags repaired)."""
+        first = next(iter(self.robots.values()))
+        for robot, spec in self.interrupted:
+            self.log.warning(f"trial {spec.trial_id} ({robot}) was interrupted: recording it as "
+                             "aborted; its slot is retried")  # fmt: skip
+            detail = "planner interrupted (resumed)"
+            if first.record:
+                detail += first.repair_bag(spec)
+            with self.changed:
+                self._recorded(self.dispatcher.tell(TrialOutcome(spec.trial_id, Status.ABORTED,
+                                                                 status_detail=detail)))  # fmt: skip
+        self.interrupted = []
+        if first.record:
+            first.repair_left_bags()
 
     def stopping(self) -> bool:
         """The run is being stopped (the planner interrupted), not a robot lost."""
@@ -354,7 +400,7 @@ class FleetRunner:
                         self.changed.notify_all()
                     spec = self.rounds.take(robot)
                 if spec is not None:
-                    self.folder.save()
+                    self.save()
                     return spec
                 if self.dispatcher.done:
                     return None
@@ -365,7 +411,7 @@ class FleetRunner:
             idle()
 
     def _recorded(self, record: TrialRecordData) -> TrialRecordData:
-        self.folder.save()
+        self.save()
         self.folder.append(record)
         if self.on_record is not None:
             self.on_record(record, self.experiment)
@@ -448,8 +494,12 @@ class FleetRunner:
         exp = self.experiment
         absent = dict(absent or {})
         up = [r for r in self.robots if r not in absent]
-        self.log.info(f"experiment {exp.experiment_id} ({exp.config.protocol}) starting on "
-                      f"{len(up)} robots ({', '.join(up)}); folder {self.folder.path}"
+        if self.folder.resumed:
+            self.tell_interrupted()
+        self.log.info(f"experiment {exp.experiment_id} ({exp.config.protocol}) "
+                      + (f"resumed at {len(exp.records)} trials" if self.folder.resumed else
+                         "starting") + f" on {len(up)} robots ({', '.join(up)}); folder "
+                      f"{self.folder.path}"
                       + (f"; not up yet: {', '.join(absent)}" if absent else ""))  # fmt: skip
         for robot in self.robots:
             if robot in absent:

@@ -175,8 +175,8 @@ class ExperimentRunner:
         if folder is None and fleet:
             raise ConfigurationError(
                 f"experiment {self.folder.experiment.experiment_id} was run by a fleet "
-                f"(robots {', '.join(fleet)}): resuming a fleet run is not supported (its "
-                "records are in the order the robots finished); start a new experiment_id"
+                f"(robots {', '.join(fleet)}): resume it with a fleet (demo --robots N, the "
+                "planner's fleet_file), or start a new experiment_id"
             )
         self.bag_metadata: dict[str, str] = {}  # added to every trial bag's metadata
         if self.folder.ignored:

@@ -22,8 +22,13 @@ an arm, so robots exploring together fill it together) for N robots at once:
   Either way the scheduler's archives hold every trial (the pooled view: checkpoint, /qd/query)
   and the budget (slots) is the fleet's.
 
-Not supported yet (refused at construction): the re-evaluation phase (``reeval_k``) and resuming
-a checkpoint (records of a fleet are in tell order, not trial-id order).
+Resuming: a scheduler restored from a fleet's checkpoint (its records in tell order) gives the
+dispatch as it stood (:meth:`FleetDispatcher._restore`): slots consumed, slots waiting for a retry
+(their attempt and abort counts), fresh slots never asked, each robot's arm counts and (per_robot)
+its own archives; ``in_flight`` (robot, spec) pairs are the trials that were running when the run
+was cut (saved beside the checkpoint): they are running again, to be told (ABORTED) first.
+
+Not supported yet (refused at construction): the re-evaluation phase (``reeval_k``).
 """
 
 from __future__ import annotations
@@ -62,9 +67,13 @@ class _Retry:
 class FleetDispatcher:
     """Batched ask / asynchronous tell of one scheduler over several robots."""
 
-    def __init__(self, scheduler: Scheduler, robots: Iterable[str],
-                 archive_scope: str = "shared") -> None:  # fmt: skip
-        """``robots``: their names (namespaces); ValueError naming an unsupported set-up."""
+    def __init__(self, scheduler: Scheduler, robots: Iterable[str], archive_scope: str = "shared",
+                 in_flight: Sequence[tuple[str, TrialSpec]] = ()) -> None:  # fmt: skip
+        """``robots``: their names (namespaces); ValueError naming an unsupported set-up.
+
+        A scheduler with records is resumed (see the module); ``in_flight``: its trials that
+        were running when its run was cut.
+        """
         if archive_scope not in ARCHIVE_SCOPES:
             raise ValueError(f"archive_scope must be one of {list(ARCHIVE_SCOPES)}, "
                              f"got {archive_scope!r}")  # fmt: skip
@@ -73,8 +82,9 @@ class FleetDispatcher:
         self.own: dict[str, Scheduler] = {}
         if scheduler.reeval_k > 0:
             raise ValueError("a fleet does not run the re-evaluation phase yet (reeval_k > 0)")
-        if scheduler.records or scheduler.pending is not None:
-            raise ValueError("a fleet starts a fresh experiment (resuming one is not supported yet)")
+        if scheduler.pending is not None:
+            raise ValueError("a fleet resumes a fleet's experiment (this one has the pending "
+                             "trial of a one-robot run: resume it with one robot)")  # fmt: skip
         self.scheduler = scheduler
         self.robots: list[str] = []
         self.arms_run: dict[str, Counter[str]] = {}
@@ -89,6 +99,55 @@ class FleetDispatcher:
         self.consumed: set[int] = set()
         self._state: dict[int, tuple[int, int]] = {}  # trial id -> (attempt, aborts) of its slot
         self._asked_ahead: set[int] = set()  # fresh slots asked before an earlier one
+        if scheduler.records or in_flight:
+            self._restore(in_flight)
+
+    def _restore(self, in_flight: Sequence[tuple[str, TrialSpec]]) -> None:
+        """The dispatch of a resumed experiment, from its records (tell order) and ``in_flight``.
+
+        Each slot's attempts replay the scheduler's rule (an abort does not count against
+        ``max_retries``); a slot not consumed whose last trial failed waits for its retry unless
+        that retry is in flight.
+        """
+        s = self.scheduler
+        asked: set[int] = set()
+        last: dict[int, TrialRecordData] = {}
+        aborts: Counter[int] = Counter()
+        for r in s.records:
+            if r.phase == PHASE_REEVAL:
+                raise ValueError("a fleet does not run the re-evaluation phase yet: this "
+                                 "experiment has re-evaluation records")  # fmt: skip
+            asked.add(r.slot)
+            last[r.slot] = r
+            if r.status == Status.ABORTED:
+                aborts[r.slot] += 1
+            if r.robot:
+                self.arms_run.setdefault(r.robot, Counter())[r.arm] += 1
+            if self.archive_scope == "per_robot" and r.robot:
+                if r.robot not in self.own:
+                    self.own[r.robot] = type(s)(s.config, s.experiment_id)  # type: ignore[arg-type]
+                self._tell_own(self.own[r.robot], r)
+        running = {spec.slot for _, spec in in_flight}
+        for k, r in sorted(last.items()):
+            consumed = r.status in (Status.OK, Status.SKIPPED) or (
+                r.status != Status.ABORTED and r.attempt - aborts[k] >= s.config.max_retries)
+            if consumed:
+                self.consumed.add(k)
+            elif k not in running:
+                self.retries.append(_Retry(k, r.attempt + 1, aborts[k], r.parameters,
+                                           r.parent_trial_id))  # fmt: skip
+        for robot, spec in in_flight:
+            if spec.trial_id in {r.trial_id for r in s.records}:
+                raise ValueError(f"trial {spec.trial_id} is both recorded and in flight")
+            asked.add(spec.slot)
+            self.in_flight[spec.trial_id] = (robot, spec)
+            self._state[spec.trial_id] = (spec.attempt, aborts[spec.slot])
+            self.arms_run.setdefault(robot, Counter())[spec.arm] += 1
+        ids = [r.trial_id for r in s.records] + list(self.in_flight)
+        self.next_trial_id = max(ids, default=-1) + 1
+        self.next_slot = next(k for k in range(s.config.total_slots + 1) if k not in asked)
+        self._asked_ahead = {k for k in asked if k > self.next_slot}
+        s._slot = self.next_slot
 
     # -- robots ---------------------------------------------------------------------------
     def join(self, robot: str) -> None:

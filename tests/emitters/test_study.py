@@ -167,3 +167,49 @@ def test_grid_runs_the_study_on_another_grid_and_is_part_of_its_settings(tmp_pat
     assert "--grid needs bin counts >= 1" in capsys.readouterr().err
     assert main([str(out), "--report-only", "--grid", "4", "4", "2"]) == 2
     assert "to re-bin a report use --bins" in capsys.readouterr().err
+
+
+def test_per_seed_figures_agree_with_the_report_and_the_analysis_script_prints_them(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    import importlib.util
+
+    from tensegrity_qd.cli.study import StudySettings, summarise
+
+    out = tmp_path / "s"
+    args = [str(out), "--world", "analytic:0.02", "--protocol", "t:10+15", "--seeds", "0", "1",
+            "--union-trials", "0", "--repro-k", "3", "--repro-seeds", "2", "--workers", "2",
+            "--grid", "4", "4", "2", "--emitter", "random", "gaussian", "gaussian@adaptive"]  # fmt: skip
+    assert main(args) == 0
+    capsys.readouterr()
+    settings = StudySettings.from_mapping(json.loads((out / "study.json").read_text())["settings"])
+    rows, facts = summarise(out, settings)
+    csv_rows = {r["emitter"]: r for r in csv.DictReader((out / "study.csv").open())}
+    assert set(facts["reachable_by_seed"]) == {0, 1}
+    assert max(facts["reachable_by_seed"].values()) <= facts["reachable_bins"] <= 32
+    for r in rows:
+        seeds = r["by_seed"]
+        assert set(seeds) == {0, 1}
+        for s, fig in seeds.items():
+            assert fig["bins_final"] <= facts["reachable_by_seed"][s]
+            assert 0 < fig["corrected_bins"] <= fig["bins_final"]  # every elite re-run: both seeds
+            assert fig["checked"] == fig["reported"] == fig["bins_final"]
+        mean = sum(f["corrected_bins"] for f in seeds.values()) / 2
+        assert mean == pytest.approx(float(csv_rows[r["emitter"]]["corrected_bins_mean"]))
+        assert max(f["bins_final"] for f in seeds.values()) == float(csv_rows[r["emitter"]]["bins_final_max"])  # fmt: skip
+    path = Path(__file__).parents[1] / "benchmarks" / "uqd_seeds.py"
+    spec = importlib.util.spec_from_file_location("uqd_seeds", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    _, table = mod.seed_table(out, "gaussian")
+    by = {(t["emitter"], t["seed"]): t for t in table}
+    assert len(table) == 6
+    for s in (0, 1):
+        assert by[("gaussian", s)]["vs_mutation"] == pytest.approx(1.0)
+        assert by[("random", s)]["vs_random"] == pytest.approx(1.0)
+        a, m = by[("gaussian@adaptive", s)], by[("gaussian", s)]
+        assert a["vs_mutation"] == pytest.approx(a["corrected"] / m["corrected"])
+    assert mod.main([str(out), "--markdown"]) == 0
+    text = capsys.readouterr().out
+    assert "grid 4x4x2 (32 bins)" in text and "| t | gaussian@adaptive | 1 |" in text
+    assert "gaussian@adaptive: corrected >= 1.5x mutation " in text
+    assert mod.main([str(tmp_path / "none")]) == 2

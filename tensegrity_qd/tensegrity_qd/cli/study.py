@@ -590,8 +590,12 @@ def summarise(out: Path, settings: StudySettings) -> tuple[list[dict[str, Any]],
     reachable = set(pool)
     for a in arms:
         reachable |= bins_of([*a.shared, *a.trials], probe)
+    by_seed_reach: dict[int, set[int]] = {}
+    for a in arms:  # what any arm of one seed reached (the pool too): that seed's ceiling
+        by_seed_reach.setdefault(a.seed, set(pool)).update(bins_of([*a.shared, *a.trials], probe))
     facts = {"union_trials": len(union_trials), "union_bins": len(pool),
-             "reachable_bins": len(reachable), "arms": len(arms)}  # fmt: skip
+             "reachable_bins": len(reachable), "arms": len(arms),
+             "reachable_by_seed": {s: len(b) for s, b in sorted(by_seed_reach.items())}}  # fmt: skip
     curves = {(a.protocol, a.emitter, a.seed): coverage_curve(a, settings.grid) for a in arms}
     rows = []
     for protocol, emitter in sorted({(a.protocol, a.emitter) for a in arms}):
@@ -607,8 +611,11 @@ def summarise(out: Path, settings: StudySettings) -> tuple[list[dict[str, Any]],
         row["bins_final"] = _stat(finals)
         row["reachable_share"] = _stat([f / max(len(reachable), 1) for f in finals])
         ratios, to_random, qd, asks, skipped = [], [], [], [], []
+        per_seed: dict[int, dict[str, Any]] = {}  # per-seed figures (tests/benchmarks/uqd_seeds.py)
         for a in mine:
             c = curves[(protocol, emitter, a.seed)]
+            per_seed[a.seed] = {"trials": len(c), "bins_final": int(c[-1]), "partial": a.partial,
+                               "bins@500": int(c[499]) if len(c) >= 500 else None}  # fmt: skip
             rnd = curves.get((protocol, RANDOM, a.seed))
             if rnd is not None:
                 n = min(len(c), len(rnd))  # compare at the length both arms reached
@@ -616,6 +623,7 @@ def summarise(out: Path, settings: StudySettings) -> tuple[list[dict[str, Any]],
                 ratios.append((c[n - 1] - c[a.n_shared - 1]) / max(new_rnd, 1))
                 hit = np.flatnonzero(c >= rnd[n - 1])
                 to_random.append(float(hit[0] + 1) if len(hit) else math.nan)
+                per_seed[a.seed]["trials_to_random_final"] = to_random[-1]
             qd.append(final_archive(a.shared, a.trials, settings.grid, a.emitter).stats.qd_score)
             asks.append(float(np.mean([t[7] for t in a.trials])) if a.trials else math.nan)
             skipped.append(sum(t[3] == STATUS_SKIPPED for t in a.trials))
@@ -639,6 +647,7 @@ def summarise(out: Path, settings: StudySettings) -> tuple[list[dict[str, Any]],
             if seed in by_seed and all(len(e) > 3 for e in d["elites"]) and int(d["trials"]) == len(by_seed[seed].shared) + len(by_seed[seed].trials):  # fmt: skip
                 got = corrected_of(by_seed[seed], settings.grid, d)
                 corr.append(got)
+                per_seed[seed].update(zip(("corrected_bins", "corrected_qd", "reproduce_share", "checked", "reported", "k"), got, strict=True))  # fmt: skip
                 entry = (round(got[2] * got[3]) if got[3] else 0, got[3], k, got[4])  # this grid
             repro.append(entry)
         row["repro"] = repro
@@ -646,6 +655,7 @@ def summarise(out: Path, settings: StudySettings) -> tuple[list[dict[str, Any]],
         row["corrected_qd"] = _stat([x[1] for x in corr]) if corr else None
         row["reproduce_share"] = _stat([x[2] for x in corr]) if corr else None
         row["corrected_detail"] = corr
+        row["by_seed"] = per_seed
         rows.append(row)
     return rows, facts
 

@@ -5,7 +5,7 @@
 Reads what `study OUT ...` wrote (nothing is run; the figures are `study`'s own `summarise`, so
 they agree with OUT/study.md) and prints, per grid, protocol, arm and seed: the reachable bins
 (the ceiling: every bin any trial of that seed, or of any seed, reached, the random pool
-included), the raw bins at 500 trials (or at the arm's length when it stopped early), the
+included), the raw bins at 500 trials (``N @T`` at the T trials an unfinished arm reached), the
 corrected bins (every elite re-run k times, kept where its median lands), the corrected ratios to
 the paper's mutation and to random on the same seed, the share of elites reproducing their bin,
 and the spread across seeds; then the issue's goals, arm by arm:
@@ -94,7 +94,7 @@ def print_study(out: Path, mutation: str, markdown: bool) -> None:
     for t in table:
         rerun = f"{t['checked']}/{t['reported']} (k={t['k']})" if t["checked"] is not None else "—"
         lines.append([t["protocol"], t["emitter"], str(t["seed"]) + (" (unfinished)" if t["partial"] else ""),
-                      str(t["reachable_seed"]), str(t["raw"]), _cell(100 * t["raw_share"], ".0f"),
+                      str(t["reachable_seed"]), str(t["raw"]) + (f" @{t['trials']}" if t["partial"] else ""), _cell(100 * t["raw_share"], ".0f"),
                       _cell(t["to_random"], ".0f"), _cell(t["corrected"], ".0f"),
                       _cell(t["vs_mutation"], ".2f"), _cell(t["vs_random"], ".2f"),
                       _cell(100 * t["repro"], ".0f"), rerun])  # fmt: skip
@@ -110,22 +110,23 @@ def print_study(out: Path, mutation: str, markdown: bool) -> None:
         for row in lines:
             print("  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)))
     arms = sorted({(t["protocol"], t["emitter"]) for t in table})
-    print("\nspread across seeds: mean (min-max, sd)")
+    print("\nspread across the finished seeds: mean (min-max, sd)")
     for key in arms:
-        mine = [t for t in table if (t["protocol"], t["emitter"]) == key]
+        mine = [t for t in table if (t["protocol"], t["emitter"]) == key and not t["partial"]]
         print(f"  {key[1]:<26} raw {spread([t['raw'] for t in mine])}; corrected "
               f"{spread([t['corrected'] for t in mine])}; / mutation "
               f"{spread([t['vs_mutation'] for t in mine])}; / random "
               f"{spread([t['vs_random'] for t in mine])}; reproducing "
               f"{spread([t['repro'] for t in mine])}")  # fmt: skip
-    print("\ngoals (issue 25), per arm: seeds meeting it / seeds measured")
+    print("\ngoals (issue 25), per arm: seeds meeting it / finished seeds measured")
     for protocol, emitter in arms:
         if emitter in (RANDOM, mutation):
             continue
         mine = [t for t in table if (t["protocol"], t["emitter"]) == (protocol, emitter)]
 
         def met(key: str, ok: Any, rows: list[dict[str, Any]] = mine) -> str:
-            vals = [t[key] for t in rows if t[key] is not None and math.isfinite(t[key])]
+            # finished arms only: an unfinished arm's figures are at the length it reached
+            vals = [t[key] for t in rows if not t["partial"] and t[key] is not None and math.isfinite(t[key])]  # fmt: skip
             return f"{sum(1 for v in vals if ok(v))}/{len(vals)}"
 
         print(f"  {emitter}: corrected >= {GOAL_MUTATION}x mutation {met('vs_mutation', lambda v: v >= GOAL_MUTATION)}, "

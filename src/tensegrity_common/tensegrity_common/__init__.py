@@ -11,6 +11,7 @@ from tensegrity_common.lockstep import (
 from tensegrity_common.node_shell import (
     EXECUTOR_ENV,
     SPIN_STEP_S,
+    SideSpinner,
     answer_coroutines,
     executor_kind,
     exit_now,
@@ -18,6 +19,7 @@ from tensegrity_common.node_shell import (
     init_without_signal_handlers,
     install_stop_handlers,
     make_executor,
+    relay_sim_clock,
     shutdown_executor,
     spin_until_stopped,
 )
@@ -30,6 +32,7 @@ __all__ = [
     "REST_TOPIC",
     "SCHEDULED_TOPIC",
     "SPIN_STEP_S",
+    "SideSpinner",
     "answer_coroutines",
     "executor_kind",
     "exit_now",
@@ -37,6 +40,7 @@ __all__ = [
     "init_without_signal_handlers",
     "install_stop_handlers",
     "make_executor",
+    "relay_sim_clock",
     "robot_topic",
     "shutdown_executor",
     "spin_until_stopped",

@@ -14,7 +14,11 @@ message), which is most of what a node of the accelerated graph spends. ``TQD_EX
 in the environment selects ``SingleThreadedExecutor`` instead (to compare, or to rule the
 experimental executor out when chasing a problem). A node whose callbacks block (the motor
 driver's drive runs for the whole trial inside its action callback) asks for threads and gets a
-``MultiThreadedExecutor``.
+``MultiThreadedExecutor``; what would wake that one often (``/clock`` under use_sim_time, timers)
+goes to a :class:`SideSpinner` (a hidden helper node on the ``EventsExecutor``, its own thread;
+:func:`relay_sim_clock` moves the node's ``/clock`` there): the ``MultiThreadedExecutor``
+rebuilds its wait set in Python on every wake, and woken by every ``/clock`` it cost the motor
+driver most of its CPU.
 """
 
 from __future__ import annotations
@@ -30,10 +34,20 @@ from collections.abc import Callable
 from typing import Any, NoReturn
 
 import rclpy
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.context import Context
-from rclpy.executors import Executor, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.executors import (
+    Executor,
+    ExternalShutdownException,
+    MultiThreadedExecutor,
+    ShutdownException,
+    SingleThreadedExecutor,
+)
 from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.service import Service
+from rosgraph_msgs.msg import Clock as ClockMsg
 
 SPIN_STEP_S = 0.1  # the longest a stop request waits to be seen
 EXECUTOR_ENV = "TQD_EXECUTOR"  # "events" (default) or "single"
@@ -58,6 +72,99 @@ def helper_node(owner: Node, role: str) -> Node:
         start_parameter_services=False,
         enable_rosout=False,
     )
+
+
+class SideSpinner:
+    """A hidden helper node of ``owner`` (:func:`helper_node`) spun on a thread of its own.
+
+    Its executor is :func:`make_executor`'s single-threaded one (``EventsExecutor`` by default:
+    a message or a timer costs C++ dispatch and its Python callback, no wait-set rebuild), so a
+    node that needs a ``MultiThreadedExecutor`` for a blocking callback can put what wakes often
+    here: ``/clock`` (:func:`relay_sim_clock`) and periodic timers. The callbacks run on this
+    thread, concurrently with the owner's: they must be thread-safe.
+
+    A callback that raises ends the thread (logged on ``owner``'s logger, kept in :attr:`error`)
+    and :meth:`ok` turns false: pass it as ``running`` to :func:`spin_until_stopped`, so the
+    owner stops as it would have had the callback raised in its own executor (the relayed clock
+    would otherwise stand still, and a drive waiting on it with it).
+    """
+
+    def __init__(self, owner: Node, role: str) -> None:
+        self.node = helper_node(owner, role)
+        self.executor = make_executor(context=owner.context)
+        self.executor.add_node(self.node)
+        self.error: BaseException | None = None
+        self._logger = owner.get_logger()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name=f"{role}-spin", daemon=True)
+
+    def start(self) -> None:
+        """Start spinning (once the helper's entities exist)."""
+        self._thread.start()
+
+    def ok(self) -> bool:
+        """False once a callback of the helper raised (the thread has ended)."""
+        return self.error is None
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.node.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=1.0)  # close() wakes it
+            except (ExternalShutdownException, ShutdownException):
+                return
+            except Exception as exc:  # a callback raised: the owner must see it
+                if self._stop.is_set() or not self.node.context.ok():
+                    return  # at shutdown: nothing left to run
+                self.error = exc
+                self._logger.error(f"{self.node.get_name()} failed, its callbacks stopped: {exc!r}")
+                return
+
+    def close(self, timeout_sec: float = 2.0) -> None:
+        """Stop the thread (after the callback it runs, if any), the executor and the node."""
+        self._stop.set()
+        with contextlib.suppress(Exception):  # the context may be gone already
+            self.executor.wake()
+        if self._thread.is_alive():
+            self._thread.join(timeout_sec)
+        shutdown_executor(self.executor, timeout_sec)
+        with contextlib.suppress(Exception):  # the context may be gone already
+            self.node.destroy_node()
+
+
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)  # rclpy TimeSource's
+
+
+def relay_sim_clock(owner: Node, relay: Node) -> None:
+    """Drive ``owner``'s ROS clock from a ``/clock`` subscription of ``relay`` instead of its own.
+
+    The same as rclpy's ``TimeSource`` (same topic, same QoS, each message handed to the node's
+    ``TimeSource``: every clock attached to it set, their jump callbacks called, the time kept
+    for a clock attached later), with the subscription on ``relay`` (a :class:`SideSpinner`'s
+    node): ``owner``'s executor is no longer woken by ``/clock``. ``use_sim_time`` stays
+    ``owner``'s parameter (read now, and followed when set at run time).
+    """
+    # rclpy keeps the node's TimeSource private; detached, it still turns its clocks' sim time
+    # on and off with use_sim_time (its parameter callback stays) but subscribes nothing.
+    time_source = owner._time_source
+    time_source.detach_node()
+    subscription: list[Any] = []
+
+    def follow(active: bool) -> None:
+        if active and not subscription:
+            subscription.append(
+                relay.create_subscription(ClockMsg, "/clock", time_source.clock_callback, CLOCK_QOS)
+            )
+        elif not active and subscription:
+            relay.destroy_subscription(subscription.pop())
+
+    def on_parameters(parameters: list[Parameter]) -> SetParametersResult:
+        for parameter in parameters:
+            if parameter.name == "use_sim_time" and parameter.type_ == Parameter.Type.BOOL:
+                follow(bool(parameter.value))
+        return SetParametersResult(successful=True)
+
+    follow(bool(owner.get_parameter("use_sim_time").value))
+    owner.add_on_set_parameters_callback(on_parameters)
 
 
 def install_stop_handlers() -> threading.Event:

@@ -31,7 +31,7 @@ from builtin_interfaces.msg import Duration as DurationMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.action.server import ServerGoalHandle
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.executors import Executor, ExternalShutdownException
@@ -41,9 +41,11 @@ from rclpy.time import Time
 from std_srvs.srv import Trigger
 
 from tensegrity_common import (
+    SideSpinner,
     init_without_signal_handlers,
     install_stop_handlers,
     make_executor,
+    relay_sim_clock,
     shutdown_executor,
     spin_until_stopped,
 )
@@ -184,11 +186,20 @@ class MotorDriverNode(Node):
             MotorCommand, "motors/command", self._on_command, reliable, callback_group=group
         )
         self.create_service(Trigger, "motors/stop", self._on_stop, callback_group=group)
+        # What wakes often runs on a hidden helper node (`_motor_driver_clock`) spun by the
+        # EventsExecutor on a thread of its own: /clock under use_sim_time (every clock_period of
+        # sim time: 50 Hz at real time) and the state and diagnostics timers. This node's
+        # MultiThreadedExecutor (the drive blocks in its action callback) rebuilds its wait set
+        # in Python on every wake; woken by all of them it was most of the driver's CPU
+        # (tests/benchmarks/bench_fleet.py, README). A helper callback that raises stops the
+        # node as one raising in its own executor did (main: `running=node.side.ok`).
+        self.side = SideSpinner(self, "clock")
+        relay_sim_clock(self, self.side.node)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
-        timers = MutuallyExclusiveCallbackGroup()
-        self.create_timer(1.0 / state_rate, self._publish_state, timers, clock=wall)
-        self.create_timer(diag_period, self._publish_diagnostics, timers, clock=wall)
+        self.side.node.create_timer(1.0 / state_rate, self._publish_state, clock=wall)
+        self.side.node.create_timer(diag_period, self._publish_diagnostics, clock=wall)
         self.context.on_shutdown(self._stop_nowait)
+        self.side.start()
         self.bus.start()
         if isinstance(self.bus, MotorBusProcess):
             self.get_logger().info(f"BLE links served by process {self.bus.pid}")
@@ -565,6 +576,7 @@ class MotorDriverNode(Node):
         except Exception as exc:
             self.get_logger().error(f"final stop failed: {exc!r}")
         self.bus.close()
+        self.side.close()  # the motors first: the clock and the timers after
         return failed
 
 
@@ -583,7 +595,9 @@ def main(args: list[str] | None = None) -> None:
         node = MotorDriverNode()
         executor = make_executor(threads=4)  # the drive blocks in its action callback
         executor.add_node(node)
-        spin_until_stopped(executor, stop)
+        spin_until_stopped(executor, stop, running=node.side.ok)
+        if node.side.error is not None:  # the motors stop in `finally`, the process exits 1
+            raise RuntimeError("the driver's clock and timer thread failed") from node.side.error
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as exc:

@@ -37,14 +37,6 @@ def decisions(log: Path) -> list[str]:
                   if "]: [robot_" in line and "] before trial " in line)  # fmt: skip
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="open defect (CI rehearsal on 9f29574, load 3-8): a fleet robot's drive can miss the "
-    "mocap frame at its motors-on in its bag (robot_2 started at 32.5 s on the lab clock, its "
-    "bag's first frame 32.6 s, robot_1 starting at 32.6 s): 40 frames instead of 41 and a "
-    "behavior 1.3 mm off the other run's; the single-robot lab paces on the graph's stream so "
-    "this frame is never lost there",
-)
 def test_same_seed_same_fleet_experiment(tmp_path: Path) -> None:
     results = tmp_path / "results"
     runs = [start_demo(results, 6, exp, FLEET) for exp in ("a", "b")]  # side by side

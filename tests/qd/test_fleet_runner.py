@@ -196,6 +196,47 @@ class ScheduledLab(SlowLab):
         return lambda: None
 
 
+class IdleLab(ScheduledLab):
+    """A scheduled fake lab that logs what the planner says of its robot's starts (idle, pending)."""
+
+    def __init__(self, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.gate: list[tuple[str, float | None]] = []  # ("idle", None) / ("pending", at)
+        self.ends: list[float] = []  # lab time of every drive's end
+
+    def drive(self, spec: TrialSpec) -> DriveResult:
+        result = super().drive(spec)
+        self.ends.append(result.motors_off)
+        return result
+
+    def starts_idle(self) -> None:
+        self.gate.append(("idle", None))
+
+    def starts_pending(self, at: float | None) -> None:
+        self.gate.append(("pending", at))
+
+
+def test_in_rounds_a_robot_waiting_for_the_others_is_idle_until_the_closer_resumes_it(
+    tmp_path: Path,
+) -> None:
+    """One lab clock: the robot done first in a round must not hold the lab at its start (the
+    other's drive would never end); the robot closing the round resumes it from its own next
+    start (its motors-off + cooldown), where the lab holds anyway."""
+    labs = {"robot_1": IdleLab(wall=0.001), "robot_2": IdleLab(wall=0.05)}
+    runner = FleetRunner(labs, config(n_shared=4, n_arm=2, threshold=0, cooldown=1.5), tmp_path,
+                         "exp", report=False, lab_schedule=True)  # fmt: skip
+    assert runner.run()
+    fast, slow = labs["robot_1"], labs["robot_2"]
+    kinds = [k for k, _ in fast.gate]
+    assert kinds and kinds == ["idle", "pending"] * (len(kinds) // 2), fast.gate  # never left idle
+    resumes = [at for k, at in fast.gate if k == "pending"]
+    assert resumes, fast.gate
+    # each from the slow robot's next start: one of its drive ends + the cooldown
+    slow_starts = {round(end + 1.5, 9) for end in slow.ends}
+    assert all(at is not None and round(at, 9) in slow_starts for at in resumes), (resumes, slow.ends)
+    assert runner.robots["robot_1"].idle == "" and runner.robots["robot_2"].idle == ""
+
+
 def test_each_robot_gets_its_schedule_of_drive_starts(tmp_path: Path) -> None:
     """Deterministic mode: every robot's lab is told the cooldown first and 0 at the end."""
     labs = {"robot_1": ScheduledLab(), "robot_2": ScheduledLab()}

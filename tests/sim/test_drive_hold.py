@@ -102,3 +102,21 @@ def test_an_unheld_drive_end_hold_is_a_drive_and_a_drop_is_a_release_before_newe
     h.receive(t(300))  # the next hold-now arrived just as the lab dropped the end hold
     h.drop()
     assert h.follow(t(600)) == (True, ["release", "now"]) and h.now
+
+
+def test_a_hold_now_at_a_start_already_reached_lands_on_the_next_frame() -> None:
+    """A fleet robot waiting at its start (frozen) when its hold-now comes: the frame the lab is
+    at was streamed before it came (before the planner's bag was open), so the drive starts on
+    the next one, streamed after it."""
+    h = DriveHolds()
+    start = 700
+    h.receive(t(650))  # the driver's clock
+    assert h.follow(t(705), 705) == (False, ["now"])  # the lab at lab frame 705, robot at its start
+    assert not h.due(705, FP, start, start, on_stream=True)
+    assert h.due(706, FP, start, start, on_stream=True)
+    # one robot, held before its start: the hold-now followed there is due at the start itself
+    h2 = DriveHolds()
+    h2.receive(t(600))
+    h2.follow(t(start - 1), start - 1)
+    assert not h2.due(start - 1, FP, start - 1, start, on_stream=True)
+    assert h2.due(start, FP, start, start, on_stream=True)

@@ -1,13 +1,16 @@
 """The lab's lockstep against a driver on a loaded machine (issue 27): interleavings made on purpose.
 
 A test node speaks the driver's hold protocol (tensegrity_driver/sim_lockstep.py) to the real
-`sim_lab`, one robot and a fleet's robot_1, on a schedule (rest 0.5 s): after each drive's end it
+`sim_lab`, one robot and a fleet's robot_1 (robot_2 without a schedule runs on), on a schedule
+(rest 0.5 s): after each drive's end it
 sends the next drive's hold-now stamped with that motors-off (as a driver whose /clock has not
 moved on yet), once 60 ms after the release (the lab ran on meanwhile) and once right behind it
 (both reach the lab while it holds at the end). Every drive must be confirmed at exactly one rest
 after the previous motors-off, and the lab confirms hold-nows only (no confirmation a driver could
 take for its next hold-now). Before the fix the first drive after a quick hand-off started 0.04-0.14
-s after the motors-off, or the lab kept holding and confirmed nothing.
+s after the motors-off, or the lab kept holding and confirmed nothing. With 2 robots the lab once
+held only robot_1's world at its start (robot_2's ran on), so the hold-now 60 ms late started it
+later on the lab clock (gaps [0.68, 0.5]); now the whole lab holds at any robot's scheduled start.
 """
 
 from __future__ import annotations
@@ -33,15 +36,7 @@ DRIVE_NS = 1_000_000_000  # 1 s drives: a whole number of frames
 
 
 @pytest.mark.timeout(180)
-@pytest.mark.parametrize("robots", [
-    1,
-    pytest.param(2, marks=pytest.mark.xfail(strict=False, reason=(
-        "open (CI rehearsal on 9f29574, load < 1): with 2 robots the lab does not hold for "
-        "robot_1's scheduled start (robot_2 runs on), so a hold-now 60 ms late on the wall clock "
-        "can come after that start on the lab clock: robot_1 then waits frozen and starts later "
-        "on the lab clock (gaps [0.68, 0.5]); its own time stays exact (test_sim_fleet), but the "
-        "fleet's lab-clock stamps are not (see test_fleet_determinism)"))),
-])
+@pytest.mark.parametrize("robots", [1, 2])
 def test_a_quick_hand_off_starts_one_rest_after_the_end(robots: int, tmp_path: Path) -> None:
     import rclpy
     from rclpy.context import Context

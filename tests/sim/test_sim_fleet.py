@@ -544,6 +544,9 @@ def run_script(folder: Path, rtf: float, divisor: int, late: float = 0.0
                         result = client.result(handle, timeout=120.0)
                         results.append((stamp_s(result.motors_on), stamp_s(result.motors_off),
                                         result.status, result.message))  # fmt: skip
+                    # no drive of it is coming: as a planner does, it ends its schedule (else
+                    # its next scheduled start would hold the lab, the other robot's drives too)
+                    rest_pubs[index].publish(Float64(data=0.0))
                 except Exception as exc:  # reported by the test thread
                     failures.append(f"robot {index}: {type(exc).__name__}: {exc} (client "
                                     f"spinning: {client._thread.is_alive()} "
@@ -625,12 +628,12 @@ DIVISOR = 6  # the flat-out run's stream: every 6th frame (20 physics steps: thr
 def test_each_robot_is_deterministic_and_exact_against_its_physics(tmp_path: Path) -> None:
     """Two runs of one seed and one drive script through the real drivers' lockstep, one at 2x
     real time streaming every frame, one flat out streaming every 6th (the lab then steps its
-    worlds in threads): each robot's bodies' trajectories in its own time (a robot whose drive
-    is late waits at its scheduled start, its world frozen, the other runs on) are identical
-    between the runs frame for frame, every drive exactly as long as asked, and equal to its
-    physics alone. In the flat-out run robot 1's second drive comes 1.5 s (wall) late: it waits
-    at its start while robot 2 drives on. Robot 1 runs out of drives first: its next scheduled
-    start must not hold robot 2's last drive."""
+    worlds in threads): each robot's bodies' trajectories are identical between the runs frame
+    for frame, every drive exactly as long as asked and one rest after the previous one on the
+    lab clock, and equal to its physics alone. In the flat-out run robot 1's second drive comes
+    1.5 s (wall) late: the whole lab holds at its scheduled start (robot 2's drive too), so its
+    start does not move on the lab clock. Robot 1 runs out of drives first and ends its schedule
+    (as a planner does): its next scheduled start then does not hold robot 2's last drive."""
     runs = [run_script(tmp_path / "run_2x", 2.0, 1),
             run_script(tmp_path / "run_max", 0.0, DIVISOR, late=1.5)]
     for r in ROBOTS:
@@ -640,8 +643,8 @@ def test_each_robot_is_deterministic_and_exact_against_its_physics(tmp_path: Pat
             assert [d[2] for d in drives] == [0] * len(script), drives
             for (on, off, _, _), (_, seconds) in zip(drives, script, strict=True):
                 assert off - on == pytest.approx(seconds, abs=1e-6), (r.index, drives)
-            # on the lab clock at least one rest apart (more when it waited at its start)
-            assert drives[1][0] - drives[0][1] >= rest - 1e-6, drives
+            # on the lab clock exactly one rest apart (the lab held at its start, however late)
+            assert drives[1][0] - drives[0][1] == pytest.approx(rest, abs=1e-6), drives
             assert np.all(run[r.index]["waited"] == run[r.index]["waited"][0])  # it stood still
         a, b = runs[0][r.index], runs[1][r.index]
         ref = physics_alone(r.index, 5)
@@ -656,8 +659,7 @@ def test_each_robot_is_deterministic_and_exact_against_its_physics(tmp_path: Pat
               f"{[round(d[0], 3) for d in a['drives']]} / {[round(d[0], 3) for d in b['drives']]}"
               f" s, waited {waits} s at its second start), {travel * 1e3:.1f} mm travelled; vs "
               f"its physics alone {err * 1e3:.5f} / {err_b * 1e3:.5f} mm")  # fmt: skip
-        if r.index == 1:  # late in the flat-out run: it waited at its start (0.68 s seen)
-            assert waits[1] > 0.1, waits
+        assert waits == [0.0, 0.0], waits  # late or not: no wait at its start on the lab clock
         assert np.array_equal(a["positions"][::DIVISOR], b["positions"]), f"robot {r.index} differs"
         assert np.array_equal(a["matrices"][::DIVISOR], b["matrices"]), f"robot {r.index} differs"
         assert travel > 0.01, "the robot barely moved: no test"

@@ -3,6 +3,7 @@
 from tensegrity_common.lockstep import (
     HELD_TOPIC,
     HOLD_TOPIC,
+    IDLE_TOPIC,
     LOCKSTEP_QOS,
     REST_TOPIC,
     SCHEDULED_TOPIC,
@@ -28,6 +29,7 @@ __all__ = [
     "EXECUTOR_ENV",
     "HELD_TOPIC",
     "HOLD_TOPIC",
+    "IDLE_TOPIC",
     "LOCKSTEP_QOS",
     "REST_TOPIC",
     "SCHEDULED_TOPIC",

@@ -10,6 +10,15 @@ drive begins. 0 ends the schedule. When a schedule begins the lab says so on ``S
 pose or restored a resumed experiment's snapshot, and the lab time (s) of the next drive's
 scheduled start, null: when it comes).
 
+A fleet (several robots on one lab clock): the lab holds every robot's physics at any robot's
+scheduled start until that robot's drive begins, so a late hand-off never moves a start on the
+lab clock. A robot whose next drive waits for the others (its planner waits for their results, or
+for their re-centring walks) must not hold them there: its planner says so on ``IDLE_TOPIC``
+(std_msgs/Float64): < 0 idle (the lab does not hold for its start; it waits there, its world
+frozen); t >= 0 a drive is pending again: the lab holds for its start, not before lab time t (s;
+0: at once). The planner that ends the wait names t: its own next start, where the lab holds
+anyway, so the pending drive starts at a lab time that does not depend on the wall clock.
+
 The names are relative: each resolves in its node's namespace, so a robot with no namespace
 uses ``/sim/lockstep/hold`` etc. (the one-robot lab) and a fleet's robot under ``/robot_2`` uses
 ``/robot_2/sim/lockstep/hold``: its own driver, planner client and lab robot
@@ -22,6 +31,7 @@ HOLD_TOPIC = "sim/lockstep/hold"  # driver -> lab: do not step past this sim tim
 HELD_TOPIC = "sim/lockstep/held"  # lab -> driver: a hold-now applied: the sim time held at
 REST_TOPIC = "sim/lockstep/rest"  # planner -> lab: rest between drives (s; 0: no schedule)
 SCHEDULED_TOPIC = "sim/lockstep/scheduled"  # lab -> planner: how the schedule began (JSON)
+IDLE_TOPIC = "sim/lockstep/idle"  # planner -> lab: < 0 idle; t >= 0 drive pending from lab time t
 LOCKSTEP_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 

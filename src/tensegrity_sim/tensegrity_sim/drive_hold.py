@@ -8,6 +8,11 @@ driver's clock still at that motors-off: a loaded machine), and a release and th
 both arrive while the lab holds at the end. Seen by value, that hold-now was the end hold again
 (due at once: the drive started before its scheduled start) or kept the end hold holding (no
 confirmation for the driver); issue 27, ``tests/sim/test_drive_hold.py``.
+
+A hold-now due at a scheduled start lands on a frame streamed after the lab followed it: a fleet
+robot waiting at its start (its world frozen) would otherwise start on the frame the lab had
+already streamed when the message came, before the planner's bag was open (the bag then missed
+the frame at motors-on).
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ class DriveHolds:
         self.until: float | None = None  # the hold in force (sim s); None: none
         self.now = False  # it asked "now" (a drive's start), not a drive's end
         self.drive_active = False  # a drive began (its hold-now applied, or its end hold came)
+        self.armed = -1  # lab frame at which the hold-now in force was followed (-1: unknown)
 
     def receive(self, until: float | None) -> None:
         """A hold message from the driver: a sim time, or None for a release."""
@@ -39,8 +45,8 @@ class DriveHolds:
         """A message came that the physics thread has not followed yet."""
         return bool(self._inbox)
 
-    def follow(self, sim_time: float) -> tuple[bool, list[str]]:
-        """Take every message received so far, in order, at the lab's ``sim_time``.
+    def follow(self, sim_time: float, frame: int = -1) -> tuple[bool, list[str]]:
+        """Take every message received so far, in order, at the lab's ``sim_time`` (``frame``).
 
         Returns whether a drive ended among them (released, or its driver's next hold-now came
         without a release) and what each message was ('now', 'end', 'release') for the log.
@@ -59,6 +65,8 @@ class DriveHolds:
             else:  # a drive's end: a drive runs (even one started unheld)
                 self.drive_active = True
             self.until, self.now = until, now
+            if now:
+                self.armed = frame
             kinds.append("now" if now else "end")
         return ended, kinds
 
@@ -72,13 +80,15 @@ class DriveHolds:
         """The hold in force stops the lab at lab frame ``frame``.
 
         A hold-now: on a frame every stream carries (``on_stream``), not before the robot's
-        scheduled start (its ``own_frame`` count at ``start_frame``). An end hold: at the frame
-        nearest its time.
+        scheduled start (its ``own_frame`` count at ``start_frame``) and then on a frame after
+        the one it was followed at (streamed after it came). An end hold: at the frame nearest
+        its time.
         """
         if self.until is None:
             return False
         if self.now:
-            return on_stream and (start_frame is None or own_frame >= start_frame)
+            return on_stream and (start_frame is None
+                                  or (own_frame >= start_frame and frame > self.armed))  # fmt: skip
         return (frame + 1) * frame_period > self.until + 0.5 * frame_period
 
     def begin(self) -> None:

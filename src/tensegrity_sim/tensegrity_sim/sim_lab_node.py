@@ -16,10 +16,13 @@ N worker processes: ``tests/benchmarks/bench_fleet_physics.py``), one ``/clock``
 carrying every robot's bodies, every robot's struts on the one bus; robot ``i`` is ``robot_i``
 (:mod:`tensegrity_sim.fleet_layout`: names, seeds, its arena's place) and its per-robot topics
 (lockstep, schedule, ground truth, faults, interventions, the pacing stream) are under
-``/robot_i/``. A hold of any robot's driver holds the whole lab; a robot whose scheduled start
-has come before its drive waits there alone (its world frozen) while the others run on: every
-robot's drives stay exact against its own physics, in its own time. One robot (N = 1) is exactly
-the one-robot lab: no namespace, the same names, bytes and determinism.
+``/robot_i/``. A hold of any robot's driver holds the whole lab, and so does any robot's
+scheduled start until its drive begins (or the rest-timeout rule gives it up): a hand-off late on
+the wall clock never moves a start on the lab clock. A robot its planner calls idle (its next
+drive waits for the others: ``IDLE_TOPIC``, :mod:`tensegrity_sim.start_gate`) waits at its start
+alone, its world frozen, and holds the lab again from the lab time its planner names when the wait
+ends. One robot (N = 1) is exactly the one-robot lab: no namespace, the same names, bytes and
+determinism.
 """
 
 from __future__ import annotations
@@ -53,6 +56,7 @@ from std_msgs.msg import Float64, String
 from tensegrity_common import (
     HELD_TOPIC,
     HOLD_TOPIC,
+    IDLE_TOPIC,
     LOCKSTEP_QOS,
     REST_TOPIC,
     SCHEDULED_TOPIC,
@@ -86,6 +90,7 @@ from tensegrity_sim.physics import (
 )
 from tensegrity_sim.qtm_server import QtmServer
 from tensegrity_sim.robots import DEFAULT_ROBOT, load_robot
+from tensegrity_sim.start_gate import StartGate
 from tensegrity_sim.start_hold import GIVE_UP, SUPERSEDED, StartHold
 
 INTERVENTIONS_TOPIC = "/lab/interventions"  # std_msgs/String, one per lab-assistant reset
@@ -181,6 +186,9 @@ class SimRobot:
     # its driver's holds, every message followed in order (drive_hold.py)
     holds: DriveHolds = dataclasses.field(default_factory=DriveHolds)
     rest_request: float | None = None  # a new schedule the physics thread has not seen
+    # its planner's idleness (a fleet: its next drive waits for the others) and resumes
+    gate: StartGate = dataclasses.field(default_factory=StartGate)
+    start_watch: StartHold | None = None  # the give-up rule of the hold at its start, if held
     scheduler: frozenset[tuple[int, ...]] = frozenset()  # the publishers of its schedule
     mocap_stamp: float = math.nan  # newest stamp of this robot's graph mocap stream
     mocap_seen: float = 0.0  # monotonic time of its last message
@@ -416,6 +424,8 @@ class SimLabNode(Node):
                                      raw=True)  # fmt: skip
             self.create_subscription(Float64, robot_topic(REST_TOPIC, ns),
                                      self.robot_callback(self.on_rest, r), LOCKSTEP_QOS)  # fmt: skip
+            self.create_subscription(Float64, robot_topic(IDLE_TOPIC, ns),
+                                     self.robot_callback(self.on_idle, r), LOCKSTEP_QOS)  # fmt: skip
             # how each schedule began (start pose or a resumed experiment's snapshot): the
             # planner re-centres before a resumed run's first trial as the uninterrupted run did
             r.pubs["scheduled"] = self.create_publisher(
@@ -504,43 +514,54 @@ class SimLabNode(Node):
         robot.rest_request = float(msg.data) if math.isfinite(msg.data) else 0.0
         self.hold_changed.set()
 
-    def hold_for_drive(self, sim_time: float, robots: list[SimRobot]) -> list[SimRobot]:
-        """At scheduled starts: hold the physics until each robot's drive begins (its hold).
+    def on_idle(self, robot: SimRobot, msg: Float64) -> None:
+        """The planner: the robot idle (< 0) or a drive pending again from lab time t (>= 0)."""
+        robot.gate.receive(float(msg.data) if math.isfinite(msg.data) else 0.0)
+        self.hold_changed.set()
 
-        A robot stops waiting at a new schedule of its own; all at stop. Never gives a start up
+    def hold_for_drive(self, sim_time: float, robots: list[SimRobot]) -> list[SimRobot]:
+        """At scheduled starts: hold the physics (every robot's world) until a robot has news.
+
+        Returns as soon as any of ``robots`` has a new message of its driver (its hold-now) or
+        planner (a schedule, idle) or at stop: the loop follows it and holds again for the others,
+        so robots whose starts come together all start on that frame. Never gives a start up
         while that robot's planner (the publisher of its schedule) is in the ROS graph, however
-        long it is silent; once it has been out of the graph for `rest_timeout` wall s in a row,
-        warned and counted, the lab runs on: a dead planner does not freeze the lab, and that
-        robot's experiment from there is not exact. A new publisher of a robot's schedule (a
-        restarted planner; the dead one's entry lingers until its DDS lease runs out) ends its
-        wait at once: its pre-flight waits for mocap frames. Returns the robots whose drive did
-        not begin.
+        long it is silent; once it has been out of the graph for `rest_timeout` wall s in a row
+        (counted over the whole hold at that start: ``SimRobot.start_watch``), warned and counted,
+        the lab runs on: a dead planner does not freeze the lab, and that robot's experiment from
+        there is not exact. A new publisher of a robot's schedule (a restarted planner; the dead
+        one's entry lingers until its DDS lease runs out) ends its wait at once: its pre-flight
+        waits for mocap frames. Returns the robots whose start was given up.
         """
         self.publish_clock(sim_time)
         start = clock_sent = time.monotonic()
-        watches = {id(r): StartHold(self.rest_timeout, start) for r in robots}
+        watches: dict[int, StartHold] = {}
+        for r in robots:
+            if r.start_watch is None:
+                r.start_watch = StartHold(self.rest_timeout, start)
+            watches[id(r)] = r.start_watch
         checked = -math.inf
-        told = 0  # rest_timeouts of the hold reported (a live but silent planner)
+        report = max(self.rest_timeout, 1.0)  # a live but silent planner: logged this often
+        since = min(w.started for w in watches.values())
+        told = int((start - since) / report)  # reports of this hold so far
         at = sim_time + 1 / self.frequency
-        waiting = list(robots)
         gave_up: list[SimRobot] = []
         while not self.stop_event.is_set():
             self.hold_changed.clear()
-            waiting = [r for r in waiting if not r.holds.pending and r.rest_request is None]
-            if not waiting:
+            if any(r.holds.pending or r.rest_request is not None or r.gate.pending
+                   for r in robots):  # fmt: skip
                 break
             now = time.monotonic()
             if now - checked >= PLANNER_CHECK:
                 checked = now
                 silent = False
-                for r in list(waiting):
+                for r in robots:
+                    watch = watches[id(r)]
                     publishers = self.schedule_publishers(r)
                     if not r.scheduler:  # not in the graph cache yet when the schedule came
                         r.scheduler = publishers
                     present = bool(publishers & r.scheduler)
-                    verdict = watches[id(r)].decide(
-                        now, present, newcomer=bool(publishers - r.scheduler)
-                    )
+                    verdict = watch.decide(now, present, newcomer=bool(publishers - r.scheduler))
                     topic = robot_topic(REST_TOPIC, r.layout.namespace)
                     if verdict == SUPERSEDED:
                         self.start_superseded += 1
@@ -554,23 +575,23 @@ class SimLabNode(Node):
                         self.get_logger().warning(
                             f"{r.label}no drive began at the scheduled start t={at:.3f} s and the "
                             f"planner (publisher of {topic}) has been out of the ROS graph for "
-                            f"{watches[id(r)].gone_for(now):.1f} s (rest_timeout "
+                            f"{watch.gone_for(now):.1f} s (rest_timeout "
                             f"{self.rest_timeout:g} s): running on (scheduled start given up, "
                             f"{self.start_gave_up} so far: the experiment from here is NOT exact)"
                         )
                     else:
                         silent = silent or present
                         continue
-                    waiting.remove(r)
                     gave_up.append(r)
-                if not waiting:
+                if gave_up:
                     break
-                if silent and now - start > (told + 1) * max(self.rest_timeout, 1.0):
+                if silent and now - since > (told + 1) * report:
                     told += 1
+                    who = ", ".join(r.layout.namespace for r in robots if r.layout.namespace)
                     self.get_logger().info(
-                        f"still holding at the scheduled start t={at:.3f} s after "
-                        f"{now - start:.1f} s: the planner is in the ROS graph, the lab waits "
-                        "for its drive"
+                        f"still holding at the scheduled start t={at:.3f} s"
+                        f"{f' of {who}' if who else ''} after {now - since:.1f} s: the planner "
+                        "is in the ROS graph, the lab waits for its drive"
                     )
             clock_sent = self.repeat_clock(sim_time, clock_sent, now)
             self.hold_changed.wait(0.05)
@@ -776,11 +797,12 @@ class SimLabNode(Node):
         for r in robots:
             r.frame = frame
             r.quiet_since = frame  # frame since which the motors are off
-        # A fleet does not hold the lab at a robot's scheduled start: that robot waits there
-        # (its world frozen, its last pose streamed) while the others run on; its drive starts
-        # on its own frame count exactly one rest after its previous one, so it is exact and
-        # deterministic whatever the others and the planner's hand-offs do. One robot: the lab
-        # holds (as ever: the same frames, bytes and stats).
+        # Every robot's scheduled start holds the whole lab until its drive begins (a start
+        # given up, or a robot its planner calls idle, does not). A fleet's robot at its start
+        # whose drive has not begun (idle, or resumed from a later lab time) waits there, its
+        # world frozen and its last pose streamed, while the others run on; its drive starts on
+        # its own frame count exactly one rest after its previous one. One robot never waits
+        # alone (the lab holds instead: the same frames, bytes and stats as ever).
         freeze = len(robots) > 1
         settle_frames = self.settle_delay * self.frequency
         wall_start = time.monotonic() - (sim_time / self.rtf if self.rtf > 0 else 0.0)
@@ -816,6 +838,7 @@ class SimLabNode(Node):
                     r.rest_request = None
                     r.rest, r.start_frame, r.reset_pending = max(0.0, request), None, request > 0
                     r.rest_frames = round(r.rest * self.frequency)
+                    r.gate.reset()  # a new schedule (or none): not idle
             resume = self.resume
             if r0.reset_pending and resume is not None and abs(resume.rest - r0.rest) > 1e-9:
                 self.get_logger().warning(
@@ -839,26 +862,35 @@ class SimLabNode(Node):
             due: list[SimRobot] = []  # robots whose hold stops the lab at this frame
             starts: list[SimRobot] = []  # robots whose scheduled start is the next frame
             for r in robots:
+                if r.gate.pending:  # its planner: idle, or a drive pending again
+                    self.follow_gate(r, frame)
                 if r.holds.pending:  # every message in order: a drive's end is never missed
                     self.follow_holds(r, frame, sim_time)
                 if r.holds.until is not None:
                     # a hold-now on a frame every stream carries, not before a scheduled start
+                    # (nor before the lab time its planner named)
                     if r.holds.due(frame, frame_period, r.frame, r.start_frame,
-                                   on_stream and not r.reset_pending):  # fmt: skip
+                                   on_stream and not r.reset_pending) and (
+                        not r.holds.now or r.gate.allows_start(frame)
+                    ):  # fmt: skip
                         due.append(r)
                 elif (
-                    not freeze
-                    and r.start_frame is not None
+                    r.start_frame is not None
                     and r.frame + 1 >= r.start_frame
+                    and r.gate.holds_lab(frame)
                     and qtm.next_on_every_stream()
                 ):  # the scheduled start is the next frame: hold before it until the drive begins
                     starts.append(r)
+            for r in robots:
+                if r not in starts:
+                    r.start_watch = None  # not held at its start (any more): a new count next
             if due:
                 qtm.flush()  # the graph sees every frame so far while the lab holds
                 ends = [r for r in due if not r.holds.now]  # the others' drives begin here
                 for r in due:
                     if r.holds.now:
                         r.holds.begin()
+                        r.gate.begin()
                         r.start_frame = None
                 self.hold(sim_time, due)  # the frame at `until` (or the current one) was the last
                 for r in due:
@@ -959,9 +991,24 @@ class SimLabNode(Node):
                     wall_start -= ahead
         qtm.flush()
 
+    def follow_gate(self, r: SimRobot, frame: int) -> None:
+        """Follow the robot's planner's idle/resume messages (a late resume is warned)."""
+        late = r.gate.late
+        kinds = r.gate.follow(frame, self.frequency)
+        if r.gate.late > late:
+            self.get_logger().warning(
+                f"{r.label}its planner's resume came after the lab time it named (lab at "
+                f"{frame / self.frequency:.4f} s): its next drive starts when its driver hands "
+                f"over, on the lab clock later than in another run ({r.gate.late} so far)"
+            )
+        self.get_logger().debug(f"{r.label}planner {kinds} at frame {frame}: idle {r.gate.idle}, "
+                                f"not before frame {r.gate.not_before}")  # fmt: skip
+
     def follow_holds(self, r: SimRobot, frame: int, sim_time: float) -> bool:
         """Follow the robot's new hold messages; True when its drive ended (next start set)."""
-        ended, kinds = r.holds.follow(sim_time)
+        ended, kinds = r.holds.follow(sim_time, frame)
+        if "now" in kinds:
+            r.gate.wake()  # a drive is under way whatever its planner said
         if ended:  # the next drive starts one rest after this end, on the robot's own frames
             r.start_frame = r.frame + r.rest_frames if r.rest else None
         elif r.holds.until is not None and not r.holds.now:  # a drive runs (even one unheld)
@@ -1194,6 +1241,7 @@ class SimLabNode(Node):
             "pauses": {kind: v.as_dict() for kind, v in self.pauses.items()},
             "pacing_gave_up": self.pacing_gave_up, "start_gave_up": self.start_gave_up,
             "start_superseded": self.start_superseded,
+            "late_resumes": sum(r.gate.late for r in self.robots),
             "clock_repeats": self.clock_repeats,
             "snapshots": self.snapshots,
             "interventions": sum(r.interventions for r in self.robots),

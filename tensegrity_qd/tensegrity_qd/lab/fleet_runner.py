@@ -112,6 +112,53 @@ class _RobotRunner(ExperimentRunner):
         self.bag_metadata = {"robot": robot}
         self.lost = ""  # why this robot dropped out ("" while it is in the fleet)
         self.scheduled = False  # the lab holds this robot's scheduled drive starts
+        # Deterministic mode: why this robot's next drive waits for the others ("round": their
+        # results, "turn": their re-centring walks; "" while it does not), the lab told so
+        # (its start does not hold the lab meanwhile), and the lab time another robot's next
+        # start named when it ended such a wait (this robot's start is not before it).
+        self.idle = ""
+        self.resumed_at: float | None = None
+
+    def next_start(self) -> float | None:
+        """Lab time of this robot's next drive start on the schedule (None: not known yet)."""
+        if self.ready_at is None:
+            return None
+        return self.ready_at if self.resumed_at is None else max(self.ready_at, self.resumed_at)
+
+    def rest(self, lead: float = 0.0) -> None:
+        """Sleep on the lab clock until ``lead`` s before its next start (a resume may delay it)."""
+        start = self.next_start()
+        if start is not None:
+            left = start - lead - self.lab.now()
+            if left > 0.0:
+                self.lab.sleep(left)
+
+    def go_idle(self, why: str) -> None:
+        """(Under the fleet's lock.) Its next drive waits for the others: tell the lab.
+
+        One lab clock: its scheduled start would otherwise hold every robot's physics, and the
+        others' drives it waits for with them.
+        """
+        if self.scheduled and not self.idle:
+            self.idle = why
+            idle = getattr(self.lab, "starts_idle", None)
+            if idle is not None:
+                idle()
+
+    def resume(self, at: float | None) -> None:
+        """(Under the lock.) Another robot, whose next start is at lab time ``at``, ended the wait.
+
+        The lab holds for this robot's start again from ``at`` on (the other's start, where the
+        lab holds anyway), so its drive starts there whatever the wall clock did meanwhile.
+        """
+        if not self.idle:
+            return
+        self.idle = ""
+        if at is not None:
+            self.resumed_at = at if self.resumed_at is None else max(self.resumed_at, at)
+        pending = getattr(self.lab, "starts_pending", None)
+        if pending is not None:
+            pending(at)
 
     def health(self, settle: float = 0.0) -> str:
         """The lab's failed part ("" when every part looks up), awaited ``settle`` wall s."""
@@ -148,7 +195,7 @@ class _RobotRunner(ExperimentRunner):
     def finish_trial(self, spec: TrialSpec, outcome: TrialOutcome,
                      close: bool = True) -> TrialRecordData:  # fmt: skip
         """Tell the dispatcher, checkpoint, append the record (under the lock), close the bag."""
-        record = self.fleet.tell(outcome)
+        record = self.fleet.tell(outcome, self)
         self.mark("checkpoint")
         if close and self.record:
             reason = outcome.status_detail if outcome.status == Status.ABORTED else ""
@@ -166,12 +213,19 @@ class _RobotRunner(ExperimentRunner):
             while not rounds.recentre_turn(self.robot, fleet.dispatcher.robots) and not (
                 fleet.stopping()
             ):
+                self.go_idle("turn")
                 fleet.changed.wait(0.2)
+            self.idle = ""  # resumed by the robot before it (or the run stops)
         try:
             super().recentre(before)
         finally:
             with fleet.changed:
                 rounds.recentred.add(self.robot)
+                at = self.next_start()  # its drive comes next: the lab holds there
+                for member in fleet.robots.values():
+                    if member.idle == "turn" and rounds.recentre_turn(member.robot,
+                                                                      fleet.dispatcher.robots):  # fmt: skip
+                        member.resume(at)
                 fleet.changed.notify_all()
 
     def recentre_step(self, before: TrialSpec, parameters: tuple[int, int, int],
@@ -228,7 +282,7 @@ class _RobotRunner(ExperimentRunner):
         """A trial again after idling: the schedule anew (the lab puts the robot at its start)."""
         if self.lab_schedule and not self.scheduled:
             self.scheduled = True
-            self.ready_at = None
+            self.ready_at, self.resumed_at, self.idle = None, None, ""
             self.lab.schedule_starts(self.experiment.config.cooldown)  # type: ignore[attr-defined]
 
     def work(self, stopped: Callable[[], bool]) -> None:
@@ -418,28 +472,42 @@ class FleetRunner:
         self.changed.notify_all()
         return record
 
-    def tell(self, outcome: TrialOutcome) -> TrialRecordData:
+    def tell(self, outcome: TrialOutcome, member: _RobotRunner | None = None) -> TrialRecordData:
         """Record a finished trial (checkpoint and trials.jsonl once).
 
         In rounds: held back until every robot of the round has its outcome (or the run stops),
-        then the round's told in slot order; returns this trial's record then.
+        then the round's told in slot order; returns this trial's record then. ``member`` (the
+        robot telling) is idle on the lab while it waits; the one that closes the round resumes
+        the others from its own next start.
         """
         with self.changed:
             if self.rounds is None or not self.rounds.holds(outcome.trial_id):
                 return self._recorded(self.dispatcher.tell(outcome))
             self.rounds.hold(outcome)
             while outcome.trial_id not in self._told:
-                self._end_round()
+                self._end_round(member)
                 if outcome.trial_id not in self._told:
+                    if member is not None:
+                        member.go_idle("round")
                     self.changed.wait(0.2)
+            if member is not None:
+                member.idle = ""  # resumed by the robot that closed the round (or stopped)
             return self._told.pop(outcome.trial_id)
 
-    def _end_round(self) -> None:
-        """Tell the round's held outcomes in slot order once it is closed (or the run stops)."""
+    def _end_round(self, closer: _RobotRunner | None = None) -> None:
+        """Tell the round's held outcomes in slot order once it is closed (or the run stops).
+
+        The robots waiting for it are resumed on the lab from ``closer``'s next start (its drive
+        comes next, so the lab holds there; None: at once).
+        """
         assert self.rounds is not None
         if self.rounds.held and (self.rounds.closed(self.dispatcher.robots) or self.stopping()):
             for held in self.rounds.release():
                 self._told[held.trial_id] = self._recorded(self.dispatcher.tell(held))
+            at = closer.next_start() if closer is not None else None
+            for member in self.robots.values():
+                if member.idle == "round" and member is not closer:
+                    member.resume(at)
             self.changed.notify_all()
 
     def lose(self, member: _RobotRunner, cause: str) -> TrialRecordData | None:

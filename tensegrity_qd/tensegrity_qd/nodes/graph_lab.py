@@ -37,7 +37,7 @@ from rclpy.serialization import deserialize_message
 from rclpy.task import Future
 from std_msgs.msg import Float64, String
 
-from tensegrity_common import LOCKSTEP_QOS, REST_TOPIC, SCHEDULED_TOPIC, helper_node
+from tensegrity_common import IDLE_TOPIC, LOCKSTEP_QOS, REST_TOPIC, SCHEDULED_TOPIC, helper_node
 from tensegrity_msgs.action import DriveMotors
 from tensegrity_msgs.msg import MotorState, RigidBodyArray
 from tensegrity_msgs.srv import ComputeBehavior, RecordTrial
@@ -136,6 +136,7 @@ class GraphLab(Node):
         self.stop_event = threading.Event()
         self.pending_close: Future | None = None
         self.rest_pub = self.create_publisher(Float64, REST_TOPIC, LOCKSTEP_QOS)
+        self.idle_pub = self.create_publisher(Float64, IDLE_TOPIC, LOCKSTEP_QOS)
         self.schedule_answer: dict[str, Any] | None = None  # how the lab began the schedule
         self.create_subscription(String, SCHEDULED_TOPIC, self.on_scheduled, LOCKSTEP_QOS)
         self.active_drive: Any = None  # goal handle of the running drive
@@ -419,6 +420,20 @@ class GraphLab(Node):
         self.schedule_answer = None
         self.rest_pub.publish(Float64(data=float(rest)))
         return True
+
+    def starts_idle(self) -> None:
+        """Deterministic fleet: this robot's next drive waits for the others (IDLE_TOPIC).
+
+        The simulated lab no longer holds every robot's physics at its scheduled start.
+        """
+        self.idle_pub.publish(Float64(data=-1.0))
+
+    def starts_pending(self, at: float | None) -> None:
+        """A drive of this robot is pending again: the lab holds for its start from lab time ``at``.
+
+        ``at`` (lab s): the next start of the robot that ended the wait (None: at once).
+        """
+        self.idle_pub.publish(Float64(data=max(0.0, float(at)) if at is not None else 0.0))
 
     def on_scheduled(self, msg: String) -> None:
         """The simulated lab began a schedule (SCHEDULED_TOPIC): start pose or a snapshot."""

@@ -44,6 +44,15 @@ def test_same_seed_same_fleet_experiment(tmp_path: Path) -> None:
     fields = ("robot", *DEMO_RECORD_FIELDS)
     assert [{k: r.get(k) for k in fields} for r in a] == [{k: r.get(k) for k in fields} for r in b]
     assert {r["robot"] for r in a if r["status"] == 0} == {"robot_1", "robot_2"}
+    # on the lab clock every drive starts at the same time in both runs, counted from the runs'
+    # first drive (when the lab began the schedules depends on the graph's start-up): before the
+    # fix robot_2's first drive came 0.1 s after robot_1's in one run, with it in the other
+    on = [[r["motors_on"] for r in records if r["status"] == 0] for records in (a, b)]
+    rel = [[t - min(times) for t in times] for times in on]
+    assert rel[1] == pytest.approx(rel[0], abs=1e-6), on
+    firsts = [{r["robot"]: r for r in reversed(records)} for records in (a, b)]  # robot's first
+    for first in firsts:  # the robots' first drives together (a skipped trial has none)
+        assert len({r["motors_on"] for r in first.values() if r["status"] == 0}) <= 1, first
     assert sorted(r["slot"] for r in a if r["status"] in (0, 1)) == list(range(8))
     steps = [[{k: s.get(k) for k in STEP_FIELDS} for s in lines(results / e / "recentre.jsonl")]
              for e in ("a", "b")]  # fmt: skip
@@ -64,4 +73,5 @@ def test_same_seed_same_fleet_experiment(tmp_path: Path) -> None:
                   for t in info["topics_with_message_count"]}  # fmt: skip
         assert counts.get("/viz/markers", 0) > 0, (r["robot"], counts)
     print(f"{len(a)} records, {len(walks[0])} re-centring decisions and {len(steps[0])} steps "
-          f"identical in both runs; robots {[r['robot'] for r in a]}")
+          f"identical in both runs; robots {[r['robot'] for r in a]}; motors-on (lab s) "
+          f"{on[0]} / {on[1]}")

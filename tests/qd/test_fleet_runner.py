@@ -237,6 +237,36 @@ def test_in_rounds_a_robot_waiting_for_the_others_is_idle_until_the_closer_resum
     assert runner.robots["robot_1"].idle == "" and runner.robots["robot_2"].idle == ""
 
 
+class FirstStartLab(IdleLab):
+    """An IdleLab that says when its robot's schedule starts (as the simulated lab does)."""
+
+    def __init__(self, first: float, answer_after: float = 0.0, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.first, self.answer_after = first, answer_after
+
+    def schedule_begun(self, timeout: float = 10.0) -> dict[str, Any] | None:
+        time.sleep(self.answer_after)  # the lab's answer takes its time
+        return {"restored": False, "start": self.first}
+
+
+@pytest.mark.parametrize("late", ["robot_1", "robot_2"])
+def test_every_first_drive_waits_for_the_latest_first_start(late: str, tmp_path: Path) -> None:
+    """Each robot's schedule begins when its message reaches the lab (wall-clock dependent): the
+    robot whose answer completes the set names the latest first start for every robot, without
+    going idle (its start holds the lab); the others wait idle, then resume from there."""
+    firsts = {"robot_1": 1.0, "robot_2": 2.5}
+    labs = {r: FirstStartLab(first, answer_after=0.3 if r == late else 0.0)
+            for r, first in firsts.items()}  # fmt: skip
+    runner = FleetRunner(labs, config(n_shared=2, n_arm=1, threshold=0, cooldown=1.5), tmp_path,
+                         "exp", report=False, lab_schedule=True)  # fmt: skip
+    assert runner.run()
+    namer, waiter = labs[late], labs["robot_2" if late == "robot_1" else "robot_1"]
+    assert namer.gate[0] == ("pending", 2.5), namer.gate  # never idle before its first drive
+    assert waiter.gate[:2] == [("idle", None), ("pending", 2.5)], waiter.gate
+    assert runner.first_start_named and runner.first_starts == firsts
+    assert runner.robots["robot_1"].idle == "" and runner.robots["robot_2"].idle == ""
+
+
 def test_each_robot_gets_its_schedule_of_drive_starts(tmp_path: Path) -> None:
     """Deterministic mode: every robot's lab is told the cooldown first and 0 at the end."""
     labs = {"robot_1": ScheduledLab(), "robot_2": ScheduledLab()}

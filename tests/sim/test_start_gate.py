@@ -41,14 +41,32 @@ def test_a_resume_for_a_lab_time_already_passed_holds_at_once_and_is_counted() -
     assert g.late == 1 and g.not_before is None and g.holds_lab(400)
 
 
-def test_a_resume_at_0_is_at_once_and_a_resume_when_not_idle_is_ignored() -> None:
+def test_a_resume_at_0_is_at_once_and_0_when_not_idle_changes_nothing() -> None:
     g = StartGate()
     g.receive(-1.0)
     g.receive(0.0)
     assert g.follow(50, HZ) == ["idle", "resume"]
     assert g.late == 0 and g.holds_lab(50)
-    g.receive(5.0)
+    g.receive(0.0)
     assert g.follow(60, HZ) == ["resume (not idle)"]
+    assert g.not_before is None and g.holds_lab(60) and g.late == 0
+
+
+def test_a_time_for_a_robot_not_idle_is_a_not_before() -> None:
+    """The fleet's first start: the robot naming it is never idle (its start holds the lab, so
+    the lab cannot pass that time); its start then holds from there, not at its own start."""
+    g = StartGate()
+    assert g.holds_lab(299)  # the lab holds before its own start (frame 300) ...
+    g.receive(1.5)  # ... until the fleet's first start comes: lab frame 450
+    assert g.follow(299, HZ) == ["not before frame 450"]
+    assert not g.idle and g.not_before == 450 and g.late == 0
+    assert not g.holds_lab(300) and not g.allows_start(300)  # its world waits, the lab runs on
+    assert g.holds_lab(449) and g.allows_start(450)
+    g.receive(1.2)  # an earlier time never brings it forward
+    assert g.follow(310, HZ) == ["not before frame 360"] and g.not_before == 450
+    g.receive(1.0)  # a time already passed: counted late, nothing changes
+    assert g.follow(400, HZ) == ["not before (late)"] and g.late == 1 and g.not_before == 450
+    g.begin()
     assert g.not_before is None
 
 

@@ -17,7 +17,10 @@ for their re-centring walks) must not hold them there: its planner says so on ``
 (std_msgs/Float64): < 0 idle (the lab does not hold for its start; it waits there, its world
 frozen); t >= 0 a drive is pending again: the lab holds for its start, not before lab time t (s;
 0: at once). The planner that ends the wait names t: its own next start, where the lab holds
-anyway, so the pending drive starts at a lab time that does not depend on the wall clock.
+anyway, so the pending drive starts at a lab time that does not depend on the wall clock. Sent
+for a robot that is not idle, t > 0 means *not before t*: the robot that names the fleet's first
+start (the latest of the robots' first scheduled starts) sends it for itself, so every robot's
+first drive starts at t whichever schedule the lab began first.
 
 The names are relative: each resolves in its node's namespace, so a robot with no namespace
 uses ``/sim/lockstep/hold`` etc. (the one-robot lab) and a fleet's robot under ``/robot_2`` uses

@@ -8,7 +8,10 @@ waits for their results in a round, or for their re-centring walks) would hold t
 its planner says it is *idle* (``IDLE_TOPIC`` < 0) and the lab lets it wait at its start alone,
 its world frozen. When the wait ends the planner that ended it names a lab time ``t`` (its own
 next start, where the lab holds anyway): the robot's start holds again from ``t`` on, and its
-drive starts there, not at whatever frame the lab had reached when the message came. A hold-now
+drive starts there, not at whatever frame the lab had reached when the message came. The same
+message for a robot that is not idle says *not before t*: the robot that names the fleet's first
+start (the latest of the robots' first scheduled starts) holds the lab at its own start until it
+comes, then at ``t``, so every first drive starts at ``t`` whichever schedule began first. A hold-now
 of an idle robot ends its idleness (a drive is under way whatever the planner said).
 ``tensegrity_common.lockstep``; ``tests/sim/test_start_gate.py``.
 """
@@ -44,8 +47,9 @@ class StartGate:
         """Take every message received so far, in order, at lab frame ``frame``; what each was.
 
         A resume whose frame is not after ``frame`` (the lab ran past it: it came late) holds
-        from now on, counted in :attr:`late`; a resume of a robot that is not idle is ignored
-        (its hold-now came first).
+        from now on, counted in :attr:`late`. Sent for a robot that is not idle, ``t > 0`` is
+        a *not before*: its start holds the lab from lab time ``t`` on, not before (the fleet's
+        first drives, all at the latest robot's first start); ``t = 0`` then changes nothing.
         """
         kinds: list[str] = []
         while self._inbox:
@@ -53,18 +57,22 @@ class StartGate:
             if value < 0:
                 self.idle, self.not_before = True, None
                 kinds.append("idle")
-            elif not self.idle:
+                continue
+            at = round(value * frequency) if value > 0 else None
+            was_idle, self.idle = self.idle, False
+            if at is not None and at <= frame:  # came late: the lab ran past it
+                self.late += 1
+                at = None
+                kinds.append("resume (late)" if was_idle else "not before (late)")
+            elif not was_idle and at is None:
                 kinds.append("resume (not idle)")
             else:
-                self.idle = False
-                at = round(value * frequency) if value > 0 else None
-                if at is not None and at <= frame:
-                    self.late += 1
-                    at = None
-                    kinds.append("resume (late)")
-                else:
-                    kinds.append("resume" if at is None else f"resume at frame {at}")
+                kinds.append(("resume" if at is None else f"resume at frame {at}") if was_idle
+                             else f"not before frame {at}")  # fmt: skip
+            if was_idle:
                 self.not_before = at
+            elif at is not None:
+                self.not_before = at if self.not_before is None else max(self.not_before, at)
         return kinds
 
     def wake(self) -> None:

@@ -122,7 +122,7 @@ class _RobotRunner(ExperimentRunner):
     def next_start(self) -> float | None:
         """Lab time of this robot's next drive start on the schedule (None: not known yet)."""
         if self.ready_at is None:
-            return None
+            return self.resumed_at
         return self.ready_at if self.resumed_at is None else max(self.ready_at, self.resumed_at)
 
     def rest(self, lead: float = 0.0) -> None:
@@ -159,6 +159,58 @@ class _RobotRunner(ExperimentRunner):
         pending = getattr(self.lab, "starts_pending", None)
         if pending is not None:
             pending(at)
+
+    def hold_from(self, at: float) -> None:
+        """(Under the lock.) Not idle: its next drive starts at lab time ``at``, not before."""
+        self.resumed_at = at if self.resumed_at is None else max(self.resumed_at, at)
+        pending = getattr(self.lab, "starts_pending", None)
+        if pending is not None:
+            pending(at)
+
+    def align_first_start(self) -> None:
+        """Deterministic mode, several robots: every first drive at one lab time.
+
+        Each robot's schedule begins when its message reaches the lab, so which robot's first
+        start comes first, and by how much, depends on the wall clock (0.1 s apart in one run,
+        together in the other); the rounds align the robots only from the second round on.
+        Each robot waits here, idle, until every robot in the fleet knows its first start; the
+        robot completing the set (not idle: its own start holds the lab, so the lab cannot pass
+        the others' starts meanwhile) names the latest of them, ``T``, for all: every first
+        drive starts at ``T``. A robot joining later, or a lab that does not say when the
+        schedule starts (not the simulated lab), does not wait.
+        """
+        fleet = self.fleet
+        begun = getattr(self.lab, "schedule_begun", None)
+        if begun is None or fleet.rounds is None or len(fleet.robots) < 2:
+            return
+        answer = begun()
+        start = answer.get("start") if answer else None
+        with fleet.changed:
+            if fleet.first_start_named:
+                return
+            fleet.first_starts[self.robot] = None if start is None else float(start)
+            while not fleet.stopping() and self.robot in fleet.dispatcher.robots:
+                if fleet.first_start_named:
+                    break  # resumed by the robot that named it
+                active = fleet.dispatcher.robots
+                if all(r in fleet.first_starts for r in active):
+                    fleet.first_start_named = True
+                    known = [s for r, s in fleet.first_starts.items()
+                             if r in active and s is not None]  # fmt: skip
+                    at = max(known) if known else None
+                    for member in fleet.robots.values():
+                        if member is not self:
+                            member.resume(at)
+                    if at is not None:
+                        self.hold_from(at)
+                    self.log.info("first drives of the fleet at t="
+                                  + ("(not known)" if at is None else f"{at:.3f} s") + " "
+                                  + str({r: fleet.first_starts[r] for r in active}))  # fmt: skip
+                    fleet.changed.notify_all()
+                    break
+                self.go_idle("start")
+                fleet.changed.wait(0.2)
+            self.idle = ""
 
     def health(self, settle: float = 0.0) -> str:
         """The lab's failed part ("" when every part looks up), awaited ``settle`` wall s."""
@@ -265,6 +317,8 @@ class _RobotRunner(ExperimentRunner):
                                  "starts (not the simulated lab?); cooldowns on the lab clock")  # fmt: skip
                 self.lab_schedule = False
             self.scheduled = self.lab_schedule
+            if self.scheduled:
+                self.align_first_start()
         if self.recentring is not None and getattr(self.lab, "pose_at", None) is None:
             self.log.warning("re-centring: the lab tracks no pose (not the graph?): off")
             self.recentring = None
@@ -375,6 +429,10 @@ class FleetRunner:
         # deterministic mode (the lab's schedule): trials in rounds, told in slot order
         self.rounds = LockstepRounds(list(labs)) if lab_schedule else None
         self._told: dict[int, TrialRecordData] = {}  # a round's records, for their robots
+        # deterministic mode: each robot's first scheduled start (lab s; None: not known), and
+        # whether the fleet's first start (the latest of them) was named
+        self.first_starts: dict[str, float | None] = {}
+        self.first_start_named = False
         self.joinable, self.join_period, self.join_timeout = joinable, join_period, join_timeout
         self.robots = {
             robot: _RobotRunner(self, robot, lab, record=record, log=_Prefixed(self.log, robot),

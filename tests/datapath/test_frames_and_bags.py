@@ -155,3 +155,35 @@ def test_unclosed_bag_is_repaired_with_everything_flushed(tmp_path: Path) -> Non
     assert (crashed / "trial_00003.mcap.unclosed").is_file()
     assert bag_io.repair_interrupted_bag(crashed) is None  # closed now: left alone
     writer.close(0)
+
+
+def test_a_repaired_bag_gets_its_record_from_the_checkpoint(tmp_path: Path) -> None:
+    """Planner and recorder killed after the trial was recorded, before the bag's CLOSE: the
+    resume's repair writes the checkpoint's record on /qd/trial, as the recorder would have."""
+    from tensegrity_qd.core import STATUS_OK, TrialRecordData
+    from tensegrity_qd.io.messages import record_from_message_dict
+
+    path = tmp_path / "trial_00003"
+    writer = write_bag(path, [], chunk_period=0.2)
+    for written, raw in enumerate(stream(600), start=1):
+        writer.write(TOPIC, bag_io.header_stamp_ns(raw), raw)
+        if written % 300 == 0:
+            time.sleep(0.25)
+    crashed = tmp_path / "crashed" / "trial_00003"
+    shutil.copytree(path, crashed)
+    record = TrialRecordData(
+        experiment_id="e", trial_id=3, protocol="paper", phase="mutation", arm="map_elites",
+        parameters=(120, 7, 255), duration=10.0, status=STATUS_OK, dx=0.1, dy=-0.02, dpsi=0.3,
+        tracking_quality=1.0, frames=2990, motors_on=12.5, motors_off=22.5, first_frame=12.6,
+        last_frame=22.4, fitness=0.9, bin=17, bin_index=(1, 2, 3), new_elite=True, slot=3)  # fmt: skip
+    result = bag_io.repair_interrupted_bag(crashed, STATUS_OK, "recording interrupted",
+                                           quiet_s=0.0, record=record)  # fmt: skip
+    assert result is not None and result.topics[bag_io.TRIAL_TOPIC] == 1
+    bag = bag_io.read_trial_bag(crashed)
+    assert bag.trial_record is not None
+    got = record_from_message_dict(bag.trial_record)
+    want = record.to_dict()
+    want.pop("slot")  # not a TrialRecord field: the bag's metadata names the slot
+    assert {k: v for k, v in got.to_dict().items() if k != "slot"} == want  # field by field
+    assert bag_io.read_with_mcap(crashed)[bag_io.TRIAL_TOPIC] == 1  # the independent reader too
+    writer.close(0)

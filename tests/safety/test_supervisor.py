@@ -285,3 +285,54 @@ def test_archive_scope_needs_a_fleet(capsys: pytest.CaptureFixture[str]) -> None
     args = parse_args(["--no-live-view", "--robots", "2", "--archive-scope", "per_robot"])
     assert args.archive_scope == "per_robot"
     assert parse_args(["--no-live-view"]).archive_scope == "shared"
+
+
+@pytest.mark.timeout(900)
+def test_a_killed_fleet_run_resumes_with_every_slot_once(tmp_path: Path) -> None:
+    """demo --robots 2 SIGKILLed mid-run (trials in flight, unrecorded), then run again: the
+    resumed fleet records those trials aborted, retries their slots and ends every slot once."""
+    import json
+
+    results = tmp_path / "results"
+    args = [*SMALL, "--robots", "2", "--n-arm", "3", "--results", str(results),
+            "--experiment-id", "fleet-cut"]  # fmt: skip
+    folder = results / "fleet-cut"
+    first = Demo(args, demo_env())
+    try:
+        trials, in_flight = folder / "trials.jsonl", folder / "in_flight.json"
+
+        def cut_now() -> bool:  # 2 or more trials recorded and one running
+            return (trials.exists() and in_flight.exists()
+                    and len(trials.read_text().splitlines()) >= 2
+                    and bool(json.loads(in_flight.read_text() or "[]")))  # fmt: skip
+
+        assert wait_until(cut_now, 200.0, 0.05), first.text()[-3000:]
+        os.kill(first.process.pid, signal.SIGKILL)  # the planner with it: no trial told
+        first.process.wait(10)
+    finally:
+        first.kill_all()
+    before = (folder / "trials.jsonl").read_text().splitlines()
+    cut = {x["spec"]["trial_id"]: x for x in json.loads((folder / "in_flight.json").read_text())}
+    cut = {k: v for k, v in cut.items() if k not in {json.loads(x)["trial_id"] for x in before}}
+    assert cut, "no trial was in flight when the planner was killed"
+
+    second = Demo(args, demo_env())
+    try:
+        code = second.process.wait(600)
+        second._reader.join(5)
+    finally:
+        second.kill_all()
+    out = second.text()
+    assert code == 0, out[-4000:]
+    assert "resumed at" in out, out[-4000:]
+    assert "Experiment complete (8 of 8 budget slots)" in out, out[-4000:]
+    after = (folder / "trials.jsonl").read_text().splitlines()
+    assert after[:len(before)] == before, (before, after)  # nothing recorded so far changed
+    records = [json.loads(x) for x in after]
+    assert sorted(r["trial_id"] for r in records) == list(range(len(records)))  # none twice
+    assert sorted(r["slot"] for r in records if r["status"] in (0, 1)) == list(range(8))
+    for trial_id, item in cut.items():
+        (told,) = [r for r in records if r["trial_id"] == trial_id]
+        assert (told["status"], told["robot"]) == (4, item["robot"])  # aborted, its robot
+        assert told["status_detail"].startswith("planner interrupted (resumed)")
+        assert [r for r in records if r["slot"] == told["slot"] and r["status"] in (0, 1)]

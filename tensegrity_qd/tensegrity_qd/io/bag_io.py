@@ -767,8 +767,37 @@ class RepairResult:
     last_log_time_ns: int  # newest message recovered (0 when none)
 
 
+def trial_record_cdr(record: Any, stamp_ns: int, store: Any) -> bytes:
+    """A TrialRecordData as tensegrity_msgs/TrialRecord CDR (rosbags; no ROS), stamped ``stamp_ns``."""
+    t = store.types
+
+    def stamp(seconds: float) -> Any:
+        if not math.isfinite(seconds) or seconds < 0:
+            return t["builtin_interfaces/msg/Time"](sec=0, nanosec=0)
+        sec, nanosec = divmod(round(seconds * 1e9), 1_000_000_000)
+        return t["builtin_interfaces/msg/Time"](sec=int(sec), nanosec=int(nanosec))
+
+    r = record
+    behavior = t[f"{MSG_PACKAGE}/msg/Behavior"](
+        dx=float(r.dx), dy=float(r.dy), dpsi=float(r.dpsi),
+        tracking_quality=float(r.tracking_quality), frames=int(r.frames),
+        start=stamp(r.first_frame), end=stamp(r.last_frame), dropped_frames=int(r.dropped_frames),
+        stream_rate_hz=0.0)  # fmt: skip
+    msg = t[f"{MSG_PACKAGE}/msg/TrialRecord"](
+        header=t["std_msgs/msg/Header"](stamp=stamp(stamp_ns / 1e9), frame_id=""),
+        experiment_id=r.experiment_id, trial_id=int(r.trial_id), protocol=r.protocol,
+        phase=r.phase, arm=r.arm, parameters=np.array(r.parameters, dtype=np.uint8),
+        duration=float(r.duration), status=int(r.status), status_detail=r.status_detail,
+        behavior=behavior, fitness=float(r.fitness), bin=int(r.bin),
+        bin_index=np.array(r.bin_index, dtype=np.int32), out_of_bounds=bool(r.out_of_bounds),
+        new_elite=bool(r.new_elite), motors_on=stamp(r.motors_on),
+        motors_off=stamp(r.motors_off))  # fmt: skip
+    return bytes(store.serialize_cdr(msg, f"{MSG_PACKAGE}/msg/TrialRecord"))
+
+
 def repair_bag(
-    path: Path | str, status: int = 4, reason: str = "recording interrupted", store: Any = None
+    path: Path | str, status: int = 4, reason: str = "recording interrupted", store: Any = None,
+    record: Any = None,
 ) -> RepairResult:
     """Recover an unclosed bag (like `ros2 bag reindex`): every complete record is kept.
 
@@ -776,6 +805,9 @@ def repair_bag(
     a truncated tail is where it stops), writes them into a new bag of the same name with the
     trial's metadata (from `trial.json`) plus `status` and `abort_reason`, and keeps the
     original file inside it as `<name>.mcap.unclosed`. A bag that is already closed is left alone.
+    ``record`` (the trial's TrialRecordData, from the checkpoint): written on /qd/trial when
+    the bag holds no record (the planner and the recorder killed between the record and the
+    bag's CLOSE), stamped at the bag's last message, so a report from the bags alone has it.
     """
     from mcap.records import Channel, Message, Schema
     from mcap.stream_reader import StreamReader
@@ -788,13 +820,13 @@ def repair_bag(
     messages: list[tuple[int, int, bytes]] = []  # (channel id, log time, data)
     with file.open("rb") as stream:
         try:
-            for record in StreamReader(stream, record_size_limit=1 << 30).records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Message):
-                    messages.append((record.channel_id, record.log_time, bytes(record.data)))
+            for item in StreamReader(stream, record_size_limit=1 << 30).records:
+                if isinstance(item, Schema):
+                    schemas[item.id] = item
+                elif isinstance(item, Channel):
+                    channels[item.id] = item
+                elif isinstance(item, Message):
+                    messages.append((item.channel_id, item.log_time, bytes(item.data)))
         except Exception:
             pass
     sidecar = _read_sidecar(path) or {}
@@ -819,6 +851,12 @@ def repair_bag(
             writer._writer.write(writer._connections[topic], log_time, data)
             writer.counts[topic] += 1
             newest = max(newest, log_time)
+    if record is not None and not writer.counts.get(TRIAL_TOPIC):
+        if TRIAL_TOPIC not in writer._connections:
+            writer.add_topic(TRIAL_TOPIC, f"{MSG_PACKAGE}/msg/TrialRecord", [])
+        cdr = trial_record_cdr(record, newest, writer._store)
+        writer._writer.write(writer._connections[TRIAL_TOPIC], newest, cdr)
+        writer.counts[TRIAL_TOPIC] = 1
     writer.close(status, reason, {"repaired": "true"})
     repaired = work / path.name
     file.replace(repaired / f"{path.name}.mcap.unclosed")
@@ -829,9 +867,12 @@ def repair_bag(
 
 
 def repair_interrupted_bag(
-    path: Path | str, status: int = 4, reason: str = "recording interrupted", quiet_s: float = 2.0
+    path: Path | str, status: int = 4, reason: str = "recording interrupted", quiet_s: float = 2.0,
+    record: Any = None,
 ) -> RepairResult | None:
     """Repair `path` when it is a bag left unclosed by a dead recorder (None: nothing to do).
+
+    ``record``: the trial's record, for a bag that holds none (:func:`repair_bag`).
 
     A bag counts as left behind when its MCAP file has no footer, `trial.json` still says
     "recording" and the file has not changed for `quiet_s` seconds (no live recorder writes it).
@@ -848,8 +889,8 @@ def repair_interrupted_bag(
         return None
     if age < quiet_s:
         time.sleep(quiet_s - age)
-        return repair_interrupted_bag(path, status, reason, quiet_s)
-    return repair_bag(path, status, reason)
+        return repair_interrupted_bag(path, status, reason, quiet_s, record)
+    return repair_bag(path, status, reason, record=record)
 
 
 # --------------------------------------------------------------------------------------------

@@ -301,7 +301,7 @@ class ExperimentRunner:
                 continue
             reason = r.status_detail or "recording interrupted"
             try:
-                repaired = repair_interrupted_bag(bag, int(r.status), reason)
+                repaired = repair_interrupted_bag(bag, int(r.status), reason, record=r)
             except Exception as exc:  # the bag stays as it is; `report` lists it
                 self.log.error(f"cannot repair trial {r.trial_id}'s unclosed bag {bag}: {exc}")
                 continue

@@ -282,7 +282,12 @@ def test_resume_repairs_the_bag_of_a_trial_aborted_by_a_dead_recorder(tmp_path: 
     record = next(r for r in resumed.experiment.records if r.trial_id == trial)
     assert (record.status, record.status_detail) == (STATUS_ABORTED, cause)
     repaired = bag_io.read_trial_bag(bag)
-    assert repaired.aborted and repaired.topics == {bag_io.RIGID_BODIES_TOPIC: 30}
+    # every flushed frame, and the trial's record from the checkpoint (the recorder died first)
+    assert repaired.aborted and repaired.topics == {bag_io.RIGID_BODIES_TOPIC: 30,
+                                                    bag_io.TRIAL_TOPIC: 1}  # fmt: skip
+    assert repaired.trial_record is not None
+    assert (repaired.trial_record["trial_id"], repaired.trial_record["status"],
+            repaired.trial_record["status_detail"]) == (trial, STATUS_ABORTED, cause)  # fmt: skip
     assert bag_io.read_with_mcap(bag) == repaired.topics
 
 

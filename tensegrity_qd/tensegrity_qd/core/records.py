@@ -201,4 +201,28 @@ class TrialRecordData:
         return r if isinstance(r, TrialRecordData) else cls.from_mapping(r)
 
 
+MESSAGE_STAMPS = frozenset({"start", "end", "motors_on", "motors_off"})  # seconds -> Time
+
+
+def record_message_fields(r: TrialRecordData) -> dict[str, Any]:
+    """The fields of tensegrity_msgs/TrialRecord for ``r`` (no header), ROS-free.
+
+    The one table behind the planner's message and the rosbags CDR of a repaired bag: nested
+    ``behavior`` as in the message; the stamps named in ``MESSAGE_STAMPS`` in seconds.
+    """
+    return {
+        "experiment_id": r.experiment_id, "trial_id": int(r.trial_id), "protocol": r.protocol,
+        "phase": r.phase, "arm": r.arm, "parameters": [int(v) for v in r.parameters],
+        "duration": float(r.duration), "status": int(r.status), "status_detail": r.status_detail,
+        "behavior": {
+            "dx": float(r.dx), "dy": float(r.dy), "dpsi": float(r.dpsi),
+            "tracking_quality": float(r.tracking_quality), "frames": int(r.frames),
+            "dropped_frames": int(r.dropped_frames),
+            "start": float(r.first_frame), "end": float(r.last_frame)},
+        "fitness": float(r.fitness), "bin": int(r.bin), "bin_index": [int(v) for v in r.bin_index],
+        "out_of_bounds": bool(r.out_of_bounds), "new_elite": bool(r.new_elite),
+        "motors_on": float(r.motors_on), "motors_off": float(r.motors_off),
+    }  # fmt: skip
+
+
 _RECORD_FIELDS = tuple(f.name for f in fields(TrialRecordData))

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from tensegrity_qd.core.records import Status
+from tensegrity_qd.core.records import MESSAGE_STAMPS, Status, record_message_fields
 
 MSG_PACKAGE = "tensegrity_msgs"
 RIGID_BODIES_TOPIC = "/mocap/rigid_bodies"
@@ -777,21 +777,17 @@ def trial_record_cdr(record: Any, stamp_ns: int, store: Any) -> bytes:
         sec, nanosec = divmod(round(seconds * 1e9), 1_000_000_000)
         return t["builtin_interfaces/msg/Time"](sec=int(sec), nanosec=int(nanosec))
 
-    r = record
+    def value(key: str, v: Any) -> Any:
+        return stamp(v) if key in MESSAGE_STAMPS else v
+
+    fields = record_message_fields(record)  # the planner's table (ros_messages.record_to_msg)
     behavior = t[f"{MSG_PACKAGE}/msg/Behavior"](
-        dx=float(r.dx), dy=float(r.dy), dpsi=float(r.dpsi),
-        tracking_quality=float(r.tracking_quality), frames=int(r.frames),
-        start=stamp(r.first_frame), end=stamp(r.last_frame), dropped_frames=int(r.dropped_frames),
-        stream_rate_hz=0.0)  # fmt: skip
+        **{k: value(k, v) for k, v in fields.pop("behavior").items()}, stream_rate_hz=0.0)
+    fields["parameters"] = np.array(fields["parameters"], dtype=np.uint8)
+    fields["bin_index"] = np.array(fields["bin_index"], dtype=np.int32)
     msg = t[f"{MSG_PACKAGE}/msg/TrialRecord"](
         header=t["std_msgs/msg/Header"](stamp=stamp(stamp_ns / 1e9), frame_id=""),
-        experiment_id=r.experiment_id, trial_id=int(r.trial_id), protocol=r.protocol,
-        phase=r.phase, arm=r.arm, parameters=np.array(r.parameters, dtype=np.uint8),
-        duration=float(r.duration), status=int(r.status), status_detail=r.status_detail,
-        behavior=behavior, fitness=float(r.fitness), bin=int(r.bin),
-        bin_index=np.array(r.bin_index, dtype=np.int32), out_of_bounds=bool(r.out_of_bounds),
-        new_elite=bool(r.new_elite), motors_on=stamp(r.motors_on),
-        motors_off=stamp(r.motors_off))  # fmt: skip
+        behavior=behavior, **{k: value(k, v) for k, v in fields.items()})
     return bytes(store.serialize_cdr(msg, f"{MSG_PACKAGE}/msg/TrialRecord"))
 
 

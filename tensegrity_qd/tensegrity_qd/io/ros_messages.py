@@ -10,6 +10,7 @@ from typing import Any
 
 from tensegrity_msgs.msg import ArchiveStatus, Elite, TrialRecord
 from tensegrity_qd.core import Archive, EliteEntry, TrialRecordData
+from tensegrity_qd.core.records import MESSAGE_STAMPS, record_message_fields
 from tensegrity_qd.io.stamps import to_stamp
 
 
@@ -17,28 +18,11 @@ def record_to_msg(record: TrialRecordData, now: Any) -> TrialRecord:
     """TrialRecordData -> tensegrity_msgs/TrialRecord (behavior.start/end: first/last frame)."""
     msg = TrialRecord()
     msg.header.stamp = now
-    msg.experiment_id = record.experiment_id
-    msg.trial_id = record.trial_id
-    msg.protocol = record.protocol
-    msg.phase = record.phase
-    msg.arm = record.arm
-    msg.parameters = list(record.parameters)
-    msg.duration = float(record.duration)
-    msg.status = int(record.status)
-    msg.status_detail = record.status_detail
-    msg.behavior.dx, msg.behavior.dy, msg.behavior.dpsi = record.dx, record.dy, record.dpsi
-    msg.behavior.tracking_quality = float(record.tracking_quality)
-    msg.behavior.frames = int(record.frames)
-    msg.behavior.dropped_frames = int(record.dropped_frames)
-    msg.behavior.start = to_stamp(record.first_frame)
-    msg.behavior.end = to_stamp(record.last_frame)
-    msg.fitness = float(record.fitness)
-    msg.bin = int(record.bin)
-    msg.bin_index = [int(v) for v in record.bin_index]
-    msg.out_of_bounds = bool(record.out_of_bounds)
-    msg.new_elite = bool(record.new_elite)
-    msg.motors_on = to_stamp(record.motors_on)
-    msg.motors_off = to_stamp(record.motors_off)
+    fields = record_message_fields(record)
+    for key, value in fields.pop("behavior").items():
+        setattr(msg.behavior, key, to_stamp(value) if key in MESSAGE_STAMPS else value)
+    for key, value in fields.items():
+        setattr(msg, key, to_stamp(value) if key in MESSAGE_STAMPS else value)
     return msg
 
 

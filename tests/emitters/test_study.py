@@ -29,8 +29,8 @@ def test_study_writes_one_file_per_job_and_a_report(tmp_path: Path, capsys: pyte
         for seed in (0, 1):
             arm = out / "arms" / "t" / em / f"seed{seed}.json"
             assert len(_trials(arm)) == 15
-        assert (out / "repro" / "t" / em / "seed0_k2_n30.json").exists()
-        assert not (out / "repro" / "t" / em / "seed1_k2_n30.json").exists()  # first seed only
+        for seed in (0, 1):  # every seed's elites re-run by default: corrected figures per seed
+            assert (out / "repro" / "t" / em / f"seed{seed}_k2_n30.json").exists()
         assert f"| t | {em} | 2 |" in md
     assert len(json.loads((out / "union" / "chunk0.json").read_text())["trials"]) == 250
     # every arm of a seed starts from the same shared trials and runs on the same noise seeds
@@ -43,11 +43,16 @@ def test_study_writes_one_file_per_job_and_a_report(tmp_path: Path, capsys: pyte
     assert float(rnd["trials_mean"]) == 30
     reach = int(rnd["reachable_bins"])
     assert reach >= max(float(r["bins_final_max"]) for r in rows)
-    for r in rows:
-        assert 0 <= int(r["repro_good"]) <= int(r["repro_tested"]) == int(r["repro_elites"])
+    for r in rows:  # per seed, ';'-separated: both seeds re-run
+        per_seed = zip(*(r[k].split(";") for k in ("repro_good", "repro_tested", "repro_elites")), strict=True)
+        assert [0 <= int(g) <= int(n) == int(e) for g, n, e in per_seed] == [True, True]
     assert f"**{reach}**" in md
     for png in ("coverage.png", "trials.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    first = tmp_path / "first"  # --repro-seeds 1: the first seed's elites only
+    assert main([str(first), *SMALL, "--repro-seeds", "1", "--emitter", "random"]) == 0
+    assert (first / "repro" / "t" / "random" / "seed0_k2_n30.json").exists()
+    assert not (first / "repro" / "t" / "random" / "seed1_k2_n30.json").exists()
 
 
 def test_study_resumes_mid_arm_and_never_recomputes_a_finished_job(tmp_path: Path) -> None:

@@ -1,7 +1,7 @@
 """`study` command (ROS-free): compare emitters across protocols and seeds on the simulated robot.
 
     study OUT [--protocol paper ...] [--emitter random gaussian surrogate ...] [--seeds 0 1 2]
-          [--union-trials 5000] [--repro-k 5] [--repro-seeds 1] [--workers N | --dask ADDRESS]
+          [--union-trials 5000] [--repro-k 5] [--repro-seeds N] [--workers N | --dask ADDRESS]
           [--world physics|analytic] [--threshold 100] [--duration 10] [--report-only]
 
 Every arm of a seed starts from the same shared first phase (the paper's N1 random trials, run
@@ -909,7 +909,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--union-trials", type=int, default=5000,
                    help="random pool for the reachable-bins estimate (0: none)")  # fmt: skip
     p.add_argument("--repro-k", type=int, default=5, help="re-runs per final elite (0: none)")
-    p.add_argument("--repro-seeds", type=int, default=1, help="seeds per arm re-run")
+    p.add_argument("--repro-seeds", type=int, default=None,
+                   help="seeds per arm whose elites are re-run, the first N of --seeds (default: "
+                        "every seed, so each seed gets corrected figures)")  # fmt: skip
     p.add_argument("--repro-sample", type=int, default=0,
                    help="re-run only this many elites per arm, drawn at random (0: all)")  # fmt: skip
     p.add_argument("--workers", type=int, default=None, help="local processes (default: cores)")
@@ -945,6 +947,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             check_arm(arm, args.threshold)
         if len(set(args.seeds)) != len(args.seeds) or any(s < 0 for s in args.seeds):
             raise ValueError(f"seeds must be distinct non-negative integers, got {args.seeds}")
+        if args.repro_seeds is None:
+            args.repro_seeds = len(args.seeds)
         if min(args.union_trials, args.repro_k, args.repro_seeds, args.repro_sample) < 0:
             raise ValueError(
                 "--union-trials, --repro-k, --repro-seeds, --repro-sample must be >= 0"

@@ -9,7 +9,8 @@ from typing import Any
 
 import pytest
 
-from tensegrity_qd.cli.study import main
+from tensegrity_qd.cli.study import STATUS_OK, final_archive, main
+from tensegrity_qd.core import Archive, GridSpec
 
 SMALL = ["--world", "analytic", "--protocol", "t:15+15", "--seeds", "0", "1",
          "--union-trials", "250", "--repro-k", "2", "--workers", "2"]  # fmt: skip
@@ -122,10 +123,22 @@ def test_noise_aware_arms_and_corrected_metrics_per_seed(tmp_path: Path, capsys:
     out = tmp_path / "s"
     args = [str(out), "--world", "analytic:0.02", "--protocol", "t:10+20", "--seeds", "0", "1",
             "--union-trials", "0", "--repro-k", "3", "--repro-seeds", "2", "--workers", "2",
-            "--emitter", "random", "gaussian@adaptive", "gaussian@deep_grid"]  # fmt: skip
+            "--emitter", "random", "gaussian@adaptive", "gaussian@deep_grid",
+            "gaussian@adaptive:agree=2"]  # fmt: skip
     assert main(args) == 0
     rows = {r["emitter"]: r for r in csv.DictReader((out / "study.csv").open())}
-    assert set(rows) == {"random", "gaussian@adaptive", "gaussian@deep_grid"}
+    assert set(rows) == {"random", "gaussian@adaptive", "gaussian@deep_grid",
+                         "gaussian@adaptive:agree=2"}
+    # agree=2: every reported elite has at least 2 of its 3 runs (shared phase included) in its bin
+    arm = json.loads((out / "arms" / "t" / "gaussian@adaptive:agree=2" / "seed0.json").read_text())
+    runs = [*json.loads((out / "shared" / "t" / "seed0.json").read_text())["trials"], *arm["trials"]]
+    grid = GridSpec(bins=(12, 12, 6))
+    reported = final_archive(runs[:10], runs[10:], grid, "gaussian@adaptive:agree=2").elites()
+    assert reported
+    for e in reported:
+        mine = [t for t in runs if tuple(t[:3]) == e.parameters and t[3] == STATUS_OK]
+        assert len(mine) >= 3
+        assert sum(Archive(grid).index(*t[4:7])[0] == e.bin for t in mine[:3]) >= 2
     for em, r in rows.items():
         assert float(r["trials_mean"]) == 30  # the adaptive arm's own re-runs are among its 20
         rep = json.loads((out / "repro" / "t" / em / "seed1_k3_n30.json").read_text())
@@ -140,12 +153,16 @@ def test_noise_aware_arms_and_corrected_metrics_per_seed(tmp_path: Path, capsys:
     # the same study re-binned on a coarser grid (no robot trial): fewer, steadier bins
     assert main([str(out), "--report-only", "--bins", "6", "6", "3"]) == 0
     coarse = {r["emitter"]: r for r in csv.DictReader((out / "grid_6x6x3" / "study.csv").open())}
-    for em, r in coarse.items():
-        assert float(r["bins_final_mean"]) <= float(rows[em]["bins_final_mean"])
+    for em, r in coarse.items():  # agree=2 aside: on a coarser grid more runs agree on a bin
+        if em != "gaussian@adaptive:agree=2":
+            assert float(r["bins_final_mean"]) <= float(rows[em]["bins_final_mean"])
     assert main([str(out), "--bins", "6", "6", "3", *args[1:]]) == 2  # only with --report-only
     for arm, why in (("random@adaptive", "random control keeps"),
                      ("bop_elites@adaptive", "cannot be used with emitter 'bop_elites'"),
-                     ("gaussian@deep", "unknown archive 'deep'")):  # fmt: skip
+                     ("gaussian@deep", "unknown archive 'deep'"),
+                     ("gaussian@adaptive:agree=two", "archive option 'agree=two' is not key=number"),
+                     ("gaussian@adaptive:agree=4", "agree must be an integer 0..samples (3)"),
+                     ("gaussian@adaptive:depth=2", "bad options ['depth']")):  # fmt: skip
         assert main([str(tmp_path / "bad"), "--world", "analytic", "--emitter", arm]) == 2
         assert why in capsys.readouterr().err
     with pytest.raises(SystemExit):

@@ -168,6 +168,27 @@ def test_adaptive_store_reports_a_parameter_set_at_the_median_of_its_runs() -> N
     assert s.next_reevaluation() == ((12, 12, 200), 4)
 
 
+def test_adaptive_store_with_agree_reports_only_sets_whose_runs_confirm_the_bin() -> None:
+    s = AdaptiveStore(GRID, samples=3, agree=2)
+    straddler, steady = (10, 10, 200), (20, 20, 200)
+    for i, (dx, dy) in enumerate(((0.15, 0.15), (0.02, 0.02), (0.15, -0.15))):
+        s.add(straddler, dx, dy, 0.5, i)  # three runs, three bins: the median's bin has one
+    for i, (dx, dy) in enumerate(((0.15, 0.15), (0.16, 0.14), (0.02, 0.02)), start=3):
+        s.add(steady, dx, dy, 0.5, i)  # two of three in one bin: confirmed
+    (e,) = s.archive.elites()
+    assert e.parameters == steady and s.unconfirmed == 1
+    assert s.next_reevaluation() is None  # a rejected set is not re-run again
+    s.add(straddler, 0.15, 0.15, 0.5, 6)
+    assert len(s.archive) == 1  # nor reported by a later run
+    plain = AdaptiveStore(GRID, samples=3)  # agree 0: the median's bin, whatever the runs say
+    for i, (dx, dy) in enumerate(((0.15, 0.15), (0.02, 0.02), (0.15, -0.15))):
+        plain.add(straddler, dx, dy, 0.5, i)
+    assert [e.parameters for e in plain.archive.elites()] == [straddler]
+    for bad in (-1, 4, True):
+        with pytest.raises(ValueError, match=r"agree must be an integer 0..samples \(3\)"):
+            check_archive("adaptive", {"samples": 3, "agree": bad})
+
+
 def test_adaptive_arm_asks_for_the_reruns_it_needs_through_the_scheduler() -> None:
     exp = Experiment(small(archive="adaptive", archive_options={"samples": 2}), "exp")
     recs = run_outcomes(exp, fake_robot)

@@ -223,9 +223,24 @@ def job_shared(out: str, settings_d: Mapping[str, Any], protocol: str, n1: int, 
 
 
 def arm_kind(arm: str) -> tuple[str, str]:
-    """An arm's (emitter, archive kind): ``EMITTER`` (the paper's grid) or ``EMITTER@ARCHIVE``."""
+    """An arm's (emitter, archive kind): ``EMITTER`` (the paper's grid) or ``EMITTER@ARCHIVE[:OPTS]``."""
     emitter, _, kind = arm.partition("@")
-    return emitter, kind or "grid"
+    return emitter, kind.partition(":")[0] or "grid"
+
+
+def arm_options(arm: str) -> dict[str, int | float]:
+    """The archive options of ``EMITTER@ARCHIVE:key=value,...`` (numbers), ``{}`` without."""
+    text = arm.partition("@")[2].partition(":")[2]
+    options: dict[str, int | float] = {}
+    for item in filter(None, text.split(",")):
+        key, _, value = (part.strip() for part in item.partition("="))
+        try:
+            options[key] = int(value) if value.lstrip("-").isdigit() else float(value)
+        except ValueError:
+            options[key] = math.nan
+        if not key or not math.isfinite(options[key]):
+            raise ValueError(f"arm {arm!r}: archive option {item!r} is not key=number")
+    return options
 
 
 def check_arm(arm: str, threshold: int) -> None:
@@ -239,12 +254,12 @@ def check_arm(arm: str, threshold: int) -> None:
         raise ValueError(f"arm {arm!r}: the random control keeps the paper's grid archive")
     if emitter != RANDOM:
         make_emitter(emitter, **emitter_options(emitter, threshold))
-        check_archive(kind, {}, emitter)
+        check_archive(kind, arm_options(arm), emitter)
 
 
 def arm_store(arm: str, grid: GridSpec) -> Store:
-    """A fresh archive store of an arm."""
-    return make_store(arm_kind(arm)[1], grid)
+    """A fresh archive store of an arm (its options from ``EMITTER@ARCHIVE:key=value``)."""
+    return make_store(arm_kind(arm)[1], grid, arm_options(arm))
 
 
 def _add(archive: Archive | Store, t: Trial, trial_id: int) -> tuple[bool, float | None]:

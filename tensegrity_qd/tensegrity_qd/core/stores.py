@@ -93,26 +93,36 @@ class GridStore:
 
 
 class AdaptiveStore:
-    """Adaptive sampling: ``p`` reported at the median of ``samples`` runs, candidates re-run."""
+    """Adaptive sampling: ``p`` reported at the median of ``samples`` runs, candidates re-run.
+
+    ``agree`` > 0 also asks the runs to confirm the bin: ``p`` is reported only when at least
+    ``agree`` of its ``samples`` runs land in its median's bin (a set straddling a bin edge,
+    reported where one lucky run put it, is what a re-run does not reproduce).
+    """
 
     kind = "adaptive"
 
-    def __init__(self, spec: GridSpec, samples: int = 3) -> None:
-        """Store reporting ``p`` after ``samples`` (>= 2) runs."""
-        self.validate(samples)
+    def __init__(self, spec: GridSpec, samples: int = 3, agree: int = 0) -> None:
+        """Store reporting ``p`` after ``samples`` (>= 2) runs, ``agree`` of them in its bin."""
+        self.validate(samples, agree)
         self.spec = spec
         self.samples = samples
+        self.agree = agree
         self.runs: dict[Params, list[tuple[Behavior, int]]] = {}
         self.candidates: list[Params] = []  # in the order they became candidates
         self._archive = Archive(spec)
         self._probe = Archive(spec)  # bin lookups only
         self.trials = 0
+        self.unconfirmed = 0  # sets whose runs did not agree on a bin (``agree``): not reported
 
     @staticmethod
-    def validate(samples: int = 3) -> None:
-        """ValueError for a bad ``samples``."""
+    def validate(samples: int = 3, agree: int = 0) -> None:
+        """ValueError for a bad ``samples`` or ``agree``."""
         if isinstance(samples, bool) or not isinstance(samples, int) or samples < 2:
             raise ValueError(f"archive 'adaptive': samples must be an integer >= 2, got {samples!r}")
+        if isinstance(agree, bool) or not isinstance(agree, int) or not 0 <= agree <= samples:
+            raise ValueError(f"archive 'adaptive': agree must be an integer 0..samples ({samples}), "
+                             f"got {agree!r}")  # fmt: skip
 
     @property
     def archive(self) -> Archive:
@@ -143,6 +153,11 @@ class AdaptiveStore:
         if len(runs) > self.samples or self._archive_has(p):
             return AddResult(flat, bi, f, False, oob)  # a re-run of a reported p: data only
         m = median_behavior([b for b, _ in runs])
+        if self.agree:
+            at = self._probe.index(*m)[0]
+            if sum(self._probe.index(*b)[0] == at for b, _ in runs) < self.agree:
+                self.unconfirmed += 1  # its runs disagree on the bin: data only
+                return AddResult(flat, bi, f, False, oob)
         r = self._archive.add(p, *m, runs[0][1])
         self._archive.trials = self.trials
         return AddResult(r.bin, r.bin_index, r.fitness, r.new_elite, r.out_of_bounds, r.improved)

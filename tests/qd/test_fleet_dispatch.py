@@ -124,8 +124,10 @@ def test_bad_use_is_refused() -> None:
         d.tell(TrialOutcome(spec.trial_id + 5, STATUS_OK))
     with pytest.raises(ValueError, match="already in the fleet"):
         d.join("b")
-    with pytest.raises(ValueError, match="re-evaluation"):
-        FleetDispatcher(Experiment(small(reeval_k=2), "e"), ["a"])
+    one = Experiment(small(reeval_k=2), "e")  # one robot's run, into its re-evaluation
+    run_outcomes(one, fake_robot, max_trials=small().total_slots + 3)
+    with pytest.raises(ValueError, match="one-robot run's re-evaluation records"):
+        FleetDispatcher(one, ["a"])
     with pytest.raises(ValueError, match="at least one robot"):
         FleetDispatcher(Experiment(small(), "e"), [])
 

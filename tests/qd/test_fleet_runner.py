@@ -116,8 +116,8 @@ def test_every_robot_lost_stops_the_run(tmp_path: Path) -> None:
 
 
 def test_fleet_refusals(tmp_path: Path) -> None:
-    with pytest.raises(ConfigurationError, match="re-evaluation"):
-        FleetRunner({"a": FakeLab()}, config(reeval_k=2), tmp_path, "r")
+    with pytest.raises(ConfigurationError, match="archive_scope must be one of"):
+        FleetRunner({"a": FakeLab()}, config(reeval_k=2), tmp_path, "r", archive_scope="each")
     assert not (tmp_path / "r").exists()  # refused before the folder is made
     runner = FleetRunner({"a": FakeLab(), "b": FakeLab()}, config(n_shared=2, n_arm=1), tmp_path,
                          "exp", report=False)  # fmt: skip

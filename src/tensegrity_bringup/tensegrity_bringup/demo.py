@@ -323,18 +323,15 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                            tolerance=args.recentre_tolerance, min_elites=args.recentre_min_elites)  # fmt: skip
     except ValueError as exc:
         p.error(str(exc).replace("recentre_", "--recentre-").replace("arena_radius", "--arena-radius"))
-    if args.robots > 1:  # what a fleet does not run yet: refused before anything starts
-        if args.reeval_k:
-            p.error(f"--robots {args.robots}: a fleet does not run the re-evaluation phase yet "
-                    "(--reeval-k); run it with one robot")  # fmt: skip
+    if args.robots > 1:  # what a fleet does not run: refused before anything starts
         if args.protocol == "repeatability":
             p.error(f"--robots {args.robots}: the repeatability study runs on one robot")
-    elif args.archive_scope != "shared":
-        p.error("--archive-scope per_robot: needs a fleet (--robots 2 or more)")
         try:
             import tensegrity_sim.fleet_layout  # noqa: F401 (the simulated fleet's names)
         except ImportError as exc:
             p.error(f"--robots {args.robots}: this simulated lab hosts one robot ({exc})")
+    elif args.archive_scope != "shared":
+        p.error("--archive-scope per_robot: needs a fleet (--robots 2 or more)")
     if not args.no_live_view and not port_free(args.live_view_port):
         p.error(
             f"--live-view-port {args.live_view_port}: 127.0.0.1:{args.live_view_port} is in use "

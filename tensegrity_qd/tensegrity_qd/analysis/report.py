@@ -238,6 +238,91 @@ def table_one(
     return rows + checks + totals
 
 
+@dataclass(frozen=True)
+class RerunRow:
+    """A fleet's re-evaluation on one robot: its re-runs of one arm's elites, and where they landed."""
+
+    robot: str
+    arm: str
+    reruns: int  # re-evaluation trials it ran (every status)
+    measured: int  # ... with a behavior (status OK)
+    hits: int  # ... that landed in the bin of the elite they re-ran
+    elites: int  # distinct elites it re-ran
+
+    @property
+    def hit_share(self) -> float:
+        """Share of its measured re-runs in the elite's reported bin (NaN: none measured)."""
+        return self.hits / self.measured if self.measured else math.nan
+
+
+def rerun_rows(records: Iterable[RecordLike], spec: GridSpec = PAPER_GRID) -> list[RerunRow]:
+    """Per robot and arm, its re-evaluation trials and how many landed in their elite's bin.
+
+    From the records alone: a re-run names its elite (``parent_trial_id``), whose record gives
+    the reported bin. Robots differ (built by hand): a robot that repeats the repertoire less
+    often than the others shows here.
+    """
+    recs = _records(records)
+    by_id = {r.trial_id: r for r in recs}
+    probe = Archive(spec)
+    groups: dict[tuple[str, str], list[TrialRecordData]] = {}
+    for r in recs:
+        if r.phase == PHASE_REEVAL and r.status != STATUS_SKIPPED:
+            groups.setdefault((r.robot, r.arm), []).append(r)
+    rows = []
+    for (robot, arm), runs in sorted(groups.items()):
+        ok = [r for r in runs if r.status == STATUS_OK]
+        hits = 0
+        for r in ok:
+            elite = by_id.get(r.parent_trial_id) if r.parent_trial_id is not None else None
+            if elite is not None and elite.status == STATUS_OK:
+                hits += probe.index(r.dx, r.dy, r.dpsi)[0] == probe.index(
+                    elite.dx, elite.dy, elite.dpsi)[0]  # fmt: skip
+        rows.append(RerunRow(robot, arm, len(runs), len(ok), hits,
+                             len({r.parent_trial_id for r in runs})))  # fmt: skip
+    return rows
+
+
+def rerun_markdown(rows: Sequence[RerunRow]) -> str:
+    """The re-evaluation per robot as a Markdown table ("" without re-runs)."""
+    if not rows:
+        return ""
+    lines = ["| robot | arm | re-runs | measured | in the elite's bin | elites re-run |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        lines.append(f"| {r.robot or '-'} | {ARM_LABEL.get(r.arm, r.arm)} | {r.reruns} "
+                     f"| {r.measured} | {r.hits} ({_pct(r.hit_share)}) | {r.elites} |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def fleet_sections(
+    records: Iterable[RecordLike], spec: GridSpec = PAPER_GRID, protocol: str | None = None,
+    archive: str = "grid", archive_options: Mapping[str, Any] | None = None,
+    archive_scope: str = "shared",
+) -> str:  # fmt: skip
+    """A fleet's report after the pooled Table I: one Table I per robot, then its re-runs.
+
+    ``per_robot``: a robot's Table I is its own archive with its corrected figures (its elites
+    were re-run on it). ``shared``: a robot's Table I is its own search trials (the corrected
+    figures are the shared archive's, above: its elites' re-runs spread over the robots), and
+    the re-run table says how often each robot repeated the shared repertoire's elites.
+    """
+    recs = _records(records)
+    own_scope = archive_scope == "per_robot"
+    text = ""
+    for robot in sorted({r.robot for r in recs if r.robot}):
+        own = [r for r in recs if r.robot == robot and (own_scope or r.phase != PHASE_REEVAL)]
+        what = "its own archive, " if own_scope else ""
+        text += (f"\n## Table I, robot {robot} ({what}{len(own)} trials)\n\n"
+                 + table_markdown(table_one(own, spec, protocol, archive, archive_options)) + "\n")  # fmt: skip
+    reruns = rerun_markdown(rerun_rows(recs, spec))
+    if reruns:
+        where = ("each robot re-ran its own elites" if own_scope else
+                 "the shared archive's elites, each one's re-runs spread over the robots")  # fmt: skip
+        text += f"\n## Re-evaluation per robot ({where})\n\n{reruns}\n"
+    return text
+
+
 def _fmt(v: float, digits: int = 2) -> str:
     return "–" if math.isnan(v) else f"{v:.{digits}f}"
 

@@ -15,8 +15,10 @@ unless --allow-incomplete / --allow-unusable accept that. Status 2: nothing to r
 
 A fleet's experiment (bags naming their ``robot``): Table I of the shared archive (with the
 planner's ``archive_scope: per_robot``: of every robot's trials pooled), then one per robot (its
-own trials: under per_robot exactly the archive it explored); ``--robot NAME`` reports that
-robot's trials alone (the strict check stays the whole experiment's).
+own trials: under per_robot exactly the archive it explored, with its corrected figures; under
+shared its search trials), then, after a re-evaluation phase, each robot's re-runs and how many
+landed in their elite's bin; ``--robot NAME`` reports that robot's trials alone (the strict
+check stays the whole experiment's).
 """
 
 from __future__ import annotations
@@ -172,7 +174,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--robot", default="",
                         help="a fleet's experiment: Table I and figures of this robot's trials")  # fmt: skip
     args = parser.parse_args(argv)
-    from tensegrity_qd.analysis import table_markdown, table_one, write_report
+    from tensegrity_qd.analysis import fleet_sections, table_markdown, table_one, write_report
 
     try:
         bag_records, bags, problems = read_bags(args.experiment)
@@ -222,12 +224,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     if args.robot:
         sections = (f"\nRobot {args.robot.strip('/')} only: its own {len(records)} trials "
                     "(the notes are the whole experiment's).\n")  # fmt: skip
-    elif len(robots) > 1:
-        for robot in robots:
-            own = [r for r in records if r.robot == robot]
-            what = "its own archive, " if scope_of(args.experiment) == "per_robot" else ""
-            sections += (f"\n## Table I, robot {robot} ({what}{len(own)} trials)\n\n"
-                         + table_markdown(table_one(own, spec, protocol, kind, options)) + "\n")  # fmt: skip
+    elif len(robots) > 1:  # per robot, then (a re-evaluation) each robot's re-runs
+        sections = fleet_sections(records, spec, protocol, kind, options, scope_of(args.experiment))
     with paths.table_md.open("a", encoding="utf-8") as table:  # the notes belong to Table I
         table.write(sections + "\n" + notes)
     if len(robots) > 1 and not args.robot:

@@ -136,6 +136,16 @@ def correct(
     return Corrected(corrected, tuple(checks), k)
 
 
+def _chosen(archives: Mapping[str, Archive]) -> list[tuple[str, EliteEntry]]:
+    """Every elite of every arm, fittest first per arm, arms alternating elite by elite."""
+    per_arm = [sorted(a.elites(), key=lambda e: (-e.fitness, e.bin)) for a in archives.values()]
+    names = list(archives)
+    chosen: list[tuple[str, EliteEntry]] = []
+    for i in range(max((len(es) for es in per_arm), default=0)):
+        chosen += [(names[j], es[i]) for j, es in enumerate(per_arm) if i < len(es)]
+    return chosen
+
+
 def reeval_order(archives: Mapping[str, Archive], k: int, budget: int = 0) -> list[tuple[str, EliteEntry]]:  # fmt: skip
     """The re-evaluation phase's trials: ``k`` re-runs of every elite of every arm.
 
@@ -145,11 +155,27 @@ def reeval_order(archives: Mapping[str, Archive], k: int, budget: int = 0) -> li
     """
     if k < 1:
         raise ValueError(f"re-evaluation needs k >= 1 re-runs per elite, got {k}")
-    per_arm = [sorted(a.elites(), key=lambda e: (-e.fitness, e.bin)) for a in archives.values()]
-    names = list(archives)
-    chosen: list[tuple[str, EliteEntry]] = []
-    for i in range(max((len(es) for es in per_arm), default=0)):
-        chosen += [(names[j], es[i]) for j, es in enumerate(per_arm) if i < len(es)]
+    chosen = _chosen(archives)
+    if budget > 0:
+        chosen = chosen[: budget // k]
+    return [item for _ in range(k) for item in chosen]
+
+
+def reeval_order_by_robot(
+    archives: Mapping[str, Mapping[str, Archive]], k: int, budget: int = 0
+) -> list[tuple[str, EliteEntry, str]]:
+    """A fleet's re-evaluation with one archive per robot: (arm, elite, robot) of every re-run.
+
+    Each robot's elites are chosen as :func:`reeval_order` chooses one archive's; robots
+    alternate elite by elite (in the order of ``archives``), so ``budget`` > 0 (the first
+    ``budget // k`` elites) shares the re-runs evenly among the robots; then ``k`` rounds.
+    """
+    if k < 1:
+        raise ValueError(f"re-evaluation needs k >= 1 re-runs per elite, got {k}")
+    per_robot = [[(arm, e, robot) for arm, e in _chosen(a)] for robot, a in archives.items()]
+    chosen: list[tuple[str, EliteEntry, str]] = []
+    for i in range(max((len(es) for es in per_robot), default=0)):
+        chosen += [es[i] for es in per_robot if i < len(es)]
     if budget > 0:
         chosen = chosen[: budget // k]
     return [item for _ in range(k) for item in chosen]

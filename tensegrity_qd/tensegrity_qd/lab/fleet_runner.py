@@ -34,8 +34,13 @@ bags repaired if a killed recorder left them unclosed) and retried; so are the t
 aborted. In deterministic mode the resumed run is a new schedule from the robots' start poses
 (one robot's exact resume from the lab's snapshot is not a fleet's).
 
-Not supported (refused with the reason, before anything moves): the re-evaluation phase
-(``reeval_k``).
+The re-evaluation phase (``reeval_k``): after the search, the re-runs of the final elites are
+trials like any other (the dispatcher's plan, :class:`FleetDispatcher`): dispatched to free
+robots, counted in the budget, recorded with their robot (record, bag metadata), retried
+elsewhere (``shared``) when a robot drops out, and resumed where they stopped. Under
+``per_robot`` an elite is re-run on its own robot only: when only a lost robot's re-runs are
+left, the run waits ``join_timeout`` wall s for it to rejoin (``joinable``; at once without)
+and then stops naming it, the checkpoint kept (run it again with that robot to finish).
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from tensegrity_qd.core import (
+    PHASE_REEVAL,
     ExperimentConfig,
     Scheduler,
     SchedulerConfig,
@@ -401,9 +407,6 @@ class FleetRunner:
         """
         if not labs:
             raise ConfigurationError("a fleet needs at least one robot")
-        if getattr(config, "reeval_k", 0) > 0:
-            raise ConfigurationError("a fleet does not run the re-evaluation phase yet "
-                                     "(reeval_k > 0): run it with one robot")  # fmt: skip
         if archive_scope not in ARCHIVE_SCOPES:
             raise ConfigurationError(f"archive_scope must be one of {list(ARCHIVE_SCOPES)} "
                                      f"(one archive per arm, or each robot its own), got "
@@ -426,6 +429,7 @@ class FleetRunner:
         self.stop_cause = ""
         self._stopped: Callable[[], bool] = lambda: False
         self.recentre_next = 0  # the next re-centring step's number (every robot's)
+        self._stalled_since: float | None = None  # only a lost robot's re-runs left (monotonic)
         # deterministic mode (the lab's schedule): trials in rounds, told in slot order
         self.rounds = LockstepRounds(list(labs)) if lab_schedule else None
         self._told: dict[int, TrialRecordData] = {}  # a round's records, for their robots
@@ -512,15 +516,29 @@ class FleetRunner:
                         self.changed.notify_all()
                     spec = self.rounds.take(robot)
                 if spec is not None:
+                    self._stalled_since = None
                     self.save()
                     return spec
-                if self.dispatcher.done:
+                if self.dispatcher.done or self._stalled_out():
                     return None
                 if waited:
                     self.changed.wait(0.2)  # a slot may come back for a retry
                     continue
             waited = True
             idle()
+
+    def _stalled_out(self) -> bool:
+        """(Under the lock.) Only a lost robot's re-runs are left, and it did not come back.
+
+        At once without ``joinable``; else after ``join_timeout`` wall s.
+        """
+        if not self.dispatcher.stalled():
+            self._stalled_since = None
+            return False
+        now = time.monotonic()
+        if self._stalled_since is None:
+            self._stalled_since = now
+        return self.joinable is None or now - self._stalled_since > self.join_timeout
 
     def _recorded(self, record: TrialRecordData) -> TrialRecordData:
         self.save()
@@ -644,6 +662,14 @@ class FleetRunner:
             lost = [f"{r}: {m.lost}" for r, m in self.robots.items() if m.lost]
             self.stop_cause = ("every robot was lost: " + "; ".join(lost)) if not stopped() else (
                 "planner interrupted")  # fmt: skip
+            stalled = self.dispatcher.stalled()
+            if stalled and not stopped():
+                why = "; ".join(f"{r}: {self.robots[r].lost if r in self.robots else 'not here'}"
+                                for r in stalled)  # fmt: skip
+                self.stop_cause = (f"the re-evaluation waits for robot(s) {', '.join(stalled)} "
+                                   f"({why}): archive_scope per_robot re-runs each robot's "
+                                   "elites on that robot; run the experiment again with it "
+                                   "to finish")  # fmt: skip
             self.log.info(f"experiment stopped: {self.stop_cause}; checkpoint kept")
             return False
         if self.report:
@@ -696,7 +722,13 @@ class FleetRunner:
             next(iter(self.robots.values())).write_report()
             return
         try:
-            from tensegrity_qd.analysis import table_markdown, table_one, write_report
+            from tensegrity_qd.analysis import (
+                rerun_markdown,
+                rerun_rows,
+                table_markdown,
+                table_one,
+                write_report,
+            )
 
             paths = write_report(exp.records, out, c.grid, c.protocol, archive=c.archive,
                                  archive_options=c.archive_options)  # fmt: skip
@@ -706,9 +738,14 @@ class FleetRunner:
                     "archive_scope per_robot)\n" if own else
                     "Table I (shared archive, every robot)\n") + table_markdown(rows)  # fmt: skip
             for robot, records in records_by_robot(exp.records).items():
-                rows = table_one(records, c.grid, c.protocol, c.archive, c.archive_options)
+                # shared: its search trials (the shared archive's re-runs: the table below)
+                mine = [r for r in records if own or r.phase != PHASE_REEVAL]
+                rows = table_one(mine, c.grid, c.protocol, c.archive, c.archive_options)
                 what = "its own archive" if own else "its own trials"
                 text += f"\n\nTable I, robot {robot} ({what})\n" + table_markdown(rows)
+            reruns = rerun_markdown(rerun_rows(exp.records, c.grid))
+            if reruns:
+                text += "\n\nRe-evaluation per robot\n" + reruns
             self.log.info(text)
             self.log.info(f"report written: {paths.table_md.parent}")
         except Exception as exc:

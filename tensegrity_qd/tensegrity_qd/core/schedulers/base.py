@@ -155,6 +155,10 @@ class Scheduler:
         }
         self.records: list[TrialRecordData] = []
         self._reeval: list[tuple[str, EliteEntry]] | None = None
+        #: a re-evaluation plan its owner fixes (a fleet's: ``fix_reeval``), with the robot
+        #: bound to each re-run ("": any robot); None: the plan is computed from the archives
+        self._reeval_robots: list[str] | None = None
+        self._reeval_fixed = False
         self._slot = 0
         self._attempt = 0
         self._aborts = 0
@@ -172,13 +176,41 @@ class Scheduler:
         return int(getattr(self.config, "reeval_k", 0))
 
     def reeval_plan(self) -> list[tuple[str, EliteEntry]]:
-        """(arm, elite) of every re-evaluation slot; empty until the search slots are consumed."""
+        """(arm, elite) of every re-evaluation slot; empty until the search slots are consumed.
+
+        A fixed plan (:meth:`fix_reeval`) is its owner's: empty until the owner sets it.
+        """
+        if self._reeval_fixed:
+            return self._reeval or []
         if self.reeval_k < 1 or self._slot < self.config.total_slots:
             return []
         if self._reeval is None:
             budget = int(getattr(self.config, "reeval_budget", 0))
             self._reeval = reeval_order(self.archives, self.reeval_k, budget)
         return self._reeval
+
+    def fix_reeval(self, plan: Sequence[tuple[str, EliteEntry, str]] | None) -> None:
+        """The re-evaluation plan is set by its owner (a fleet): (arm, elite, robot) per re-run.
+
+        None: not known yet (the fleet's search not over); the plan is then empty. A fixed plan
+        is kept in the checkpoint (``reeval_plan``), robots and all.
+        """
+        self._reeval_fixed = True
+        if plan is None:
+            self._reeval, self._reeval_robots = None, None
+        else:
+            self._reeval = [(arm, e) for arm, e, _ in plan]
+            self._reeval_robots = [robot for _, _, robot in plan]
+
+    @property
+    def reeval_robots(self) -> list[str] | None:
+        """A fixed plan's robot of every re-run ("": any robot); None without a fixed plan."""
+        return self._reeval_robots
+
+    @property
+    def reeval_fixed(self) -> bool:
+        """The re-evaluation plan is its owner's (a fleet's), not computed from the archives."""
+        return self._reeval_fixed
 
     @property
     def total_slots(self) -> int:
@@ -355,8 +387,12 @@ class Scheduler:
 
     # -- persistence ----------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        """Full state: config, counters, pending spec, records and archives (JSON-ready)."""
-        return {
+        """Full state: config, counters, pending spec, records and archives (JSON-ready).
+
+        A fixed re-evaluation plan (a fleet's) adds ``reeval_plan``: [arm, elite trial id,
+        robot] per re-run, or None while it is not known.
+        """
+        out: dict[str, Any] = {
             "format": self.FORMAT,
             "experiment_id": self.experiment_id,
             "config": self.config.to_dict(),
@@ -367,6 +403,12 @@ class Scheduler:
             "records": [r.to_dict() for r in self.records],
             "archives": {k: a.to_dict() for k, a in self.archives.items()},
         }
+        if self._reeval_fixed:
+            robots = self._reeval_robots or []
+            out["reeval_plan"] = None if self._reeval is None else [
+                [arm, e.trial_id, robot]
+                for (arm, e), robot in zip(self._reeval, robots, strict=True)]  # fmt: skip
+        return out
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Scheduler:
@@ -410,6 +452,9 @@ class Scheduler:
         if set(stored) != set(exp.archives) or any(stored[k] != exp.archives[k] for k in stored):
             raise ValueError("experiment state: stored archives differ from what the records imply")
         exp._slot, exp._attempt, exp._aborts, exp._pending = slot, attempt, aborts, spec
+        if "reeval_plan" in d:
+            exp.fix_reeval(None if d["reeval_plan"] is None else
+                           _plan_from(d["reeval_plan"], records))  # fmt: skip
         return exp
 
     def replay(self, records: Sequence[TrialRecordData]) -> None:
@@ -420,6 +465,25 @@ class Scheduler:
             if r.phase != PHASE_REEVAL:
                 self._tell_emitter(r)
         self._reeval = None
+
+
+def _plan_from(items: Any, records: Sequence[TrialRecordData]) -> list[tuple[str, EliteEntry, str]]:  # fmt: skip
+    """A stored fixed re-evaluation plan: each elite rebuilt from its OK record."""
+    by_id = {r.trial_id: r for r in records}
+    try:
+        rows = [(str(arm), int(trial_id), str(robot)) for arm, trial_id, robot in items]
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"malformed experiment state: reeval_plan ({exc})") from exc
+    plan = []
+    for arm, trial_id, robot in rows:
+        r = by_id.get(trial_id)
+        if r is None or r.status != Status.OK:
+            raise ValueError(f"experiment state: the re-evaluation plan names trial {trial_id}, "
+                             "which is no OK record")  # fmt: skip
+        elite = EliteEntry(r.bin, tuple(r.bin_index), r.parameters, r.dx, r.dy, r.dpsi,  # type: ignore[arg-type]
+                           r.fitness, r.trial_id, r.out_of_bounds)  # fmt: skip
+        plan.append((arm, elite, robot))
+    return plan
 
 
 def run_outcomes(

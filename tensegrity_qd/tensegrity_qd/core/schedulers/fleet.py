@@ -28,7 +28,22 @@ dispatch as it stood (:meth:`FleetDispatcher._restore`): slots consumed, slots w
 its own archives; ``in_flight`` (robot, spec) pairs are the trials that were running when the run
 was cut (saved beside the checkpoint): they are running again, to be told (ABORTED) first.
 
-Not supported yet (refused at construction): the re-evaluation phase (``reeval_k``).
+The re-evaluation phase (``reeval_k``, the corrected archive): once every search slot is
+consumed and nothing runs (the final archive), the plan of re-runs is fixed
+(:meth:`Scheduler.fix_reeval`, kept in the checkpoint) and its slots are dispatched like any
+other, counted in the budget, retried on failure, aborted and retried when a robot is lost.
+Which robot re-runs an elite depends on ``archive_scope``:
+
+* ``per_robot``: an elite is re-run on its own robot only (each robot's corrected archive says
+  what that hand-built robot repeats); the robots' elites alternate in the plan
+  (:func:`~tensegrity_qd.core.corrected.reeval_order_by_robot`, a budget shared evenly). A lost
+  robot's re-runs wait for it (:meth:`stalled` names it when nothing else is left).
+* ``shared``: the fleet's one repertoire is what any of its robots is asked to run, so its
+  correction asks every robot: a free robot takes the first re-run slot (retries first) of an
+  elite it has re-run (OK) fewer than ``ceil(k / N)`` times (N: robots in the fleet now), so an
+  elite's ``k`` re-runs land on ``k`` distinct robots when ``k <= N`` (every robot ``k / N``
+  times when more); its median is then the fleet's behavior, not one lucky robot's. At the
+  phase's end a robot rather waits for another than re-run an elite twice.
 """
 
 from __future__ import annotations
@@ -38,7 +53,8 @@ from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-from tensegrity_qd.core.archive import Archive
+from tensegrity_qd.core.archive import Archive, EliteEntry
+from tensegrity_qd.core.corrected import reeval_order, reeval_order_by_robot
 from tensegrity_qd.core.records import (
     ARM_SHARED,
     PHASE_REEVAL,
@@ -80,11 +96,15 @@ class FleetDispatcher:
         self.archive_scope = archive_scope
         #: per_robot: each robot's own scheduler state (its stores, emitters, records)
         self.own: dict[str, Scheduler] = {}
-        if scheduler.reeval_k > 0:
-            raise ValueError("a fleet does not run the re-evaluation phase yet (reeval_k > 0)")
         if scheduler.pending is not None:
             raise ValueError("a fleet resumes a fleet's experiment (this one has the pending "
                              "trial of a one-robot run: resume it with one robot)")  # fmt: skip
+        if scheduler.reeval_k > 0 and not scheduler.reeval_fixed:
+            if any(r.phase == PHASE_REEVAL for r in scheduler.records):
+                raise ValueError("a fleet resumes a fleet's re-evaluation (this experiment has "
+                                 "a one-robot run's re-evaluation records: resume it with one "
+                                 "robot)")  # fmt: skip
+            scheduler.fix_reeval(None)  # the fleet's plan, once its search is over
         self.scheduler = scheduler
         self.robots: list[str] = []
         self.arms_run: dict[str, Counter[str]] = {}
@@ -99,8 +119,11 @@ class FleetDispatcher:
         self.consumed: set[int] = set()
         self._state: dict[int, tuple[int, int]] = {}  # trial id -> (attempt, aborts) of its slot
         self._asked_ahead: set[int] = set()  # fresh slots asked before an earlier one
+        #: (robot, arm, elite trial id) -> OK re-runs of that arm's elite on that robot
+        self.reran: Counter[tuple[str, str, int]] = Counter()
         if scheduler.records or in_flight:
             self._restore(in_flight)
+        self._open_reevaluation()
 
     def _restore(self, in_flight: Sequence[tuple[str, TrialSpec]]) -> None:
         """The dispatch of a resumed experiment, from its records (tell order) and ``in_flight``.
@@ -114,15 +137,14 @@ class FleetDispatcher:
         last: dict[int, TrialRecordData] = {}
         aborts: Counter[int] = Counter()
         for r in s.records:
-            if r.phase == PHASE_REEVAL:
-                raise ValueError("a fleet does not run the re-evaluation phase yet: this "
-                                 "experiment has re-evaluation records")  # fmt: skip
             asked.add(r.slot)
             last[r.slot] = r
             if r.status == Status.ABORTED:
                 aborts[r.slot] += 1
             if r.robot:
                 self.arms_run.setdefault(r.robot, Counter())[r.arm] += 1
+                if r.phase == PHASE_REEVAL and r.status == Status.OK and r.parent_trial_id is not None:
+                    self.reran[(r.robot, r.arm, r.parent_trial_id)] += 1
             if self.archive_scope == "per_robot" and r.robot:
                 if r.robot not in self.own:
                     self.own[r.robot] = type(s)(s.config, s.experiment_id)  # type: ignore[arg-type]
@@ -143,9 +165,16 @@ class FleetDispatcher:
             self.in_flight[spec.trial_id] = (robot, spec)
             self._state[spec.trial_id] = (spec.attempt, aborts[spec.slot])
             self.arms_run.setdefault(robot, Counter())[spec.arm] += 1
+        if s.reeval_robots is not None:  # the checkpoint's plan: the one its records imply
+            stored = [(arm, e.trial_id) for arm, e in s.reeval_plan()]
+            implied = self._plan()
+            if stored != [(arm, e.trial_id) for arm, e, _ in implied] or (
+                    s.reeval_robots != [robot for _, _, robot in implied]):  # fmt: skip
+                raise ValueError("the checkpoint's re-evaluation plan differs from the one its "
+                                 "records imply")  # fmt: skip
         ids = [r.trial_id for r in s.records] + list(self.in_flight)
         self.next_trial_id = max(ids, default=-1) + 1
-        self.next_slot = next(k for k in range(s.config.total_slots + 1) if k not in asked)
+        self.next_slot = next(k for k in range(self.total_slots + 1) if k not in asked)
         self._asked_ahead = {k for k in asked if k > self.next_slot}
         s._slot = self.next_slot
 
@@ -187,13 +216,55 @@ class FleetDispatcher:
     # -- ask / tell -----------------------------------------------------------------------
     @property
     def total_slots(self) -> int:
-        """Budget slots of the experiment."""
-        return self.scheduler.config.total_slots
+        """Budget slots of the experiment: the search's, then (once fixed) its re-runs."""
+        return self.scheduler.total_slots
+
+    @property
+    def reeval_open(self) -> bool:
+        """The re-evaluation plan is fixed (False also without a re-evaluation phase)."""
+        return self.scheduler.reeval_robots is not None
 
     @property
     def done(self) -> bool:
-        """Every slot consumed, nothing running."""
-        return len(self.consumed) >= self.total_slots and not self.in_flight
+        """Every slot consumed (the re-evaluation's too), nothing running."""
+        waiting = self.scheduler.reeval_k > 0 and not self.reeval_open
+        return len(self.consumed) >= self.total_slots and not self.in_flight and not waiting
+
+    def _plan(self) -> list[tuple[str, EliteEntry, str]]:
+        """(arm, elite, robot or "") of every re-run, from the final archive(s) (see the module)."""
+        s = self.scheduler
+        k, budget = s.reeval_k, int(getattr(s.config, "reeval_budget", 0))
+        if self.archive_scope == "per_robot":
+            own = {robot: self.own[robot].archives for robot in sorted(self.own)}
+            return reeval_order_by_robot(own, k, budget)
+        return [(arm, e, "") for arm, e in reeval_order(s.archives, k, budget)]
+
+    def _open_reevaluation(self) -> None:
+        """Fix the re-evaluation plan once every search slot is consumed and nothing runs."""
+        s = self.scheduler
+        if s.reeval_k < 1 or self.reeval_open or self.in_flight:
+            return
+        if len(self.consumed) < s.config.total_slots:
+            return
+        s.fix_reeval(self._plan())
+
+    def robot_of_slot(self, k: int) -> str:
+        """The robot slot ``k`` is bound to ("": any; per_robot re-runs: the elite's robot)."""
+        search = self.scheduler.config.total_slots
+        robots = self.scheduler.reeval_robots
+        return robots[k - search] if k >= search and robots is not None else ""
+
+    def stalled(self) -> list[str]:
+        """The lost robots the rest of the budget waits for, when no robot here can go on.
+
+        (per_robot: a lost robot's re-runs are its own.) Empty while anything runs or a robot
+        in the fleet has a slot to take.
+        """
+        if self.done or self.in_flight or any(self._candidates(r) for r in self.robots):
+            return []
+        fresh = [k for k in range(self.next_slot, self.total_slots) if k not in self._asked_ahead]
+        bound = {self.robot_of_slot(k) for k in [*fresh, *(r.slot for r in self.retries)]}
+        return sorted(r for r in bound if r and r not in self.robots)
 
     def ask(self, free: Sequence[str]) -> dict[str, TrialSpec]:
         """One spec per free robot (fewer when the budget runs out), from the archive as it is now.
@@ -207,13 +278,31 @@ class FleetDispatcher:
             if self.busy(robot) is not None or robot in out:
                 raise ValueError(f"robot {robot!r} is already running a trial")
             spec = self._ask_one(robot)
-            if spec is None:
-                break
-            out[robot] = spec
+            if spec is not None:  # (per_robot re-runs: the next robot may have its own)
+                out[robot] = spec
         return out
 
-    def _candidates(self) -> list[_Retry | int]:
+    def _may_rerun(self, robot: str, k: int) -> bool:
+        """``robot`` may take re-run slot ``k`` (per_robot: its own; shared: see the module)."""
+        bound = self.robot_of_slot(k)
+        if bound:
+            return bound == robot
+        plan, elite = self.scheduler.slot_of(k)
+        cap = -(-self.scheduler.reeval_k // max(1, len(self.robots)))
+        return elite is None or self.reran[(robot, plan.arm, elite)] < cap
+
+    def _candidates(self, robot: str) -> list[_Retry | int]:
+        """The slots ``robot`` may take next: retries first, then the next fresh ones.
+
+        In the re-evaluation phase: every remaining re-run slot it may take, in plan order.
+        """
+        if self.reeval_open:
+            left = [k for k in range(self.next_slot, self.total_slots) if k not in self._asked_ahead]
+            slots: list[_Retry | int] = [*self.retries, *left]
+            return [c for c in slots
+                    if self._may_rerun(robot, c.slot if isinstance(c, _Retry) else c)]  # fmt: skip
         window = max(1, len(self.robots))
+
         fresh: list[int] = []
         k = self.next_slot
         while k < self.total_slots and len(fresh) < window:
@@ -225,15 +314,16 @@ class FleetDispatcher:
 
     def _ask_one(self, robot: str) -> TrialSpec | None:
         s = self.scheduler
-        candidates = self._candidates()
+        candidates = self._candidates(robot)
         if not candidates:
             return None
+        runs = self.arms_run[robot]
 
         def arm_of(c: _Retry | int) -> str:
             return s.slot_of(c.slot if isinstance(c, _Retry) else c)[0].arm
 
-        runs = self.arms_run[robot]
-        choice = min(candidates, key=lambda c: runs[arm_of(c)])  # first of the least-run arm
+        # the search: the first of the least-run arm; a re-run: the first it may take
+        choice = candidates[0] if self.reeval_open else min(candidates, key=lambda c: runs[arm_of(c)])
         if isinstance(choice, _Retry):
             self.retries.remove(choice)
             k, attempt, aborts = choice.slot, choice.attempt, choice.aborts
@@ -287,6 +377,9 @@ class FleetDispatcher:
         s = self.scheduler
         s._pending, s._slot, s._attempt, s._aborts = spec, spec.slot, attempt, aborts
         record = dataclasses.replace(s.tell(outcome), robot=robot)
+        if record.phase == PHASE_REEVAL and record.status == Status.OK and (
+                record.parent_trial_id is not None):  # fmt: skip
+            self.reran[(robot, record.arm, record.parent_trial_id)] += 1
         own = self.own.get(robot)
         if own is not None:
             record = self._tell_own(own, record)
@@ -297,8 +390,8 @@ class FleetDispatcher:
             retry = _Retry(spec.slot, s._attempt, s._aborts, spec.parameters, spec.parent_trial_id)
             self.retries = sorted([*self.retries, retry], key=lambda r: r.slot)
         s._slot = self.next_slot
+        self._open_reevaluation()
         return record
-
 
     @staticmethod
     def _tell_own(own: Scheduler, record: TrialRecordData) -> TrialRecordData:
@@ -309,7 +402,8 @@ class FleetDispatcher:
                                      record.trial_id).new_elite for a in targets]  # fmt: skip
             record = dataclasses.replace(record, new_elite=any(new))
         own.records.append(record)
-        own._tell_emitter(record)
+        if record.phase != PHASE_REEVAL:  # re-runs check the final archive: no emitter learns
+            own._tell_emitter(record)
         return record
 
 

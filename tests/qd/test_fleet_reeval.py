@@ -7,6 +7,7 @@ per_robot phase stopped and resumed).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections import Counter
 from pathlib import Path
@@ -102,10 +103,18 @@ def test_every_final_elite_is_rerun_k_times_after_the_search(scope: str, order: 
     corrected = corrected_archives(records, small().grid, "paper")
     if scope == "shared":
         assert all(c.complete and c.k == K for c in corrected.values())
-    rows = rerun_rows(records, small().grid)
+    # per robot, from what the bags hold (no parent trial id): hits in the elite's bin
+    bagged = [dataclasses.replace(r, parent_trial_id=None) for r in records]
+    rows = rerun_rows(bagged, small().grid, archive_scope=scope)
     assert {r.robot for r in rows} == {"robot_1", "robot_2"}
     assert sum(r.reruns for r in rows) == len(runs)
     assert sum(r.measured for r in rows) == expected
+    hits: Counter[tuple[str, str]] = Counter()
+    for r in runs:
+        elite = by_id[r.parent_trial_id]  # type: ignore[index]
+        hits[(r.robot, r.arm)] += r.status == STATUS_OK and r.bin == elite.bin
+    assert {(x.robot, x.arm): x.hits for x in rows} == dict(hits)
+    assert 0 < sum(hits.values()) < expected  # the toy robot's noise: some land elsewhere
 
 
 def test_per_robot_budget_is_shared_evenly_between_the_robots() -> None:

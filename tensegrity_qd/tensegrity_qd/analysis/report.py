@@ -255,15 +255,22 @@ class RerunRow:
         return self.hits / self.measured if self.measured else math.nan
 
 
-def rerun_rows(records: Iterable[RecordLike], spec: GridSpec = PAPER_GRID) -> list[RerunRow]:
+def rerun_rows(
+    records: Iterable[RecordLike], spec: GridSpec = PAPER_GRID, protocol: str | None = None,
+    archive: str = "grid", archive_options: Mapping[str, Any] | None = None,
+    archive_scope: str = "shared",
+) -> list[RerunRow]:  # fmt: skip
     """Per robot and arm, its re-evaluation trials and how many landed in their elite's bin.
 
-    From the records alone: a re-run names its elite (``parent_trial_id``), whose record gives
-    the reported bin. Robots differ (built by hand): a robot that repeats the repertoire less
-    often than the others shows here.
+    From what the bags hold: a re-run's elite is the final elite with its parameters (as
+    :func:`~tensegrity_qd.core.corrected.correct` groups them), in the shared archive or, with
+    ``archive_scope`` ``per_robot``, in the robot's own. Robots differ (built by hand): a robot
+    that repeats the repertoire less often than the others shows here.
     """
     recs = _records(records)
-    by_id = {r.trial_id: r for r in recs}
+    proto = _protocol(recs, protocol)
+    search = [r for r in recs if r.phase != PHASE_REEVAL]
+    pooled = archives_from_records(search, spec, proto, archive, archive_options)
     probe = Archive(spec)
     groups: dict[tuple[str, str], list[TrialRecordData]] = {}
     for r in recs:
@@ -271,15 +278,17 @@ def rerun_rows(records: Iterable[RecordLike], spec: GridSpec = PAPER_GRID) -> li
             groups.setdefault((r.robot, r.arm), []).append(r)
     rows = []
     for (robot, arm), runs in sorted(groups.items()):
+        final = pooled
+        if archive_scope == "per_robot":
+            own = [r for r in search if r.robot == robot]
+            final = archives_from_records(own, spec, proto, archive, archive_options)
+        bins: dict[tuple[int, int, int], set[int]] = {}
+        for e in final[arm].elites() if arm in final else ():
+            bins.setdefault(tuple(e.parameters), set()).add(e.bin)  # type: ignore[arg-type]
         ok = [r for r in runs if r.status == STATUS_OK]
-        hits = 0
-        for r in ok:
-            elite = by_id.get(r.parent_trial_id) if r.parent_trial_id is not None else None
-            if elite is not None and elite.status == STATUS_OK:
-                hits += probe.index(r.dx, r.dy, r.dpsi)[0] == probe.index(
-                    elite.dx, elite.dy, elite.dpsi)[0]  # fmt: skip
+        hits = sum(probe.index(r.dx, r.dy, r.dpsi)[0] in bins.get(r.parameters, set()) for r in ok)
         rows.append(RerunRow(robot, arm, len(runs), len(ok), hits,
-                             len({r.parent_trial_id for r in runs})))  # fmt: skip
+                             len({r.parameters for r in runs})))  # fmt: skip
     return rows
 
 
@@ -315,7 +324,7 @@ def fleet_sections(
         what = "its own archive, " if own_scope else ""
         text += (f"\n## Table I, robot {robot} ({what}{len(own)} trials)\n\n"
                  + table_markdown(table_one(own, spec, protocol, archive, archive_options)) + "\n")  # fmt: skip
-    reruns = rerun_markdown(rerun_rows(recs, spec))
+    reruns = rerun_markdown(rerun_rows(recs, spec, protocol, archive, archive_options, archive_scope))
     if reruns:
         where = ("each robot re-ran its own elites" if own_scope else
                  "the shared archive's elites, each one's re-runs spread over the robots")  # fmt: skip

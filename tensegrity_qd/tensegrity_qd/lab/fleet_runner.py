@@ -743,7 +743,8 @@ class FleetRunner:
                 rows = table_one(mine, c.grid, c.protocol, c.archive, c.archive_options)
                 what = "its own archive" if own else "its own trials"
                 text += f"\n\nTable I, robot {robot} ({what})\n" + table_markdown(rows)
-            reruns = rerun_markdown(rerun_rows(exp.records, c.grid))
+            reruns = rerun_markdown(rerun_rows(exp.records, c.grid, c.protocol, c.archive,
+                                               c.archive_options, self.dispatcher.archive_scope))  # fmt: skip
             if reruns:
                 text += "\n\nRe-evaluation per robot\n" + reruns
             self.log.info(text)

@@ -287,6 +287,31 @@ def test_archive_scope_needs_a_fleet(capsys: pytest.CaptureFixture[str]) -> None
     assert parse_args(["--no-live-view"]).archive_scope == "shared"
 
 
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--reeval-k", "0"], "--reeval-k must be >= 1 re-runs per elite"),
+        (["--reeval-k", "3", "--reeval-budget", "2"], "cannot re-run one elite reeval_k = 3"),
+        (["--reeval-k", "2", "--reeval-budget", "20", "--max-trials", "60"],
+         "reeval_budget 20 is larger than what is left of max_trials 60"),
+    ],
+)
+def test_a_fleet_refuses_bad_reevaluation_input_as_one_robot(
+    capsys: pytest.CaptureFixture[str], flags: list[str], message: str
+) -> None:
+    """`--robots 2`: the re-evaluation's bad input is the same error as one robot's, at parse
+    time (before anything starts); good input is taken."""
+    from tensegrity_bringup.demo import parse_args
+
+    for robots in ("1", "2"):
+        with pytest.raises(SystemExit) as exit_:
+            parse_args(["--no-live-view", "--robots", robots, *flags])
+        assert exit_.value.code == 2
+        assert message in capsys.readouterr().err
+    args = parse_args(["--no-live-view", "--robots", "2", "--reeval-k", "2", "--reeval-budget", "8"])
+    assert (args.robots, args.reeval_k, args.reeval_budget) == (2, 2, 8)
+
+
 @pytest.mark.timeout(900)
 def test_a_killed_fleet_run_resumes_with_every_slot_once(tmp_path: Path) -> None:
     """demo --robots 2 SIGKILLed mid-run (trials in flight, unrecorded), then run again: the

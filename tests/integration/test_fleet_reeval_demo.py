@@ -1,0 +1,73 @@
+"""A fleet's re-evaluation phase through the graph (issues 25 + 27), as a user runs it.
+
+`demo --robots 2 --reeval-k 2 --reeval-budget 8` (separate processes: sim_lab with two robots,
+each robot's driver, bridge, descriptor and recorder under its namespace, one planner): after
+the search, the 4 fittest elites (the two arms alternating) are re-run twice each. Checked from
+the bags alone: every re-run is one bag naming its robot, each elite's two re-runs on the two
+robots (archive_scope shared), the elites re-run are the ones the search's bags imply, and the
+report (run again, as `report EXPERIMENT`) shows the corrected figures and the re-runs per robot.
+"""
+
+from __future__ import annotations
+
+import subprocess
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from harness import finish_demo, resolve_executable, ros_environment, start_demo
+
+from tensegrity_qd.core import STATUS_OK, GridSpec, archives_from_records
+from tensegrity_qd.core.corrected import reeval_order
+from tensegrity_qd.io import BagError, iter_experiment_bags, record_from_message_dict
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(600)]
+
+K, BUDGET = 2, 8
+FLEET = ["--robots", "2", "--n-shared", "2", "--n-arm", "2", "--duration", "2", "--cooldown", "0.5",
+         "--no-live-view", "--no-recentre", "--reeval-k", str(K), "--reeval-budget", str(BUDGET)]  # fmt: skip
+
+
+def test_two_robots_rerun_the_final_elites_recorded_with_their_robot(tmp_path: Path) -> None:
+    results = tmp_path / "results"
+    lines = finish_demo(start_demo(results, 3, "fr", FLEET), results, "fr")
+    folder = results / "fr"
+    bags = list(iter_experiment_bags(folder))
+    assert not [b for b in bags if isinstance(b, BagError)], bags
+    records, robots = [], {}
+    for bag in bags:
+        assert not isinstance(bag, BagError) and bag.trial_record is not None, bag
+        r = record_from_message_dict(bag.trial_record)
+        assert r.trial_id == bag.trial_id
+        records.append(r)
+        robots[r.trial_id] = bag.metadata.get("robot", "")
+    assert len(records) == len(lines)  # one bag per trial, nothing lost or twice
+    search = [r for r in records if r.phase != "reevaluation"]
+    runs = [r for r in records if r.phase == "reevaluation"]
+    assert min(r.trial_id for r in runs) > max(r.trial_id for r in search)  # after the search
+    ok = [r for r in runs if r.status == STATUS_OK]
+    assert len(ok) == BUDGET, [(r.trial_id, r.status, r.status_detail) for r in runs]
+    # the elites re-run are the search's final elites (rebuilt from its bags), fittest first
+    archives = archives_from_records(search, GridSpec(), "paper")
+    plan = reeval_order(archives, K, BUDGET)
+    assert Counter((r.arm, r.parameters) for r in ok) == Counter(
+        (arm, e.parameters) for arm, e in plan)  # fmt: skip
+    for arm, e in plan[: BUDGET // K]:  # each elite's two re-runs: once on each robot
+        mine = [robots[r.trial_id] for r in ok if (r.arm, r.parameters) == (arm, e.parameters)]
+        assert sorted(mine) == ["robot_1", "robot_2"], (arm, e, mine)
+    assert {robots[r.trial_id] for r in search if r.status == STATUS_OK} == {"robot_1", "robot_2"}
+    # the report from the bags alone, as a user runs it again
+    env = ros_environment(0)
+    done = subprocess.run([str(resolve_executable("tensegrity_qd", "report")), str(folder)],  # noqa: PLW1510
+                          capture_output=True, text=True, env=env, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    table = (folder / "report" / "table1.md").read_text()
+    total = next(x for x in table.splitlines() if x.startswith("| mutation total"))
+    cells = [c.strip() for c in total.split("|")]
+    assert cells[-4].endswith("%") and cells[-4] != "–", total  # corrected coverage
+    assert "mutation re-evaluation (" in table and "## Re-evaluation per robot" in table
+    per_robot = [x for x in table.splitlines() if x.startswith(("| robot_1 |", "| robot_2 |"))]
+    assert len(per_robot) == 4 and sum(int(x.split("|")[4]) for x in per_robot) == BUDGET
+    assert (folder / "report" / "elites_map_elites_corrected.csv").is_file()
+    print(f"{len(records)} bags: {len(search)} search + {len(runs)} re-runs "
+          f"({Counter(robots[r.trial_id] for r in runs)}); {total}")

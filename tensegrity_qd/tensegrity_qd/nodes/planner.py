@@ -220,6 +220,11 @@ class MapElitesNode(GraphLab):
                                  for robot, client in self.robot_clients.items()}  # fmt: skip
         self.status_pub = self.create_publisher(ArchiveStatus, "/qd/archive_status", latched)
         self.create_service(QueryArchive, "/qd/query", self.on_query)
+        # A fleet: each robot's own query (/robot_1/qd/query): under archive_scope per_robot its
+        # own archive, else the shared one (/qd/query answers from every trial pooled)
+        for robot, client in self.robot_clients.items():
+            client.create_service(QueryArchive, "qd/query",
+                                  lambda req, resp, robot=robot: self.on_query(req, resp, robot))  # fmt: skip
 
     def _check_unknown_parameters(self) -> None:
         declared = set(self._parameters) - {"use_sim_time"}
@@ -227,15 +232,16 @@ class MapElitesNode(GraphLab):
         if unknown:
             raise ConfigurationError(f"unknown parameter(s) {unknown}; known: {sorted(declared)}")
 
-    def on_query(self, request: Any, response: Any) -> Any:
-        """Elite of a bin, or the elite nearest to a behavior."""
+    def on_query(self, request: Any, response: Any, robot: str = "") -> Any:
+        """Elite of a bin, or the elite nearest to a behavior (``robot``: from its archives)."""
         if isinstance(self.runner, FleetRunner):
             with self.runner.lock:  # the robots tell meanwhile
-                return self._query(request, response)
-        return self._query(request, response)
+                archives = (self.runner.dispatcher.robot_archives(robot) if robot
+                            else self.runner.experiment.archives)  # fmt: skip
+                return self._query(request, response, archives)
+        return self._query(request, response, self.runner.experiment.archives)
 
-    def _query(self, request: Any, response: Any) -> Any:
-        archives = self.runner.experiment.archives
+    def _query(self, request: Any, response: Any, archives: dict[str, Any]) -> Any:
         arm = request.arm or ("map_elites" if "map_elites" in archives else next(iter(archives)))
         archive, elite = archives.get(arm), None
         try:

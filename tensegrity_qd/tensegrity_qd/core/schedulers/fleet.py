@@ -19,7 +19,8 @@ an arm, so robots exploring together fill it together) for N robots at once:
   or ``per_robot`` (the paper's method applied to each robot: each robot's trials fill its own
   archive per arm (:meth:`robot_archives`), its mutation parents come from its own elites and its
   emitter learns from its own trials only; ``new_elite`` in a record is its robot's archive's).
-  Either way the scheduler's archives hold every trial (the pooled view: checkpoint, /qd/query)
+  Either way the scheduler's archives hold every trial (the pooled view: checkpoint, /qd/query;
+  a robot's own ``/robot_i/qd/query`` answers from :meth:`robot_archives`)
   and the budget (slots) is the fleet's.
 
 Resuming: a scheduler restored from a fleet's checkpoint (its records in tell order) gives the

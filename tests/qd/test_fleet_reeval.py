@@ -247,3 +247,30 @@ def test_a_per_robot_phase_waiting_for_a_lost_robot_stops_then_resumes(tmp_path:
     assert Counter(r.slot for r in runs) == Counter(set(r.slot for r in runs))  # each slot once
     assert [r.to_dict() for r in records[:len(first.experiment.records)]] == [
         r.to_dict() for r in first.experiment.records]  # nothing recorded before changed
+
+
+@pytest.mark.parametrize("scope", ["shared", "per_robot"])
+def test_deterministic_rounds_run_the_reevaluation_the_same_whatever_robot_is_slow(
+    tmp_path: Path, scope: str
+) -> None:
+    """On the lab's schedule (rounds), the re-runs too follow from the seed alone: the same
+    records with either robot the slow one; per_robot rounds give each robot its own re-runs."""
+    from qd.test_fleet_runner import ScheduledLab
+
+    def records(folder: Path, walls: dict[str, float]) -> list[dict[str, object]]:
+        labs = {robot: ScheduledLab(wall=wall) for robot, wall in walls.items()}
+        runner = FleetRunner(labs, config(n_shared=4, n_arm=4, threshold=0, reeval_k=K),
+                             folder, "exp", report=False, lab_schedule=True,
+                             archive_scope=scope)  # fmt: skip
+        assert runner.run()
+        keys = ("trial_id", "slot", "robot", "phase", "arm", "parameters", "parent_trial_id")
+        return [{k: getattr(r, k) for k in keys} for r in runner.experiment.records]
+
+    a = records(tmp_path / "a", {"robot_1": 0.02, "robot_2": 0.001})
+    b = records(tmp_path / "b", {"robot_1": 0.001, "robot_2": 0.02})
+    assert a == b
+    runs = [x for x in a if x["phase"] == REEVAL]
+    assert runs and {x["robot"] for x in runs} == {"robot_1", "robot_2"}
+    if scope == "per_robot":
+        robot_of = {x["trial_id"]: x["robot"] for x in a}
+        assert all(robot_of[x["parent_trial_id"]] == x["robot"] for x in runs)

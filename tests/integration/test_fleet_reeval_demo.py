@@ -71,3 +71,62 @@ def test_two_robots_rerun_the_final_elites_recorded_with_their_robot(tmp_path: P
     assert (folder / "report" / "elites_map_elites_corrected.csv").is_file()
     print(f"{len(records)} bags: {len(search)} search + {len(runs)} re-runs "
           f"({Counter(robots[r.trial_id] for r in runs)}); {total}")
+
+
+def test_a_fleet_killed_mid_reevaluation_resumes_its_reruns(tmp_path: Path) -> None:
+    """The whole graph SIGKILLed with re-runs recorded and one in flight, then `demo` again:
+    the re-evaluation continues where it stopped (the in-flight re-run aborted and retried),
+    every re-run slot once, the earlier records unchanged, the strict report passes."""
+    import json
+    import os
+    import signal
+    import time
+
+    results = tmp_path / "results"
+    folder = results / "cut"
+    first = start_demo(results, 5, "cut", FLEET)
+    trials, in_flight = folder / "trials.jsonl", folder / "in_flight.json"
+
+    def cut_now() -> bool:  # a re-run recorded and one running
+        try:
+            lines = [json.loads(x) for x in trials.read_text().splitlines()]
+            running = json.loads(in_flight.read_text() or "[]")
+        except (OSError, ValueError):
+            return False
+        return any(x["phase"] == "reevaluation" for x in lines) and any(
+            x["spec"]["phase"] == "reevaluation" for x in running)  # fmt: skip
+
+    try:
+        deadline = time.monotonic() + 300
+        while not cut_now() and first.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert first.poll() is None, "the run ended before a re-run was in flight"
+        assert cut_now(), (results.parent / "cut.out").read_text()[-3000:]
+        os.killpg(first.pid, signal.SIGKILL)  # planner, recorders, lab: nothing told or closed
+    finally:
+        if first.poll() is None:
+            os.killpg(first.pid, signal.SIGKILL)
+        first.wait(10)
+    before = trials.read_text().splitlines()
+    recorded = {json.loads(x)["trial_id"] for x in before}
+    cut = [x for x in json.loads(in_flight.read_text()) if x["spec"]["trial_id"] not in recorded]
+    assert any(x["spec"]["phase"] == "reevaluation" for x in cut), cut
+    lines = finish_demo(start_demo(results, 5, "cut", FLEET), results, "cut")
+    assert [json.dumps(x) for x in lines[: len(before)]] == [
+        json.dumps(json.loads(x)) for x in before]  # nothing recorded so far changed  # fmt: skip
+    assert sorted(x["trial_id"] for x in lines) == list(range(len(lines)))
+    search = 2 + 2 * 2
+    done = sorted(x["slot"] for x in lines if x["status"] in (0, 1))
+    assert done == list(range(search + BUDGET)), done  # every search and re-run slot once
+    for item in cut:
+        spec = item["spec"]
+        (told,) = [x for x in lines if x["trial_id"] == spec["trial_id"]]
+        assert (told["status"], told["robot"]) == (4, item["robot"])
+        assert told["status_detail"].startswith("planner interrupted (resumed)")
+        (retry,) = [x for x in lines if x["slot"] == spec["slot"] and x["status"] == STATUS_OK]
+        assert retry["parameters"] == spec["parameters"] and retry["attempt"] > spec["attempt"]
+    bags = [b for b in iter_experiment_bags(folder) if not isinstance(b, BagError)]
+    assert len(bags) == len(lines)  # every trial's bag readable (the cut ones repaired)
+    out = (results.parent / "cut.out").read_text()
+    assert f"Experiment complete ({search + BUDGET} of {search + BUDGET} budget slots)" in out, out[-3000:]
+    print(f"cut with {len(before)} records and {len(cut)} in flight; resumed to {len(lines)}")

@@ -176,7 +176,11 @@ def test_grid_runs_the_study_on_another_grid_and_is_part_of_its_settings(tmp_pat
     small = ["--world", "analytic", "--protocol", "t:10+10", "--emitter", "random", "surrogate",
              "--seeds", "0", "--union-trials", "0", "--repro-k", "2", "--workers", "1"]  # fmt: skip
     assert main([str(out), *small, "--grid", "4", "4", "2"]) == 0
-    capsys.readouterr()
+    md = capsys.readouterr().out
+    assert "| 4x4x2 | 32 |" in md  # the bin stay on the study's own grid
+    other = tmp_path / "other"  # a grid outside the bin-stay list gets its row too
+    assert main([str(other), *small, "--emitter", "random", "--grid", "5", "5", "3"]) == 0
+    assert "| 5x5x3 | 75 |" in capsys.readouterr().out
     stored = json.loads((out / "study.json").read_text())["settings"]["grid"]
     assert stored["bins"] == [4, 4, 2] and stored["lower"][0] == pytest.approx(-0.36)
     repro = json.loads((out / "repro" / "t" / "surrogate" / "seed0_k2_n20.json").read_text())

@@ -702,11 +702,13 @@ def _fmt(s: dict[str, float] | None, digits: int = 0) -> str:
     return text
 
 
-STAY_GRIDS = ((12, 12, 6), (12, 12, 3), (6, 6, 6), (6, 6, 3))
+STAY_GRIDS = ((12, 12, 6), (12, 12, 3), (6, 6, 6), (6, 6, 3), (4, 4, 2))  # + the study's own
 
 
 def bin_stay(out: Path, settings: StudySettings) -> list[str]:
     """Markdown lines: how often two re-runs of one elite share a bin, per candidate grid.
+
+    The grids: ``STAY_GRIDS`` and the study's own (``--grid``).
 
     Over every re-run elite of every arm (the repeat data the re-run measure gives): the
     probability that two re-runs of the same parameters land in the same bin (the repeatability
@@ -733,7 +735,7 @@ def bin_stay(out: Path, settings: StudySettings) -> list[str]:
              f"{sum(len(g) for g in groups.values())} re-runs): probability that two re-runs of one "
              "elite land in the same bin", "",
              "| grid | bins | mean | best | elites with p >= 0.5 |", "|---|---:|---:|---:|---:|"]  # fmt: skip
-    for bins in STAY_GRIDS:
+    for bins in dict.fromkeys([*STAY_GRIDS, g0.bins]):
         archive = Archive(GridSpec(bins, g0.lower, g0.upper, g0.fitness_mode, g0.fitness_norm))
         ps = np.array([same_bin_probability(g, archive) for g in groups.values()])
         lines.append(f"| {'x'.join(map(str, bins))} | {archive.spec.cells} | {ps.mean():.2f} | "

@@ -23,11 +23,13 @@ RECORD = TrialRecordData(
     parameters=(12, 200, 255), duration=10.0, status=1, status_detail="ok", dx=0.123,
     dy=-0.2, dpsi=1.5, tracking_quality=0.97, frames=3001, dropped_frames=3, fitness=1.25,
     bin=517, bin_index=(4, 7, 1), out_of_bounds=True, new_elite=True, motors_on=12.5,
-    motors_off=22.5, first_frame=12.503, last_frame=22.497)  # fmt: skip
+    motors_off=22.5, first_frame=12.503, last_frame=22.497, parent_trial_id=17,
+    robot="robot_2")  # fmt: skip
 MESSAGE_FIELDS = ("experiment_id", "trial_id", "protocol", "phase", "arm", "parameters",
                   "duration", "status", "status_detail", "dx", "dy", "dpsi", "tracking_quality",
                   "frames", "dropped_frames", "fitness", "bin", "bin_index", "out_of_bounds",
-                  "new_elite", "motors_on", "motors_off", "first_frame", "last_frame")  # fmt: skip
+                  "new_elite", "motors_on", "motors_off", "first_frame", "last_frame",
+                  "parent_trial_id", "robot")  # fmt: skip
 STAMP_NS = 1_234_567_890_123
 
 
@@ -46,7 +48,33 @@ def test_rosbags_cdr_reads_back_to_the_record() -> None:
     msg = store.deserialize_cdr(cdr, "tensegrity_msgs/msg/TrialRecord")
     assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == divmod(STAMP_NS, 1_000_000_000)
     d = {k: getattr(msg, k) for k in msg.__dataclass_fields__}
-    _same_message_fields(RECORD, record_from_message_dict(d))
+    back = record_from_message_dict(d)
+    _same_message_fields(RECORD, back)
+    assert (msg.parent_trial_id, msg.robot) == (17, "robot_2")
+    assert back.told_ns == STAMP_NS  # the header stamp: when the planner told the trial
+
+
+def test_no_parent_is_minus_one_and_reads_back_as_none() -> None:
+    store = bag_io.typestore()
+    orphan = TrialRecordData(experiment_id="e", trial_id=3, protocol="paper", phase="random",
+                             arm="random", parameters=(1, 2, 3), duration=10.0, status=0)  # fmt: skip
+    msg = store.deserialize_cdr(bag_io.trial_record_cdr(orphan, STAMP_NS, store),
+                                "tensegrity_msgs/msg/TrialRecord")  # fmt: skip
+    assert (msg.parent_trial_id, msg.robot) == (-1, "")
+    back = record_from_message_dict(bag_io.to_plain(msg))
+    assert (back.parent_trial_id, back.robot) == (None, "")
+    parent_zero = record_from_message_dict({**bag_io.to_plain(msg), "parent_trial_id": 0})
+    assert parent_zero.parent_trial_id == 0  # trial 0 is a parent like any other
+
+
+def test_a_message_from_before_parent_and_robot_reads_with_their_defaults() -> None:
+    store = bag_io.typestore()
+    d = bag_io.to_plain(store.deserialize_cdr(bag_io.trial_record_cdr(RECORD, STAMP_NS, store),
+                                              "tensegrity_msgs/msg/TrialRecord"))  # fmt: skip
+    del d["parent_trial_id"], d["robot"]
+    old = record_from_message_dict(d)
+    assert (old.parent_trial_id, old.robot) == (None, "")
+    assert (old.trial_id, old.parameters, old.fitness) == (42, (12, 200, 255), 1.25)
 
 
 def _plain(value: Any) -> Any:

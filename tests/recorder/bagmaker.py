@@ -15,6 +15,46 @@ RBA = "tensegrity_msgs/msg/RigidBodyArray"
 TRIAL = "tensegrity_msgs/msg/TrialRecord"
 
 
+#: tensegrity_msgs/TrialRecord as recorded before ``parent_trial_id`` and ``robot`` existed
+LEGACY_TRIAL_RECORD = """\
+uint8 STATUS_OK = 0
+uint8 STATUS_SKIPPED_BELOW_THRESHOLD = 1
+uint8 STATUS_TRACKING_LOST = 2
+uint8 STATUS_DRIVER_FAULT = 3
+uint8 STATUS_ABORTED = 4
+uint8 STATUS_SIM_FAULT = 5
+std_msgs/Header header
+string experiment_id
+uint32 trial_id
+string protocol
+string phase
+string arm
+uint8[] parameters
+float64 duration
+uint8 status
+string status_detail
+Behavior behavior
+float64 fitness
+int32 bin
+int32[] bin_index
+bool out_of_bounds
+bool new_elite
+builtin_interfaces/Time motors_on
+builtin_interfaces/Time motors_off
+"""
+
+
+def legacy_typestore() -> Any:
+    """Our typestore, but with the TrialRecord of older bags (no parent_trial_id, no robot)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg(LEGACY_TRIAL_RECORD, TRIAL))
+    base = bag_io.typestore()
+    store.register({k: v for k, v in base.fielddefs.items() if k not in store.fielddefs})
+    return store
+
+
 def _t(store: Any, name: str) -> Any:
     return store.types[name]
 
@@ -58,7 +98,11 @@ def rigid_body_array(store: Any, seconds: float, frame: int, n_bodies: int = 3) 
     )
 
 
-def trial_record(store: Any, experiment_id: str, trial_id: int, dx: float = 0.123) -> Any:
+def trial_record(store: Any, experiment_id: str, trial_id: int, dx: float = 0.123,
+                 parent_trial_id: int = -1, robot: str = "") -> Any:  # fmt: skip
+    """A TrialRecord of ``store``'s definition (a legacy one: without the newer fields)."""
+    newer = {"parent_trial_id": parent_trial_id, "robot": robot}
+    known = _t(store, TRIAL).__dataclass_fields__
     behavior = _t(store, "tensegrity_msgs/msg/Behavior")(
         dx=dx,
         dy=-0.05,
@@ -89,6 +133,7 @@ def trial_record(store: Any, experiment_id: str, trial_id: int, dx: float = 0.12
         new_elite=True,
         motors_on=stamp(store, 1.0),
         motors_off=stamp(store, 2.0),
+        **{k: v for k, v in newer.items() if k in known},
     )
 
 
@@ -100,9 +145,15 @@ def write_trial_bag(
     status: int = 0,
     with_record: bool = True,
     extra: dict[str, str] | None = None,
+    store: Any = None,
+    parent_trial_id: int = -1,
+    robot: str = "",
 ) -> Path:
-    """A bag like trial_recorder writes: rigid bodies at 100 Hz and the TrialRecord."""
-    store = bag_io.typestore()
+    """A bag like trial_recorder writes: rigid bodies at 100 Hz and the TrialRecord.
+
+    ``store``: the typestore it is recorded with (:func:`legacy_typestore`: an older bag's).
+    """
+    store = store if store is not None else bag_io.typestore()
     meta = {
         "experiment_id": experiment_id,
         "trial_id": str(trial_id),
@@ -117,7 +168,9 @@ def write_trial_bag(
         writer.write("/mocap/rigid_bodies", int(t * 1e9) + 500_000, raw)
     if with_record:
         writer.add_topic("/qd/trial", TRIAL)
-        raw = store.serialize_cdr(trial_record(store, experiment_id, trial_id), TRIAL)
+        record = trial_record(store, experiment_id, trial_id, parent_trial_id=parent_trial_id,
+                              robot=robot)  # fmt: skip
+        raw = store.serialize_cdr(record, TRIAL)
         writer.write("/qd/trial", int(3e9), raw)
     writer.close(status, "test abort" if status == bag_io.STATUS_ABORTED else "")
     return path

@@ -281,3 +281,41 @@ def test_raw_messages_and_to_plain(tmp_path: Path) -> None:
     assert [r[0] for r in raws] == ["/mocap/rigid_bodies"] * 3
     assert raws[0][1] == RBA and isinstance(raws[0][3], bytes)
     assert bag_io.to_plain(np.array([1, 2], dtype=np.uint8)) == [1, 2]
+
+
+def test_a_bag_names_the_trial_s_parent_and_robot(tmp_path: Path) -> None:
+    from tensegrity_qd.io.bag_sets import trial_record_of
+
+    path = write_trial_bag(tmp_path / "trial_000003", parent_trial_id=1, robot="robot_2",
+                           extra={"robot": "robot_9", "slot": "7"})  # fmt: skip
+    bag = bag_io.read_trial_bag(path)
+    assert bag.trial_record is not None
+    assert (bag.trial_record["parent_trial_id"], bag.trial_record["robot"]) == (1, "robot_2")
+    record = trial_record_of(bag)
+    assert record is not None
+    assert (record.parent_trial_id, record.robot, record.slot) == (1, "robot_2", 7)  # message's robot
+    assert record.told_ns == 2_500_000_000  # the header stamp: the planner's tell time
+
+
+def test_a_bag_recorded_before_parent_and_robot_existed_still_reads(tmp_path: Path) -> None:
+    from recorder.bagmaker import legacy_typestore
+
+    from tensegrity_qd.io.bag_sets import trial_record_of
+    from tensegrity_qd.io.messages import records_from_bags
+
+    store = legacy_typestore()
+    assert "robot" not in store.types["tensegrity_msgs/msg/TrialRecord"].__dataclass_fields__
+    old = write_trial_bag(tmp_path / "bags" / "trial_000003", store=store, trial_id=3,
+                          extra={"robot": "robot_1"})  # fmt: skip
+    write_trial_bag(tmp_path / "bags" / "trial_000004", trial_id=4, parent_trial_id=3)  # a new one beside it
+    bag = bag_io.read_trial_bag(old)
+    assert bag.trial_record is not None and "parent_trial_id" not in bag.trial_record
+    assert bag.trial_record["trial_id"] == 3 and bag.trial_record["behavior"]["dx"] == pytest.approx(0.123)
+    record = trial_record_of(bag)
+    assert record is not None
+    assert (record.parent_trial_id, record.robot) == (None, "robot_1")  # robot: the metadata's
+    records, bags = records_from_bags(tmp_path)
+    assert [(r.trial_id, r.parent_trial_id, r.robot) for r in records] == [
+        (3, None, "robot_1"), (4, 3, "")]
+    assert len(bags) == 2
+    assert bag.topics == {"/mocap/rigid_bodies": 50, "/qd/trial": 1}

@@ -660,7 +660,9 @@ def run_demo(
                   flush=True)  # fmt: skip
         # The bar stays at the bottom; the planner's per-trial lines and any node's errors
         # print above it.
-        with experiment_progress(exp_dir, total) as console:
+        reeval = reeval_values(args) if not study else {}
+        with experiment_progress(exp_dir, total, reeval_k=reeval.get("reeval_k", 0),
+                                 reeval_budget=reeval.get("reeval_budget", 0)) as console:  # fmt: skip
             runner = GraphRunner(
                 nodes,
                 params_files,

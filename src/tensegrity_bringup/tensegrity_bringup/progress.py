@@ -21,26 +21,54 @@ from tqdm import tqdm  # type: ignore[import-untyped]
 
 GRID_CELLS = 12 * 12 * 6
 SHARED = "shared"
+REEVAL = "reevaluation"  # the re-evaluation phase (tensegrity_qd.core.PHASE_REEVAL)
 STATUS_OK, STATUS_SKIPPED = 0, 1  # TrialRecord status values (tensegrity_qd.core.Status)
 
 
 def arm_stats(
     records: list[dict[str, Any]], cells: int = GRID_CELLS
 ) -> dict[str, tuple[float, float]]:
-    """(coverage, QD score) per arm from trial records (OK trials with a bin only)."""
+    """(coverage, QD score) per arm from trial records (OK search trials with a bin only)."""
+    return {arm: (len(best) / cells, sum(best.values())) for arm, best in _elites(records).items()}
+
+
+def _elites(records: list[dict[str, Any]]) -> dict[str, dict[int, float]]:
+    """Per arm, the best fitness of every filled bin (re-evaluation trials fill none)."""
     arms = sorted({str(r.get("arm", "")) for r in records} - {SHARED, ""}) or [SHARED]
-    out: dict[str, tuple[float, float]] = {}
+    out: dict[str, dict[int, float]] = {}
     for arm in arms:
         best: dict[int, float] = {}
         for r in records:
             fitness = r.get("fitness")
-            if r.get("arm") not in (arm, SHARED) or r.get("status") != 0 or fitness is None:
+            if (r.get("arm") not in (arm, SHARED) or r.get("status") != 0 or fitness is None
+                    or r.get("phase") == REEVAL):  # fmt: skip
                 continue
             b = int(r.get("bin", -1))
             if b >= 0 and math.isfinite(float(fitness)):
                 best[b] = max(best.get(b, -math.inf), float(fitness))
-        out[arm] = (len(best) / cells, sum(best.values()))
+        out[arm] = best
     return out
+
+
+def reeval_trials(
+    records: list[dict[str, Any]], k: int, budget: int = 0, checkpoint: Path | None = None
+) -> int:
+    """Re-evaluation trials (slots) of the budget: ``k`` re-runs of every final elite.
+
+    The checkpoint's fixed plan (a fleet's) when it has one; else ``k`` times the elites the
+    records' archives hold now (exact once the search is over), at most ``budget // k`` elites.
+    """
+    if k < 1:
+        return 0
+    if checkpoint is not None:
+        with contextlib.suppress(OSError, ValueError, TypeError):
+            plan = json.loads(checkpoint.read_text()).get("reeval_plan")
+            if isinstance(plan, list):
+                return len(plan)
+    elites = sum(len(best) for best in _elites(records).values())
+    if budget > 0:
+        elites = min(elites, budget // k)
+    return k * elites
 
 
 class _TqdmWriter:
@@ -92,18 +120,31 @@ def read_records(path: Path) -> list[dict[str, Any]]:
 
 
 @contextlib.contextmanager
-def experiment_progress(exp_dir: Path, total: int, period: float = 0.5) -> Iterator[IO[str]]:
-    """Show a bar of budget slots while the body runs; yields a stream for node output."""
+def experiment_progress(
+    exp_dir: Path, total: int, period: float = 0.5, reeval_k: int = 0, reeval_budget: int = 0
+) -> Iterator[IO[str]]:
+    """Show a bar of budget slots while the body runs; yields a stream for node output.
+
+    ``total``: the search's slots; with ``reeval_k`` the bar's total adds the re-evaluation's
+    (:func:`reeval_trials`: it grows with the archive, exact from the search's end).
+    """
     path, checkpoint = exp_dir / "trials.jsonl", exp_dir / "checkpoint.json"
     records = read_records(path)
     initial = slots_done(records, checkpoint)  # a resumed experiment starts where it was
-    bar = tqdm(total=total, initial=initial, unit="slot", dynamic_ncols=True, desc="slots",
-               smoothing=0.05)  # fmt: skip
+
+    def bar_total(records: list[dict[str, Any]]) -> int:
+        return total + reeval_trials(records, reeval_k, reeval_budget, checkpoint)
+
+    bar = tqdm(total=bar_total(records), initial=initial, unit="slot", dynamic_ncols=True,
+               desc="slots", smoothing=0.05)  # fmt: skip
     stop = threading.Event()
 
     def show(seen: int) -> int:
         records = read_records(path)
         done = slots_done(records, checkpoint)
+        if (new_total := bar_total(records)) != bar.total:
+            bar.total = new_total
+            bar.refresh()
         if done != seen:
             bar.update(done - seen)
         stats = arm_stats(records)

@@ -52,7 +52,8 @@ from tensegrity_qd.core import (
     arms_of,
     fitness,
 )
-from tensegrity_qd.core.corrected import Corrected, correct, reruns_by_parameters
+from tensegrity_qd.core.corrected import Corrected, correct, reruns_of
+from tensegrity_qd.core.records import tell_order
 
 RecordLike = TrialRecordData | Mapping[str, Any]
 ARM_PHASE = {ARM_MAP_ELITES: PHASE_MUTATION, ARM_RANDOM: PHASE_RANDOM}
@@ -93,7 +94,8 @@ class ReportPaths:
 
 
 def _records(records: Iterable[RecordLike]) -> list[TrialRecordData]:
-    return sorted((TrialRecordData.coerce(r) for r in records), key=lambda r: r.trial_id)
+    """The records in tell order (the planner's archive order; trial-id order for one robot)."""
+    return tell_order(TrialRecordData.coerce(r) for r in records)
 
 
 def _protocol(recs: Sequence[TrialRecordData], protocol: str | None) -> str:
@@ -124,12 +126,12 @@ def corrected_archives(
     final = archives_from_records(recs, spec, proto, archive, archive_options)
     out = {}
     for arm, a in final.items():
-        runs = [(r.parameters, (r.dx, r.dy, r.dpsi) if r.status == STATUS_OK else None)
-                for r in recs if r.phase == PHASE_REEVAL and r.arm == arm
+        runs = [r for r in recs if r.phase == PHASE_REEVAL and r.arm == arm
                 and r.status != STATUS_SKIPPED]  # fmt: skip
         if runs:
-            out[arm] = correct(a, reruns_by_parameters(runs))
+            out[arm] = correct(a, *reruns_of(runs))
     return out
+
 
 
 def rebuild_records(
@@ -262,16 +264,19 @@ def rerun_rows(
 ) -> list[RerunRow]:  # fmt: skip
     """Per robot and arm, its re-evaluation trials and how many landed in their elite's bin.
 
-    From what the bags hold: a re-run's elite is the final elite with its parameters (as
-    :func:`~tensegrity_qd.core.corrected.correct` groups them), in the shared archive or, with
-    ``archive_scope`` ``per_robot``, in the robot's own. Robots differ (built by hand): a robot
-    that repeats the repertoire less often than the others shows here.
+    From what the bags hold: a re-run's elite is the trial its record names
+    (``parent_trial_id``; a hit lands in the bin that trial reached); a re-run of an older bag
+    that names none is matched by its parameters to the final elites holding them, in the
+    shared archive or, with ``archive_scope`` ``per_robot``, in the robot's own. Robots differ
+    (built by hand): a robot that repeats the repertoire less often than the others shows here.
     """
     recs = _records(records)
     proto = _protocol(recs, protocol)
     search = [r for r in recs if r.phase != PHASE_REEVAL]
     pooled = archives_from_records(search, spec, proto, archive, archive_options)
     probe = Archive(spec)
+    reached = {r.trial_id: probe.index(r.dx, r.dy, r.dpsi)[0] for r in search
+               if r.status == STATUS_OK}  # fmt: skip
     groups: dict[tuple[str, str], list[TrialRecordData]] = {}
     for r in recs:
         if r.phase == PHASE_REEVAL and r.status != STATUS_SKIPPED:
@@ -286,9 +291,12 @@ def rerun_rows(
         for e in final[arm].elites() if arm in final else ():
             bins.setdefault(tuple(e.parameters), set()).add(e.bin)  # type: ignore[arg-type]
         ok = [r for r in runs if r.status == STATUS_OK]
-        hits = sum(probe.index(r.dx, r.dy, r.dpsi)[0] in bins.get(r.parameters, set()) for r in ok)
-        rows.append(RerunRow(robot, arm, len(runs), len(ok), hits,
-                             len({r.parameters for r in runs})))  # fmt: skip
+        hits = sum(probe.index(r.dx, r.dy, r.dpsi)[0] in (
+            bins.get(r.parameters, set()) if r.parent_trial_id is None
+            else {reached.get(r.parent_trial_id, -1)}) for r in ok)  # fmt: skip
+        elites = {("id", r.parent_trial_id) if r.parent_trial_id is not None
+                  else ("p", r.parameters) for r in runs}  # fmt: skip
+        rows.append(RerunRow(robot, arm, len(runs), len(ok), hits, len(elites)))
     return rows
 
 

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import json
 import sys
 from collections.abc import Sequence
@@ -44,6 +43,7 @@ from tensegrity_qd.io import (
     load_scheduler,
     record_from_message_dict,
 )
+from tensegrity_qd.io.messages import with_bag_metadata
 
 STRICT_FAILED = 3  # exit status: report written, but the experiment is not complete and clean
 
@@ -90,9 +90,8 @@ def read_bags(folder: Path) -> tuple[dict[int, TrialRecordData | None], list[Tri
             print(f"report: skipping {item.path}: no TrialRecord in the bag", file=sys.stderr)
             records[item.trial_id] = None
             continue
-        record = record_from_message_dict(item.trial_record)
-        robot = str(item.metadata.get("robot", ""))  # a fleet's: the robot that ran it
-        records[record.trial_id] = dataclasses.replace(record, robot=robot) if robot else record
+        record = with_bag_metadata(record_from_message_dict(item.trial_record), item)
+        records[record.trial_id] = record
     return records, bags, problems
 
 

@@ -7,9 +7,11 @@ two elites whose medians share a bin keep the fitter. Its coverage and QD score 
 *corrected* coverage and QD score; an elite *reproduces* when at least half of its re-runs land
 in the bin it was reported in (the ``study`` command's reproducible bins). ROS-free.
 
-Re-runs are grouped by parameters ``p``: a re-run of ``p`` tells about every elite holding ``p``
-(the same parameters are the same behavior distribution), so a report needs no more than each
-trial's parameters and behavior, as the bags hold them.
+A re-run names the elite it re-runs (its record's ``parent_trial_id``, in the bags too): it
+counts for that elite alone. Re-runs that name none (bags recorded before the message had the
+field) are grouped by parameters ``p``: such a re-run of ``p`` tells about every elite holding
+``p`` (the same parameters are the same behavior distribution; ambiguous only when two elites
+share parameters).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tensegrity_qd.core.archive import Archive, EliteEntry
+from tensegrity_qd.core.records import Status, TrialRecordData
 
 Behavior = tuple[float, float, float]
 Params = tuple[int, int, int]
@@ -111,19 +114,23 @@ class Corrected:
 
 
 def correct(
-    archive: Archive, reruns: Mapping[Params, Sequence[Behavior | None]]
-) -> Corrected:
-    """Corrected archive of ``archive`` from the re-runs of its elites' parameters.
+    archive: Archive, reruns: Mapping[Params, Sequence[Behavior | None]],
+    by_elite: Mapping[int, Sequence[Behavior | None]] | None = None,
+) -> Corrected:  # fmt: skip
+    """Corrected archive of ``archive`` from the re-runs of its elites.
 
-    ``reruns[p]``: the behavior of every re-run of ``p`` (None for a failed re-run: a lab fault,
-    retried by the scheduler, so it neither counts for nor against the elite). An elite without
-    a re-run that has a behavior is not in the corrected archive (nothing says it repeats).
+    ``reruns[p]``: the behavior of every re-run of ``p`` that names no elite (None for a failed
+    re-run: a lab fault, retried by the scheduler, so it neither counts for nor against the
+    elite); ``by_elite[trial id]``: the re-runs of the elite found by that trial (its own
+    only). An elite without a re-run that has a behavior is not in the corrected archive
+    (nothing says it repeats).
     """
     corrected = Archive(archive.spec)
     checks = []
     k = 0
+    named = by_elite or {}
     for e in archive.elites():
-        runs_all = list(reruns.get(e.parameters, ()))
+        runs_all = [*named.get(e.trial_id, ()), *reruns.get(e.parameters, ())]
         runs = tuple(b for b in runs_all if b is not None)
         k = max(k, len(runs))
         hits = sum(1 for b in runs if archive.index(*b)[0] == e.bin)
@@ -187,3 +194,22 @@ def reruns_by_parameters(trials: Iterable[tuple[Params, Behavior | None]]) -> di
     for p, b in trials:
         out.setdefault((int(p[0]), int(p[1]), int(p[2])), []).append(b)
     return out
+
+
+def reruns_of(
+    runs: Iterable[TrialRecordData],
+) -> tuple[dict[Params, list[Behavior | None]], dict[int, list[Behavior | None]]]:
+    """Re-run records' behaviors (None: not OK) for :func:`correct`: unnamed ones, by elite.
+
+    A re-run names its elite by ``parent_trial_id``; one that names none (a bag recorded before
+    the field) is grouped by its parameters.
+    """
+    by_elite: dict[int, list[Behavior | None]] = {}
+    unnamed: list[tuple[Params, Behavior | None]] = []
+    for r in runs:
+        b = (r.dx, r.dy, r.dpsi) if r.status == Status.OK else None
+        if r.parent_trial_id is not None:
+            by_elite.setdefault(r.parent_trial_id, []).append(b)
+        else:
+            unnamed.append((r.parameters, b))
+    return reruns_by_parameters(unnamed), by_elite

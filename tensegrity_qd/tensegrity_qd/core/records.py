@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, fields
 from enum import IntEnum, StrEnum
 from typing import Any
@@ -170,10 +170,14 @@ class TrialRecordData:
     first_frame: float = math.nan  # first mocap frame the behavior used (s); NaN: none
     last_frame: float = math.nan  # last mocap frame the behavior used (s)
     robot: str = ""  # the fleet robot (namespace) that ran it; "" = the one robot (not written)
+    #: the planner's tell time (ns, the /qd/trial header stamp) as read from a bag; 0: not known
+    #: (a record the planner holds: its list order is the tell order). Not written when 0.
+    told_ns: int = 0
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready mapping (NaN as null; ``robot`` only when set: one robot's are as before)."""
-        d = {name: getattr(self, name) for name in _RECORD_FIELDS if name != "robot" or self.robot}
+        """JSON-ready mapping (NaN as null; ``robot``, ``told_ns`` only when set: as before)."""
+        d = {name: getattr(self, name) for name in _RECORD_FIELDS
+             if name not in _OPTIONAL_FIELDS or getattr(self, name)}  # fmt: skip
         d["parameters"] = list(self.parameters)
         d["bin_index"] = list(self.bin_index)
         for k in _NAN_FIELDS:
@@ -222,7 +226,31 @@ def record_message_fields(r: TrialRecordData) -> dict[str, Any]:
         "fitness": float(r.fitness), "bin": int(r.bin), "bin_index": [int(v) for v in r.bin_index],
         "out_of_bounds": bool(r.out_of_bounds), "new_elite": bool(r.new_elite),
         "motors_on": float(r.motors_on), "motors_off": float(r.motors_off),
+        "parent_trial_id": -1 if r.parent_trial_id is None else int(r.parent_trial_id),
+        "robot": r.robot,
     }  # fmt: skip
 
 
+def tell_order(records: Iterable[TrialRecordData]) -> list[TrialRecordData]:
+    """Records in the order the planner told them, as far as the records know it.
+
+    A fleet's planner fills its archives in tell order (results as they come), which is not
+    trial-id order; an order-sensitive archive (``deep_grid``, ``adaptive``; the grid on exact
+    fitness ties) rebuilds to the planner's only in that order. Sorted by ``told_ns`` (the
+    /qd/trial header stamp a bag holds), equal stamps (a deterministic round told at one lab
+    instant) by slot (the round's tell order), then trial id; a record without a stamp (0) is
+    placed right after the trial before it by id. Without any stamp (the planner's own
+    records): trial-id order, which is the tell order of one robot.
+    """
+    by_id = sorted(records, key=lambda r: r.trial_id)
+    keyed: list[tuple[tuple[int, int, int], TrialRecordData]] = []
+    last = 0
+    for r in by_id:
+        last = r.told_ns if r.told_ns > 0 else last
+        keyed.append(((last, r.slot if last else 0, r.trial_id), r))
+    keyed.sort(key=lambda item: item[0])
+    return [r for _, r in keyed]
+
+
 _RECORD_FIELDS = tuple(f.name for f in fields(TrialRecordData))
+_OPTIONAL_FIELDS = frozenset({"robot", "told_ns"})

@@ -130,23 +130,60 @@ def typestore() -> Any:
     return store
 
 
-def _bag_typestore(connections: Iterable[Any]) -> Any:
-    """The shared typestore, plus any type only the bag's embedded schemas define."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+@lru_cache(maxsize=64)
+def _schema_types(msgtype: str, text: str) -> dict[str, Any]:
+    """The types a bag's embedded ros2msg schema defines ({} when it does not parse)."""
+    from rosbags.typesys import get_types_from_msg
+
+    try:
+        return dict(get_types_from_msg(text, msgtype))
+    except Exception:
+        return {}
+
+
+@lru_cache(maxsize=16)
+def _store_with(own: tuple[tuple[str, str], ...]) -> Any:
+    """A Jazzy typestore: the bag's definitions in ``own`` ((msgtype, schema)), then ours."""
+    from rosbags.typesys import Stores, get_typestore
 
     try:
         base = typestore()
     except FileNotFoundError:
         base = get_typestore(Stores.ROS2_JAZZY)
-    missing = [c for c in connections if c.msgtype not in base.fielddefs]
-    if not missing:
-        return base
     store = get_typestore(Stores.ROS2_JAZZY)
-    store.register({k: base.fielddefs[k] for k in base.fielddefs if k not in store.fielddefs})
-    for conn in missing:
-        if conn.msgdef and conn.msgdef.data:
-            store.register(get_types_from_msg(conn.msgdef.data, conn.msgtype))
+    types: dict[str, Any] = {}
+    for msgtype, text in own:
+        types.update(_schema_types(msgtype, text))
+    store.register({k: v for k, v in types.items() if k not in store.fielddefs})
+    store.register({k: v for k, v in base.fielddefs.items() if k not in store.fielddefs})
     return store
+
+
+def _bag_typestore(connections: Iterable[Any]) -> Any:
+    """The shared typestore, or one with the bag's embedded schemas where they differ from it.
+
+    A type the shared store lacks, or one of ours the bag recorded with another definition (a
+    bag recorded before a field was added: its CDR has the old layout), is decoded with the
+    bag's own schema.
+    """
+    from rosbags.typesys import Stores, get_typestore
+
+    try:
+        base = typestore()
+    except FileNotFoundError:
+        base = get_typestore(Stores.ROS2_JAZZY)
+    own = []
+    for conn in connections:
+        text = conn.msgdef.data if conn.msgdef else ""
+        if not text:
+            continue
+        if conn.msgtype not in base.fielddefs:
+            own.append((conn.msgtype, text))
+        elif conn.msgtype.startswith(f"{MSG_PACKAGE}/"):
+            types = _schema_types(conn.msgtype, text)
+            if any(base.fielddefs.get(k) != v for k, v in types.items() if k.startswith(MSG_PACKAGE)):
+                own.append((conn.msgtype, text))
+    return _store_with(tuple(sorted(set(own)))) if own else base
 
 
 # --------------------------------------------------------------------------------------------

@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import contextlib
 import math
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from tensegrity_qd.core.records import TrialRecordData
 from tensegrity_qd.io.bag_io import BagError, TrialBag, iter_experiment_bags, read_trial_bag
-from tensegrity_qd.io.messages import record_from_message_dict
+from tensegrity_qd.io.messages import record_from_message_dict, with_bag_metadata
 
 # --------------------------------------------------------------------------------------------
 # Finding bags
@@ -88,15 +86,10 @@ def collect_bags(paths: Iterable[Path | str]) -> tuple[list[TrialBag], list[BagP
 
 
 def trial_record_of(bag: TrialBag) -> TrialRecordData | None:
-    """The bag's TrialRecord as TrialRecordData (attempt/slot from the metadata), or None."""
+    """The bag's TrialRecord as TrialRecordData (:func:`with_bag_metadata`), or None."""
     if bag.trial_record is None:
         return None
-    record = record_from_message_dict(bag.trial_record)
-    extra: dict[str, Any] = {}
-    for key in ("attempt", "slot"):
-        with contextlib.suppress(KeyError, ValueError):
-            extra[key] = int(bag.metadata[key])
-    return replace(record, **extra) if extra else record
+    return with_bag_metadata(record_from_message_dict(bag.trial_record), bag)
 
 
 def window_ns(bag: TrialBag) -> tuple[int, int] | None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import math
 import sys
 from collections.abc import Mapping
@@ -10,11 +12,15 @@ from typing import Any
 
 from tensegrity_qd.core.records import TrialRecordData
 from tensegrity_qd.io.bag_io import BagError, TrialBag, iter_experiment_bags
-from tensegrity_qd.io.stamps import stamp_seconds_or_nan
+from tensegrity_qd.io.stamps import stamp_ns, stamp_seconds_or_nan
 
 
 def record_from_message_dict(d: Mapping[str, Any]) -> TrialRecordData:
-    """TrialRecordData from a TrialRecord message decoded to a dict (nested ``behavior``)."""
+    """TrialRecordData from a TrialRecord message decoded to a dict (nested ``behavior``).
+
+    ``told_ns``: the header stamp (the planner's tell time). Bags recorded before
+    ``parent_trial_id`` / ``robot`` existed lack them: None and "".
+    """
     behavior = d.get("behavior") or {}
     if not isinstance(behavior, Mapping):
         keys = ("dx", "dy", "dpsi", "tracking_quality", "frames", "dropped_frames", "start", "end")
@@ -45,14 +51,40 @@ def record_from_message_dict(d: Mapping[str, Any]) -> TrialRecordData:
         "motors_off": stamp_seconds_or_nan(d.get("motors_off")),
         "first_frame": stamp_seconds_or_nan(behavior.get("start")),
         "last_frame": stamp_seconds_or_nan(behavior.get("end")),
+        "parent_trial_id": parent if (parent := int(d.get("parent_trial_id", -1))) >= 0 else None,
+        "robot": str(d.get("robot", "")),
+        "told_ns": _header_ns(d.get("header")),
     }
     return TrialRecordData.from_mapping(flat)
+
+
+def with_bag_metadata(record: TrialRecordData, bag: TrialBag) -> TrialRecordData:
+    """``record`` with what only its bag's metadata holds: attempt, slot and (older bags) robot.
+
+    The robot is the message's when it names one.
+    """
+    extra: dict[str, Any] = {}
+    for key in ("attempt", "slot"):
+        with contextlib.suppress(KeyError, ValueError):
+            extra[key] = int(bag.metadata[key])
+    if not record.robot and bag.metadata.get("robot"):
+        extra["robot"] = str(bag.metadata["robot"])
+    return dataclasses.replace(record, **extra) if extra else record
+
+
+def _header_ns(header: Any) -> int:
+    """The stamp (ns) of a decoded header (dict or message); 0 when absent."""
+    stamp = header.get("stamp") if isinstance(header, Mapping) else getattr(header, "stamp", None)
+    return 0 if stamp is None else stamp_ns(stamp)
 
 
 def records_from_bags(
     folder: Path, err: object = sys.stderr
 ) -> tuple[list[TrialRecordData], list[TrialBag]]:
-    """Trial records of every readable bag (sorted by trial id); problems printed to `err`."""
+    """Trial records of every readable bag (sorted by trial id); problems printed to `err`.
+
+    Each with its bag's metadata (:func:`with_bag_metadata`).
+    """
     records: dict[int, TrialRecordData] = {}
     bags: list[TrialBag] = []
     for item in iter_experiment_bags(folder):
@@ -63,6 +95,6 @@ def records_from_bags(
         if item.trial_record is None:
             print(f"report: skipping {item.path}: no TrialRecord in the bag", file=err)  # type: ignore[call-overload]
             continue
-        record = record_from_message_dict(item.trial_record)
+        record = with_bag_metadata(record_from_message_dict(item.trial_record), item)
         records[record.trial_id] = record
     return [records[k] for k in sorted(records)], bags

@@ -32,6 +32,7 @@ from tensegrity_qd.core.records import (
     PROTOCOLS,
     ProtocolName,
     TrialRecordData,
+    tell_order,
 )
 from tensegrity_qd.core.schedulers.base import Scheduler, Slot, fill_archives
 from tensegrity_qd.core.stores import check_archive, make_store
@@ -226,13 +227,16 @@ def archives_from_records(
     archive: str = "grid",
     archive_options: Mapping[str, Any] | None = None,
 ) -> dict[str, Archive]:
-    """Rebuild the reported archives implied by records (OK trials only, in trial order).
+    """Rebuild the reported archives implied by records (OK trials only, in tell order).
+
+    Tell order (:func:`~tensegrity_qd.core.records.tell_order`): the order the planner filled
+    its archives in, from the records' tell stamps (bags) — a fleet's is not trial-id order.
 
     Shared-arm trials feed every archive of the protocol (taken from the records when
     ``protocol`` is None). ``archive``: the MAP-Elites arm's store kind (the random arm's is
     always the plain grid); re-evaluation-phase records feed none.
     """
-    recs = sorted((TrialRecordData.coerce(r) for r in records), key=lambda r: r.trial_id)
+    recs = tell_order(TrialRecordData.coerce(r) for r in records)
     if protocol is None:
         protocols = {r.protocol for r in recs}
         if len(protocols) > 1:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from tensegrity_bringup.progress import retries, slots_done
+from tensegrity_bringup.progress import arm_stats, reeval_trials, retries, slots_done
 
 
 def rec(slot: int, status: int, attempt: int = 0) -> dict[str, object]:
@@ -29,3 +29,25 @@ def test_checkpoint_counter_is_exact(tmp_path: Path) -> None:
     assert slots_done(records, checkpoint) == 2
     checkpoint.write_text("{not json")
     assert slots_done(records, checkpoint) == 1
+
+
+def elite(slot: int, arm: str, bin_: int, phase: str = "mutation") -> dict[str, object]:
+    return {"slot": slot, "status": 0, "arm": arm, "bin": bin_, "fitness": 0.5, "phase": phase}
+
+
+def test_the_bar_counts_k_reruns_of_every_elite(tmp_path: Path) -> None:
+    # shared bins 1, 2 feed both arms; map_elites adds bin 3; random re-finds bin 2
+    records = [elite(0, "shared", 1), elite(1, "shared", 2), elite(2, "map_elites", 3),
+               elite(3, "random", 2)]  # fmt: skip
+    assert reeval_trials(records, 0) == 0
+    assert reeval_trials(records, 2) == 2 * (3 + 2)  # 3 elites + 2 elites, k = 2
+    # re-runs fill no bin: the total does not grow during the re-evaluation
+    assert reeval_trials([*records, elite(4, "map_elites", 9, "reevaluation")], 2) == 10
+    assert reeval_trials(records, 2, budget=7) == 2 * 3  # budget // k elites
+    checkpoint = tmp_path / "checkpoint.json"
+    checkpoint.write_text(json.dumps({"slot": 4, "reeval_plan": [["map_elites", 2, "r"]] * 4}))
+    assert reeval_trials(records, 2, checkpoint=checkpoint) == 4  # a fleet's fixed plan
+    checkpoint.write_text(json.dumps({"slot": 4, "reeval_plan": None}))
+    assert reeval_trials(records, 2, checkpoint=checkpoint) == 10
+    assert arm_stats([*records, elite(4, "map_elites", 9, "reevaluation")])["map_elites"][0] == (
+        3 / 864)  # re-runs are not coverage

@@ -184,6 +184,7 @@ def test_a_repaired_bag_gets_its_record_from_the_checkpoint(tmp_path: Path) -> N
     got = record_from_message_dict(bag.trial_record)
     want = record.to_dict()
     want.pop("slot")  # not a TrialRecord field: the bag's metadata names the slot
-    assert {k: v for k, v in got.to_dict().items() if k != "slot"} == want  # field by field
+    assert got.told_ns == result.last_log_time_ns  # stamped at the bag's last message
+    assert {k: v for k, v in got.to_dict().items() if k not in ("slot", "told_ns")} == want  # field by field
     assert bag_io.read_with_mcap(crashed)[bag_io.TRIAL_TOPIC] == 1  # the independent reader too
     writer.close(0)

@@ -319,3 +319,42 @@ def test_a_bag_recorded_before_parent_and_robot_existed_still_reads(tmp_path: Pa
         (3, None, "robot_1"), (4, 3, "")]
     assert len(bags) == 2
     assert bag.topics == {"/mocap/rigid_bodies": 50, "/qd/trial": 1}
+
+
+@pytest.mark.parametrize("with_record", [True, False])
+def test_an_older_bag_left_unclosed_is_repaired_in_its_own_format(
+    tmp_path: Path, with_record: bool
+) -> None:
+    """A recorder of the older format killed mid-bag: the repair keeps the bag's own schema (its
+    CDR has that layout), and the checkpoint's record it adds is written in that layout."""
+    from recorder.bagmaker import TRIAL, legacy_typestore, trial_record
+
+    from tensegrity_qd.core.records import TrialRecordData
+    from tensegrity_qd.io.bag_sets import trial_record_of
+
+    store = legacy_typestore()
+    path = tmp_path / "trial_000003"
+    writer = bag_io.TrialBagWriter(path, {"experiment_id": "exp1", "trial_id": "3",
+                                          "parameters": "[10, 200, 30]"}, store)  # fmt: skip
+    writer.add_topic("/mocap/rigid_bodies", RBA)
+    writer.add_topic("/qd/trial", TRIAL)
+    for i in range(20):
+        raw = store.serialize_cdr(rigid_body_array(store, 1.0 + i * 0.01, i), RBA)
+        writer.write("/mocap/rigid_bodies", int((1.0 + i * 0.01) * 1e9), raw)
+    if with_record:
+        writer.write("/qd/trial", int(2.5e9), store.serialize_cdr(trial_record(store, "exp1", 3), TRIAL))
+    writer.flush()
+    crashed = tmp_path / "crashed" / "trial_000003"
+    shutil.copytree(path, crashed)
+    writer.close(0)
+    record = TrialRecordData(experiment_id="exp1", trial_id=3, protocol="paper", phase="mutation",
+                             arm="map_elites", parameters=(10, 200, 30), duration=10.0, status=0,
+                             dx=0.2, parent_trial_id=1, robot="robot_1")  # fmt: skip
+    result = bag_io.repair_bag(crashed, 0, "recording interrupted", record=record)
+    assert result.topics == {"/mocap/rigid_bodies": 20, "/qd/trial": 1}
+    got = trial_record_of(bag_io.read_trial_bag(crashed))
+    assert got is not None and got.trial_id == 3
+    # the recorded record (dx 0.123) when there was one, else the checkpoint's in the old layout
+    assert got.dx == pytest.approx(0.123 if with_record else 0.2)
+    assert (got.parent_trial_id, got.robot) == (None, "")  # the older layout has neither
+    assert bag_io.read_with_mcap(crashed)["/qd/trial"] == 1

@@ -679,14 +679,18 @@ class TrialBagWriter:
         """True once `topic` has a connection in the bag."""
         return topic in self._connections
 
-    def add_topic(self, topic: str, msgtype: str, qos: Iterable[Any] = ()) -> None:
-        """Add a connection for `topic` (msgtype 'pkg/msg/Type'; qos: rosbags Qos profiles)."""
+    def add_topic(self, topic: str, msgtype: str, qos: Iterable[Any] = (), store: Any = None) -> None:
+        """Add a connection for `topic` (msgtype 'pkg/msg/Type'; qos: rosbags Qos profiles).
+
+        ``store``: the typestore whose definition the bag embeds (default: the writer's).
+        """
         if topic in self._connections:
             return
-        if msgtype not in self._store.fielddefs:
+        store = self._store if store is None else store
+        if msgtype not in store.fielddefs:
             raise BagError(self.path, f"type {msgtype} of {topic} is unknown to the typestore")
         self._connections[topic] = self._writer.add_connection(
-            topic, msgtype, typestore=self._store, offered_qos_profiles=list(qos)
+            topic, msgtype, typestore=store, offered_qos_profiles=list(qos)
         )
         self.counts[topic] = 0
         if self._pending is not None:
@@ -818,6 +822,8 @@ def trial_record_cdr(record: Any, stamp_ns: int, store: Any) -> bytes:
         return stamp(v) if key in MESSAGE_STAMPS else v
 
     fields = record_message_fields(record)  # the planner's table (ros_messages.record_to_msg)
+    known = t[f"{MSG_PACKAGE}/msg/TrialRecord"].__dataclass_fields__  # an older bag's: fewer
+    fields = {k: v for k, v in fields.items() if k in known}
     behavior = t[f"{MSG_PACKAGE}/msg/Behavior"](
         **{k: value(k, v) for k, v in fields.pop("behavior").items()}, stream_rate_hz=0.0)
     fields["parameters"] = np.array(fields["parameters"], dtype=np.uint8)
@@ -826,6 +832,19 @@ def trial_record_cdr(record: Any, stamp_ns: int, store: Any) -> bytes:
         header=t["std_msgs/msg/Header"](stamp=stamp(stamp_ns / 1e9), frame_id=""),
         behavior=behavior, **{k: value(k, v) for k, v in fields.items()})
     return bytes(store.serialize_cdr(msg, f"{MSG_PACKAGE}/msg/TrialRecord"))
+
+
+@dataclass(frozen=True)
+class _Def:
+    data: str
+
+
+@dataclass(frozen=True)
+class _Conn:
+    """A connection's type and embedded schema, as :func:`_bag_typestore` reads them."""
+
+    msgtype: str
+    msgdef: _Def
 
 
 def repair_bag(
@@ -870,12 +889,17 @@ def repair_bag(
     work.mkdir()
     writer = TrialBagWriter(work / path.name, metadata, store=store)
     topics: dict[int, str] = {}
+    stores: dict[str, Any] = {}  # topic -> the typestore of its schema (an older bag's: its own)
     for cid, channel in channels.items():
         schema = schemas.get(channel.schema_id)
         if schema is None:
             continue
         qos_text = channel.metadata.get("offered_qos_profiles", "")
-        writer.add_topic(channel.topic, schema.name, parse_qos(qos_text) if qos_text else [])
+        text = bytes(schema.data).decode(errors="replace")
+        stores[channel.topic] = _bag_typestore(
+            [_Conn(schema.name, _Def(text))]) if text else writer._store  # fmt: skip
+        writer.add_topic(channel.topic, schema.name, parse_qos(qos_text) if qos_text else [],
+                         stores[channel.topic])  # fmt: skip
         topics[cid] = channel.topic
     newest = 0
     for cid, log_time, data in messages:
@@ -887,7 +911,7 @@ def repair_bag(
     if record is not None and not writer.counts.get(TRIAL_TOPIC):
         if TRIAL_TOPIC not in writer._connections:
             writer.add_topic(TRIAL_TOPIC, f"{MSG_PACKAGE}/msg/TrialRecord", [])
-        cdr = trial_record_cdr(record, newest, writer._store)
+        cdr = trial_record_cdr(record, newest, stores.get(TRIAL_TOPIC, writer._store))
         writer._writer.write(writer._connections[TRIAL_TOPIC], newest, cdr)
         writer.counts[TRIAL_TOPIC] = 1
     writer.close(status, reason, {"repaired": "true"})

@@ -145,6 +145,7 @@ def record_message(store: Any, r: TrialRecordData, now_ns: int) -> Any:
         bin=r.bin, bin_index=np.array(r.bin_index, dtype=np.int32),
         out_of_bounds=r.out_of_bounds, new_elite=r.new_elite, motors_on=st(r.motors_on),
         motors_off=st(r.motors_off),
+        parent_trial_id=-1 if r.parent_trial_id is None else r.parent_trial_id, robot=r.robot,
     )  # fmt: skip
 
 

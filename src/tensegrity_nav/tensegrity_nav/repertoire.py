@@ -146,7 +146,12 @@ def load_repertoire(folder: str | Path, arm: str = "map_elites", corrected: bool
             f"experiment {path} has no arm {arm!r}; its arms are {sorted(archives)}"
         )
     from tensegrity_qd.core import PHASE_REEVAL, STATUS_OK
-    from tensegrity_qd.core.corrected import correct, median_behavior, reruns_by_parameters
+    from tensegrity_qd.core.corrected import (
+        correct,
+        median_behavior,
+        reruns_by_parameters,
+        reruns_of,
+    )
 
     archive = archives[arm]
     records = [r for r in experiment.records if r.status == STATUS_OK]
@@ -161,7 +166,8 @@ def load_repertoire(folder: str | Path, arm: str = "map_elites", corrected: bool
                 f"arm {arm!r} of experiment {path} has no re-evaluation trials: a corrected "
                 "repertoire needs an experiment run with reeval_k >= 1"
             )
-        checks = [c for c in correct(archive, reruns).checks if c.runs]  # type: ignore[arg-type]
+        own = reruns_of(r for r in records if r.phase == PHASE_REEVAL and r.arm == arm)
+        checks = [c for c in correct(archive, *own).checks if c.runs]  # each elite's own re-runs
         elites = [c.elite for c in checks]
         behaviors = [median_behavior(c.runs) for c in checks]
         runs = [list(c.runs) for c in checks]

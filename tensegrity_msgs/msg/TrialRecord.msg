@@ -26,8 +26,9 @@ bool out_of_bounds            # the behavior fell outside the grid bounds and wa
 bool new_elite                # the trial filled an empty bin or replaced a less fit elite
 builtin_interfaces/Time motors_on    # actual motors-on stamp reported by the driver (ROS clock)
 builtin_interfaces/Time motors_off   # actual motors-off stamp reported by the driver (ROS clock)
-int64 parent_trial_id         # the trial this one derives from, -1 if none: a mutation's parent
-                              # elite, a re-evaluation trial's elite (the one it re-runs),
-                              # an adaptive re-run's first run (absent in older bags: none)
+int64 parent_trial_id -1      # the trial this one derives from, -1 (the default) if none: a
+                              # mutation's parent elite, a re-evaluation trial's elite (the one
+                              # it re-runs), an adaptive re-run's first run (absent in older
+                              # bags: none)
 string robot                  # the fleet robot (namespace, e.g. "robot_1") that ran it;
                               # "" for a one-robot experiment (absent in older bags: "")

@@ -92,7 +92,10 @@ def test_planner_message_and_rosbags_cdr_are_the_same_message() -> None:
     rclpy_serialization = pytest.importorskip("rclpy.serialization", reason="needs rclpy (ROS env)")
     from builtin_interfaces.msg import Time
 
+    from tensegrity_msgs.msg import TrialRecord
     from tensegrity_qd.io.ros_messages import record_to_msg
+
+    assert TrialRecord().parent_trial_id == -1  # a message built field by field names no parent
 
     store = bag_io.typestore()
     sec, nanosec = divmod(STAMP_NS, 1_000_000_000)

@@ -41,6 +41,7 @@ def test_two_robots_rerun_the_final_elites_recorded_with_their_robot(tmp_path: P
         assert r.trial_id == bag.trial_id
         records.append(r)
         robots[r.trial_id] = bag.metadata.get("robot", "")
+        assert r.robot == robots[r.trial_id]  # the message names its robot too
     assert len(records) == len(lines)  # one bag per trial, nothing lost or twice
     search = [r for r in records if r.phase != "reevaluation"]
     runs = [r for r in records if r.phase == "reevaluation"]
@@ -52,6 +53,10 @@ def test_two_robots_rerun_the_final_elites_recorded_with_their_robot(tmp_path: P
     plan = reeval_order(archives, K, BUDGET)
     assert Counter((r.arm, r.parameters) for r in ok) == Counter(
         (arm, e.parameters) for arm, e in plan)  # fmt: skip
+    # every re-run names its elite by trial id (parent_trial_id), one of the search's with its p
+    assert Counter(r.parent_trial_id for r in ok) == Counter(e.trial_id for _, e in plan)
+    by_id = {r.trial_id: r for r in search}
+    assert all(by_id[r.parent_trial_id].parameters == r.parameters for r in runs)  # type: ignore[index]
     for arm, e in plan[: BUDGET // K]:  # each elite's two re-runs: once on each robot
         mine = [robots[r.trial_id] for r in ok if (r.arm, r.parameters) == (arm, e.parameters)]
         assert sorted(mine) == ["robot_1", "robot_2"], (arm, e, mine)

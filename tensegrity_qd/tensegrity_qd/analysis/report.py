@@ -133,7 +133,6 @@ def corrected_archives(
     return out
 
 
-
 def rebuild_records(
     records: Iterable[RecordLike], spec: GridSpec = PAPER_GRID, protocol: str | None = None,
     archive: str = "grid", archive_options: Mapping[str, Any] | None = None,

@@ -47,7 +47,10 @@ def test_the_bar_counts_k_reruns_of_every_elite(tmp_path: Path) -> None:
     checkpoint = tmp_path / "checkpoint.json"
     checkpoint.write_text(json.dumps({"slot": 4, "reeval_plan": [["map_elites", 2, "r"]] * 4}))
     assert reeval_trials(records, 2, checkpoint=checkpoint) == 4  # a fleet's fixed plan
-    checkpoint.write_text(json.dumps({"slot": 4, "reeval_plan": None}))
-    assert reeval_trials(records, 2, checkpoint=checkpoint) == 10
+    checkpoint.write_text(json.dumps({"slot": 4, "reeval_plan": None, "archives": {
+        "map_elites": {"elites": [{}, {}]}, "random": {"elites": [{}]}}}))  # fmt: skip
+    assert reeval_trials(records, 2, checkpoint=checkpoint) == 6  # the planner's own archives
+    checkpoint.write_text("{not json")
+    assert reeval_trials(records, 2, checkpoint=checkpoint) == 10  # the records' bins
     assert arm_stats([*records, elite(4, "map_elites", 9, "reevaluation")])["map_elites"][0] == (
         3 / 864)  # re-runs are not coverage

@@ -55,17 +55,21 @@ def reeval_trials(
 ) -> int:
     """Re-evaluation trials (slots) of the budget: ``k`` re-runs of every final elite.
 
-    The checkpoint's fixed plan (a fleet's) when it has one; else ``k`` times the elites the
-    records' archives hold now (exact once the search is over), at most ``budget // k`` elites.
+    The checkpoint's fixed plan (a fleet's, once its search is over) when it has one; else
+    ``k`` times the elites of the checkpoint's archives now (the records' filled bins when it is
+    unreadable): exact from the search's end. At most ``budget // k`` elites.
     """
     if k < 1:
         return 0
+    elites = None
     if checkpoint is not None:
-        with contextlib.suppress(OSError, ValueError, TypeError):
-            plan = json.loads(checkpoint.read_text()).get("reeval_plan")
-            if isinstance(plan, list):
+        with contextlib.suppress(OSError, ValueError, TypeError, AttributeError, KeyError):
+            state = json.loads(checkpoint.read_text())
+            if isinstance(plan := state.get("reeval_plan"), list):
                 return len(plan)
-    elites = sum(len(best) for best in _elites(records).values())
+            elites = sum(len(a["elites"]) for a in state["archives"].values())
+    if elites is None:
+        elites = sum(len(best) for best in _elites(records).values())
     if budget > 0:
         elites = min(elites, budget // k)
     return k * elites

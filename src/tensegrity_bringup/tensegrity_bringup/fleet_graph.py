@@ -92,7 +92,8 @@ def fleet_nodes(nodes: Sequence[NodeSpec], fleet: Fleet) -> list[NodeSpec]:
         for robot in fleet.robots:
             out.append(NodeSpec(name=f"{robot.name}_{node.name}", package=node.package,
                                 executable=node.executable, env=dict(node.env),
-                                args=list(node.args), wait=node.wait, namespace=robot.name))  # fmt: skip
+                                args=list(node.args), wait=node.wait, namespace=robot.name,
+                                nice=node.nice))  # fmt: skip
     return out
 
 

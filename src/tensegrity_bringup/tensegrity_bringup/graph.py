@@ -26,7 +26,9 @@ The graph file (YAML) lists the nodes::
       - {name: map_elites, package: tensegrity_qd, executable: map_elites, wait: true}
 
 A node may carry ``namespace: robot_1`` (started with ``-r __ns:=/robot_1``: a robot of a fleet,
-its parameters keyed ``/robot_1/<node>`` in the params file, ``tensegrity_qd.lab.fleet``).
+its parameters keyed ``/robot_1/<node>`` in the params file, ``tensegrity_qd.lab.fleet``), and
+``nice: N`` (0-19: started N nice levels below the supervisor's priority, every thread of it and
+every process it starts; ``GraphRunner(nice=)`` sets it per node at run time).
 
 `${VAR}` in env values expands from the `variables:` mapping of the graph file and the process
 environment.
@@ -63,6 +65,7 @@ PR_SET_PDEATHSIG = 1
 #: env var naming the file where the supervisor names the node whose exit stopped the graph
 #: (read by the planner for its abort cause: tensegrity_qd.nodes.graph_lab.STOP_REPORT_ENV)
 STOP_REPORT_ENV = "TQD_STOP_REPORT"
+MAX_NICE = 19  # a node's ``nice``: at most this many levels below the supervisor
 TAIL_LINES = 15  # lines of a node's output shown when it exits on its own
 ERROR_LINE = re.compile(r"\[(ERROR|FATAL)\]|^\w+(Error|Exception): ")  # a node's own error
 _held_locks: dict[int, int] = {}  # domain -> fd of its lock file, while reserve_domain_id holds it
@@ -78,6 +81,22 @@ def die_with_parent(sig: int = signal.SIGKILL) -> None:
     """Preexec hook: the kernel sends `sig` to this child when its parent dies (Linux)."""
     if _LIBC is not None:
         _LIBC.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+
+
+class ChildSetup:
+    """Preexec hook of a node: :func:`die_with_parent`, then ``nice`` levels lower priority.
+
+    Both are single system calls (prctl, setpriority): safe in a child forked beside threads.
+    """
+
+    def __init__(self, nice: int = 0) -> None:
+        self.nice = nice
+
+    def __call__(self) -> None:
+        """Run in the child, between fork and exec."""
+        die_with_parent()
+        if self.nice:
+            os.nice(self.nice)
 
 
 def domain_lock_fd(domain: int) -> int | None:
@@ -187,11 +206,19 @@ class NodeSpec:
     args: list[str] = field(default_factory=list)
     wait: bool = False
     namespace: str = ""  # ROS namespace (``-r __ns:=``; "" = the root, as today)
+    nice: int = 0  # nice levels below the supervisor's priority (0-19)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.nice, bool) or not isinstance(self.nice, int) or not (
+            0 <= self.nice <= MAX_NICE
+        ):
+            raise GraphError(f"graph node {self.name}: nice must be an integer 0-{MAX_NICE}, "
+                             f"got {self.nice!r}")  # fmt: skip
 
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any]) -> NodeSpec:
         """Validate one entry of `nodes:`."""
-        known = {"name", "package", "executable", "env", "args", "wait", "namespace"}
+        known = {"name", "package", "executable", "env", "args", "wait", "namespace", "nice"}
         unknown = sorted(set(d) - known)
         if unknown:
             raise GraphError(f"graph node {d.get('name', '?')}: unknown key(s) {unknown}")
@@ -204,6 +231,7 @@ class NodeSpec:
                 args=[str(a) for a in d.get("args") or []],
                 wait=bool(d.get("wait", False)),
                 namespace=str(d.get("namespace") or ""),
+                nice=d.get("nice", 0),
             )
         except KeyError as exc:
             raise GraphError(f"graph node {dict(d)}: missing key {exc}") from exc
@@ -248,12 +276,18 @@ class GraphRunner:
         log_dir: Path | None = None,
         console_nodes: Sequence[str] | None = None,
         fleet: bool = False,
+        nice: Mapping[str, int] | None = None,
     ) -> None:
         """The nodes to run with their params files, overrides, environment and log folder.
 
         ``fleet``: a robot's node (one with a namespace) that exits does not stop the graph (the
         planner goes on with the other robots; it records that robot's trial aborted).
+        ``nice``: node name -> nice levels (0-19), instead of the graph file's; a fleet's robot
+        node (``robot_1_motor_driver``) also by its graph name (``motor_driver``).
         """
+        self.nice = dict(nice or {})
+        for name, value in self.nice.items():
+            NodeSpec(name, "", "", nice=value)  # GraphError names a bad value
         self.nodes = list(nodes)
         self.fleet = fleet
         self.console_nodes = None if console_nodes is None else set(console_nodes)
@@ -324,6 +358,16 @@ class GraphRunner:
             raise GraphError(f"-p for node(s) not in the graph: {unknown}; nodes: {names}")
         return {n.name: resolve_executable(n.package, n.executable) for n in self.nodes}
 
+    def nice_of(self, spec: NodeSpec) -> int:
+        """Nice levels of a node: the runner's (by its name, then a robot node's graph name)."""
+        if spec.name in self.nice:
+            return self.nice[spec.name]
+        if spec.namespace:
+            base = spec.name.removeprefix(f"{spec.namespace.strip('/')}_")
+            if base in self.nice:
+                return self.nice[base]
+        return spec.nice
+
     def start(self) -> None:
         """Start every node in order (after checking every one of them)."""
         paths = self.check()
@@ -348,8 +392,8 @@ class GraphRunner:
                 log.flush()
             process = subprocess.Popen(
                 argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
-                # preexec only calls prctl (no allocation, no locks): safe beside threads
-                start_new_session=True, preexec_fn=die_with_parent,  # noqa: PLW1509
+                # preexec only calls prctl and setpriority: safe beside threads
+                start_new_session=True, preexec_fn=ChildSetup(self.nice_of(spec)),  # noqa: PLW1509
                 pass_fds=() if lock_fd is None else (lock_fd,),
             )  # fmt: skip
             assert process.stdout is not None

@@ -28,6 +28,7 @@ determinism.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import dataclasses
 import json
 import math
@@ -102,6 +103,24 @@ PARALLEL_STEPS = 20  # owed steps per robot from which a fleet steps its worlds 
 LAB_SAMPLE_PERIOD = 1.0  # s: longest single MuJoCo call of an advance (physics.step chunks)
 CLOCK_REPEAT = 0.1  # wall s: a held lab repeats its /clock (best effort in every node) this often
 PLANNER_CHECK = 0.25  # wall s: a lab held at a scheduled start looks for the planner this often
+
+
+PR_SET_NAME = 15  # prctl: the calling thread's name in the OS (top -H, /proc/<pid>/task/*/comm)
+try:
+    _LIBC: ctypes.CDLL | None = ctypes.CDLL("libc.so.6", use_errno=True)
+except OSError:  # not glibc Linux: threads keep the process's name
+    _LIBC = None
+
+
+def name_os_thread(name: str | None = None) -> None:
+    """Give the calling thread its Python name (or ``name``) in the OS, at most 15 bytes.
+
+    So ``top -H``, ``/proc/<pid>/task/<tid>/schedstat`` and profilers tell the physics thread and
+    its workers apart from the process's other threads.
+    """
+    if _LIBC is not None:
+        text = (name or threading.current_thread().name).encode()[:15]
+        _LIBC.prctl(PR_SET_NAME, ctypes.c_char_p(text), 0, 0, 0)
 
 
 class PauseStats:
@@ -358,7 +377,8 @@ class SimLabNode(Node):
         self.stop_event = threading.Event()
         # a fleet steps its worlds side by side when much is owed (flat out): MuJoCo's mj_step
         # releases the GIL (bench_fleet_physics.py: 1.4-1.65x over one thread on 2 cores)
-        self.pool = ThreadPoolExecutor(len(self.robots), "physics-robot") if robots > 1 else None
+        self.pool = ThreadPoolExecutor(len(self.robots), "physics-robot",
+                                       initializer=name_os_thread) if robots > 1 else None
 
         self.clock_pub = self.create_publisher(Clock, "/clock", QoSProfile(depth=10))
         for r in self.robots:
@@ -766,6 +786,7 @@ class SimLabNode(Node):
     # -- physics loop ------------------------------------------------------------------------
     def run(self) -> None:
         """Physics thread: run the lab loop; a failure after shutdown began is not an error."""
+        name_os_thread()
         try:
             self.loop()
         except Exception as exc:

@@ -16,9 +16,11 @@ Modes (``--modes``, comma-separated, run in that order): ``fast`` (``--rtf 0``, 
 the accelerated graph's 10 Hz stream; goal: 2 robots >= 1.3x one), ``rt`` (``--rtf 1``, 300 Hz;
 goals: 2 robots >= 1.8x, 4 robots >= 3.5x) and ``rt/D`` (``--rtf 1`` with ``--mocap-divisor D``:
 QTM streams every D-th frame, 300/D Hz). The machine is shared: compare the columns of one run.
+``--lab-priority N`` is passed to every demo (every node but sim_lab N nice levels below it;
+unset: the demo's default, 5 flat out and 0 in real time).
 
     python tests/benchmarks/bench_fleet.py [--quick] [--robots 1,2,4] [--modes fast,rt,rt/10]
-        [--n-shared N] [--n-arm N] [--duration S] [--cooldown S] [--keep DIR]
+        [--n-shared N] [--n-arm N] [--duration S] [--cooldown S] [--lab-priority N] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -96,6 +98,8 @@ def run_demo(robots: int, rtf: float, divisor: int, args: argparse.Namespace,
             "--no-live-view", "--no-recentre", "--results", str(tmp), "--experiment-id", exp]  # fmt: skip
     if divisor:
         argv += ["--mocap-divisor", str(divisor)]
+    if args.lab_priority is not None:
+        argv += ["--lab-priority", str(args.lab_priority)]
     env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
     load0 = os.getloadavg()[0]
     demo = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=env)
@@ -199,6 +203,8 @@ def main() -> None:
     p.add_argument("--n-arm", type=int, default=20)
     p.add_argument("--duration", type=float, default=10.0)
     p.add_argument("--cooldown", type=float, default=2.0)
+    p.add_argument("--lab-priority", type=int, default=None,
+                   help="demo --lab-priority (unset: the demo's default)")  # fmt: skip
     p.add_argument("--keep", type=Path, default=None, help="keep the experiments (logs) here")
     args = p.parse_args()
     if args.quick:
@@ -216,7 +222,8 @@ def main() -> None:
             Path(tmp).mkdir(parents=True)
         for label, rtf, divisor in modes:
             rate = 300 // divisor if divisor else (300 if rtf == 1.0 else 10)
-            print(f"\n{label} (--rtf {rtf:g}, QTM stream {rate} Hz)", flush=True)
+            priority = "" if args.lab_priority is None else f", --lab-priority {args.lab_priority}"
+            print(f"\n{label} (--rtf {rtf:g}, QTM stream {rate} Hz{priority})", flush=True)
             one = float("nan")
             for n in counts:
                 r = run_demo(n, rtf, divisor, args, Path(tmp))

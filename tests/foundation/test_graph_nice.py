@@ -50,3 +50,24 @@ def test_the_child_runs_that_many_nice_levels_below_its_parent(levels: int) -> N
     out = subprocess.run([sys.executable, "-c", code], preexec_fn=ChildSetup(levels),
                          capture_output=True, text=True, check=True, timeout=30).stdout  # fmt: skip
     assert out.split() == [str(here + levels)] * 2
+
+
+def test_demo_runs_every_node_but_the_lab_below_it_flat_out_only(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from tensegrity_bringup.demo import FLAT_OUT_LAB_PRIORITY, lab_priority, parse_args
+
+    assert FLAT_OUT_LAB_PRIORITY > 0
+    assert parse_args(["--no-live-view"]).lab_priority == FLAT_OUT_LAB_PRIORITY  # --rtf 0
+    assert parse_args(["--no-live-view", "--rtf", "1"]).lab_priority == 0
+    assert parse_args(["--no-live-view", "--rtf", "1", "--lab-priority", "3"]).lab_priority == 3
+    assert parse_args(["--no-live-view", "--lab-priority", "0"]).lab_priority == 0
+    for bad in ("-1", "20", "x"):
+        with pytest.raises(SystemExit):
+            parse_args(["--no-live-view", "--lab-priority", bad])
+        assert "--lab-priority must be an integer 0..19" in capsys.readouterr().err
+    nodes = [NodeSpec("sim_lab", "a", "b"), NodeSpec("robot_1_motor_driver", "a", "b",
+                                                     namespace="robot_1"),
+             NodeSpec("map_elites", "a", "b")]  # fmt: skip
+    assert lab_priority(nodes, 5) == {"robot_1_motor_driver": 5, "map_elites": 5}
+    assert lab_priority(nodes, 0) == {}

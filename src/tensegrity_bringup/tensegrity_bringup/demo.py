@@ -32,6 +32,7 @@ from tensegrity_bringup.graph import (
     GraphError,
     GraphRunner,
     Interrupted,
+    NodeSpec,
     dds_environment,
     load_graph,
     reserve_domain_id,
@@ -54,6 +55,13 @@ EXPERIMENT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 # of 0.1 s long) and behaviors agree with full rate within 2 mm and 0.5 deg
 # (tests/sim/test_fidelity.py). Real time (--rtf 1) keeps AllFrames.
 FAST_MOCAP_DIVISOR = 30
+# Flat out (--rtf 0) the lab's physics thread is the graph's bottleneck: every other node keeps
+# pace with it by design (the lab waits for the mocap stream beyond max_mocap_lag, holds for the
+# driver's lockstep and at every scheduled start), so they run this many nice levels below
+# sim_lab and the physics gets a busy machine's CPU first (issue 27: 2 robots' nodes took the core
+# its second world's thread needed). Results are the same at any priority (deterministic mode).
+FLAT_OUT_LAB_PRIORITY = 5
+LAB_NODE = "sim_lab"
 
 
 def mocap_stream_rate(rtf: float, divisor: int | None = None) -> str:
@@ -146,6 +154,22 @@ def port_number(text: str) -> int:
     if not 1 <= value <= 65535:
         raise argparse.ArgumentTypeError(f"port must be in 1..65535, got {value}")
     return value
+
+
+def nice_levels(text: str) -> int:
+    """Argparse type of --lab-priority: nice levels 0..19."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 19:
+        raise argparse.ArgumentTypeError(f"--lab-priority must be an integer 0..19, got {text!r}")
+    return value
+
+
+def lab_priority(nodes: Sequence[NodeSpec], levels: int) -> dict[str, int]:
+    """Nice levels of every node but the lab (``GraphRunner(nice=)``); none for 0."""
+    return {n.name: levels for n in nodes if n.name != LAB_NODE} if levels else {}
 
 
 def experiment_id(text: str) -> str:
@@ -288,7 +312,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help="do not start live_view (the Foxglove WebSocket server)")  # fmt: skip
     p.add_argument("--live-view-port", type=port_number, default=8765,
                    help="live_view port on 127.0.0.1 (default 8765)")  # fmt: skip
+    p.add_argument("--lab-priority", type=nice_levels, default=None,
+                   help="every node but sim_lab runs this many nice levels below it (default "
+                        f"{FLAT_OUT_LAB_PRIORITY} flat out, --rtf 0, where the lab's physics is "
+                        "the bottleneck the others keep pace with; 0 otherwise)")  # fmt: skip
     args = p.parse_args(argv)
+    if args.lab_priority is None:
+        args.lab_priority = FLAT_OUT_LAB_PRIORITY if args.rtf == 0 else 0
     try:  # a bad emitter or option stops here, before anything starts
         from tensegrity_qd.core.emitters import make_emitter
 
@@ -672,6 +702,7 @@ def run_demo(
                 log_dir=exp_dir / "logs",
                 console_nodes=None if args.verbose else ["map_elites"],
                 fleet=fleet is not None,
+                nice=lab_priority(nodes, args.lab_priority),
             )
             code = run_graph(runner)
     except Interrupted as exc:

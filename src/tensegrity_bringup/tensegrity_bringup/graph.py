@@ -83,20 +83,40 @@ def die_with_parent(sig: int = signal.SIGKILL) -> None:
         _LIBC.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
 
 
+AUTOGROUP = "/proc/self/autogroup"  # the session's scheduling group (Linux autogroup)
+
+
 class ChildSetup:
     """Preexec hook of a node: :func:`die_with_parent`, then ``nice`` levels lower priority.
 
-    Both are single system calls (prctl, setpriority): safe in a child forked beside threads.
+    A node runs in a session of its own (``start_new_session``: its process group is killed when
+    it stops), and with Linux's autogroup scheduling (``/proc/sys/kernel/sched_autogroup_enabled``)
+    every session is a scheduling group that shares the CPU with the others as an equal whatever
+    its processes' nice values: a process's nice only weighs inside its own session. So the new
+    session's group gets the ``nice`` too (``/proc/self/autogroup``; raising it needs no
+    privilege), and the process's own threads (setpriority) for a kernel without autogroup. Each
+    step is a single system call: safe in a child forked beside threads.
     """
 
     def __init__(self, nice: int = 0) -> None:
         self.nice = nice
 
     def __call__(self) -> None:
-        """Run in the child, between fork and exec."""
+        """Run in the child, between fork and exec (after ``setsid``)."""
         die_with_parent()
-        if self.nice:
-            os.nice(self.nice)
+        if not self.nice:
+            return
+        os.nice(self.nice)
+        try:
+            fd = os.open(AUTOGROUP, os.O_WRONLY)
+        except OSError:  # no autogroup (kernel option, or not Linux): the nice above is it
+            return
+        try:
+            os.write(fd, b"%d" % self.nice)
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
 
 
 def domain_lock_fd(domain: int) -> int | None:

@@ -50,6 +50,13 @@ def test_the_child_runs_that_many_nice_levels_below_its_parent(levels: int) -> N
     out = subprocess.run([sys.executable, "-c", code], preexec_fn=ChildSetup(levels),
                          capture_output=True, text=True, check=True, timeout=30).stdout  # fmt: skip
     assert out.split() == [str(here + levels)] * 2
+    # a node runs in a session of its own: with autogroup scheduling that session's group is
+    # what competes with the other nodes' sessions, so it carries the nice levels too
+    if os.path.exists("/proc/self/autogroup"):
+        group = subprocess.run(["cat", "/proc/self/autogroup"], preexec_fn=ChildSetup(levels),
+                               start_new_session=True, capture_output=True, text=True,
+                               check=True, timeout=30).stdout  # fmt: skip
+        assert group.split()[-2:] == ["nice", str(levels)], group
 
 
 def test_demo_runs_every_node_but_the_lab_below_it_flat_out_only(

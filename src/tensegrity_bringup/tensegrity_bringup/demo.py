@@ -55,11 +55,13 @@ EXPERIMENT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 # of 0.1 s long) and behaviors agree with full rate within 2 mm and 0.5 deg
 # (tests/sim/test_fidelity.py). Real time (--rtf 1) keeps AllFrames.
 FAST_MOCAP_DIVISOR = 30
-# Flat out (--rtf 0) the lab's physics thread is the graph's bottleneck: every other node keeps
-# pace with it by design (the lab waits for the mocap stream beyond max_mocap_lag, holds for the
+# Flat out (--rtf 0) the lab's physics is the graph's bottleneck: every other node keeps pace
+# with it by design (the lab waits for the mocap stream beyond max_mocap_lag, holds for the
 # driver's lockstep and at every scheduled start), so they run this many nice levels below
-# sim_lab and the physics gets a busy machine's CPU first (issue 27: 2 robots' nodes took the core
-# its second world's thread needed). Results are the same at any priority (deterministic mode).
+# sim_lab (their sessions' autogroups too: GraphRunner) and the physics gets a busy machine's CPU
+# first. Issue 27: each node is a session, an autogroup the scheduler treats as an equal, so the
+# one sim_lab stepping two robots' worlds in two threads got a single node's share, and its
+# worker threads waited for a CPU as long as they ran. Results are the same at any priority.
 FLAT_OUT_LAB_PRIORITY = 5
 LAB_NODE = "sim_lab"
 

@@ -478,14 +478,9 @@ class FleetRunner:
         """A resume: the trials the cut run left running, recorded aborted (bags repaired)."""
         first = next(iter(self.robots.values()))
         for robot, spec in self.interrupted:
-            self.log.warning(f"trial {spec.trial_id} ({robot}) was interrupted: recording it as "
-                             "aborted; its slot is retried")  # fmt: skip
-            detail = "planner interrupted (resumed)"
-            if first.record:
-                detail += first.repair_bag(spec)
+            outcome = first.interrupted_outcome(spec, f" ({robot}; its slot is retried)")
             with self.changed:
-                self._recorded(self.dispatcher.tell(TrialOutcome(spec.trial_id, Status.ABORTED,
-                                                                 status_detail=detail)))  # fmt: skip
+                self._recorded(self.dispatcher.tell(outcome))
         self.interrupted = []
         if first.record:
             first.repair_left_bags()

@@ -48,6 +48,7 @@ from tensegrity_qd.lab.port import (
     Recentring,
 )
 
+INTERRUPTED = "planner interrupted (resumed)"  # the ABORTED detail of a trial a cut run left running
 STREAM_CUT = "mocap bridge:"  # a lab fault naming a mocap stream interruption in the window
 OPEN_LEAD_S = 0.3  # s before the cooldown's end at which the next trial's bag is opened
 #: timing marks of waits (lab time, not software time): left out of the "software ms" log
@@ -209,15 +210,7 @@ class ExperimentRunner:
         try:
             interrupted = exp.pending
             if interrupted is not None:
-                self.log.warning(
-                    f"trial {interrupted.trial_id} was interrupted: recording it as aborted"
-                )
-                detail = "planner interrupted (resumed)"
-                if self.record:
-                    detail += self.repair_bag(interrupted)
-                outcome = TrialOutcome(interrupted.trial_id, Status.ABORTED,
-                                       status_detail=detail)  # fmt: skip
-                self.finish_trial(interrupted, outcome, close=False)
+                self.finish_trial(interrupted, self.interrupted_outcome(interrupted), close=False)
             if self.record and self.resumed:
                 self.repair_left_bags()
             self.log.info(
@@ -273,11 +266,22 @@ class ExperimentRunner:
         self.log.info(f"the lab continues from its snapshot: the next drive starts at "
                       f"t={start:.3f} s")  # fmt: skip
 
+    def interrupted_outcome(self, spec: TrialSpec, note: str = "") -> TrialOutcome:
+        """A trial a cut run left running, as its ABORTED outcome (its bag repaired if unclosed).
+
+        One robot's resume and a fleet's (``FleetRunner.tell_interrupted``) both record it so.
+        """
+        self.log.warning(f"trial {spec.trial_id}{note} was interrupted: recording it as aborted")
+        detail = INTERRUPTED
+        if self.record:
+            detail += self.repair_bag(spec)
+        return TrialOutcome(spec.trial_id, Status.ABORTED, status_detail=detail)
+
     def repair_bag(self, spec: TrialSpec) -> str:
         """Repair the interrupted trial's bag if a dead recorder left it unclosed; a detail note."""
         bag = self.folder.bag_path(spec.trial_id)
         try:
-            repaired = repair_interrupted_bag(bag, Status.ABORTED, "planner interrupted (resumed)")
+            repaired = repair_interrupted_bag(bag, Status.ABORTED, INTERRUPTED)
         except Exception as exc:  # the bag stays as it is; the record says so
             self.log.error(f"cannot repair the interrupted trial's bag {bag}: {exc}")
             return f"; bag not repaired: {exc}"

@@ -159,8 +159,9 @@ class FleetDispatcher:
             elif k not in running:
                 self.retries.append(_Retry(k, r.attempt + 1, aborts[k], r.parameters,
                                            r.parent_trial_id))  # fmt: skip
+        recorded = {r.trial_id for r in s.records}
         for robot, spec in in_flight:
-            if spec.trial_id in {r.trial_id for r in s.records}:
+            if spec.trial_id in recorded:
                 raise ValueError(f"trial {spec.trial_id} is both recorded and in flight")
             asked.add(spec.slot)
             self.in_flight[spec.trial_id] = (robot, spec)

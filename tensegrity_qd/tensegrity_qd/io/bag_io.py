@@ -130,6 +130,16 @@ def typestore() -> Any:
     return store
 
 
+def _base_typestore() -> Any:
+    """The shared typestore, or plain Jazzy where our message definitions are not installed."""
+    from rosbags.typesys import Stores, get_typestore
+
+    try:
+        return typestore()
+    except FileNotFoundError:
+        return get_typestore(Stores.ROS2_JAZZY)
+
+
 @lru_cache(maxsize=64)
 def _schema_types(msgtype: str, text: str) -> dict[str, Any]:
     """The types a bag's embedded ros2msg schema defines ({} when it does not parse)."""
@@ -146,10 +156,7 @@ def _store_with(own: tuple[tuple[str, str], ...]) -> Any:
     """A Jazzy typestore: the bag's definitions in ``own`` ((msgtype, schema)), then ours."""
     from rosbags.typesys import Stores, get_typestore
 
-    try:
-        base = typestore()
-    except FileNotFoundError:
-        base = get_typestore(Stores.ROS2_JAZZY)
+    base = _base_typestore()
     store = get_typestore(Stores.ROS2_JAZZY)
     types: dict[str, Any] = {}
     for msgtype, text in own:
@@ -166,12 +173,7 @@ def _bag_typestore(connections: Iterable[Any]) -> Any:
     bag recorded before a field was added: its CDR has the old layout), is decoded with the
     bag's own schema.
     """
-    from rosbags.typesys import Stores, get_typestore
-
-    try:
-        base = typestore()
-    except FileNotFoundError:
-        base = get_typestore(Stores.ROS2_JAZZY)
+    base = _base_typestore()
     own = []
     for conn in connections:
         text = conn.msgdef.data if conn.msgdef else ""

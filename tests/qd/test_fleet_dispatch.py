@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Collection
 
 import pytest
 from qd.qd_fakes import fake_robot, small
@@ -201,13 +202,20 @@ def test_a_lost_robot_rejoins_with_its_own_archive() -> None:
     assert len(d.own["robot_2"].archives["map_elites"]) == kept
 
 
-def drive(d: FleetDispatcher, running: list[TrialSpec], steps: int | None,
-          fail: set[int], abort: set[int]) -> list[TrialRecordData]:  # fmt: skip
-    """Ask for the free robots, tell the oldest running trial; ``steps`` tells (None: to the end)."""
+def drive(d: FleetDispatcher, running: list[TrialSpec], steps: int | None = None,
+          fail: Collection[int] = (), abort: Collection[int] = (),
+          order: str = "fifo") -> list[TrialRecordData]:  # fmt: skip
+    """Ask for the free robots, tell one running trial (fifo: the oldest, lifo: the newest).
+
+    ``steps``: tells (None: to the end, or until nothing runs); ids in ``fail`` tracking-lost, in
+    ``abort`` aborted. Also tests/qd/test_fleet_reeval.py's.
+    """
     out: list[TrialRecordData] = []
     while not d.done and (steps is None or len(out) < steps):
         running += d.ask([r for r in d.robots if d.busy(r) is None]).values()
-        spec = running.pop(0)
+        if not running:
+            break
+        spec = running.pop(0 if order == "fifo" else -1)
         if spec.trial_id in fail:
             out.append(d.tell(TrialOutcome(spec.trial_id, STATUS_TRACKING_LOST, status_detail="x")))
         elif spec.trial_id in abort:

@@ -13,7 +13,8 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from qd.qd_fakes import fake_robot, small
+from qd.qd_fakes import small
+from qd.test_fleet_dispatch import drive
 from qd.test_fleet_runner import SlowLab
 from qd.test_runner import config
 
@@ -25,8 +26,6 @@ from tensegrity_qd.core import (
     STATUS_TRACKING_LOST,
     Experiment,
     Scheduler,
-    TrialOutcome,
-    TrialRecordData,
     TrialSpec,
 )
 from tensegrity_qd.core.archive import Archive
@@ -36,27 +35,6 @@ from tensegrity_qd.lab import FleetRunner
 
 REEVAL = "reevaluation"
 K = 2
-
-
-def outcome_of(d: FleetDispatcher, spec: TrialSpec) -> TrialOutcome:
-    return d.skipped_outcome(spec) if spec.skip else fake_robot(spec)
-
-
-def drive(d: FleetDispatcher, running: list[TrialSpec], steps: int | None = None,
-          fail: frozenset[int] = frozenset(), order: str = "fifo") -> list[TrialRecordData]:  # fmt: skip
-    """Ask for the free robots, tell one running trial (fifo | lifo); ``steps`` tells (None: all)."""
-    out: list[TrialRecordData] = []
-    while not d.done and (steps is None or len(out) < steps):
-        running += d.ask([r for r in d.robots if d.busy(r) is None]).values()
-        if not running:
-            break
-        spec = running.pop(0 if order == "fifo" else -1)
-        if spec.trial_id in fail:
-            out.append(d.tell(TrialOutcome(spec.trial_id, STATUS_TRACKING_LOST, status_detail="x")))
-        else:
-            out.append(d.tell(outcome_of(d, spec)))
-    running += d.ask([r for r in d.robots if d.busy(r) is None]).values()
-    return out
 
 
 def elites_of(d: FleetDispatcher) -> dict[str, dict[str, Archive]]:

@@ -276,6 +276,21 @@ def finish_demo(process: subprocess.Popen[bytes], results: Path, exp_id: str, ti
     return [json.loads(line) for line in lines]
 
 
+def cut_in_flight(folder: Path) -> list[dict[str, Any]]:
+    """The trials a killed fleet run left running: ``in_flight.json`` less the checkpoint's records.
+
+    (The checkpoint, not trials.jsonl: a kill between the checkpoint and the trials.jsonl line
+    leaves a trial told and still listed in flight; the resume copies it to trials.jsonl.)
+    """
+    import json
+
+    from tensegrity_qd.io.checkpoint import load_scheduler
+
+    told = {r.trial_id for r in load_scheduler(folder / "checkpoint.json").records}
+    items: list[dict[str, Any]] = json.loads((folder / "in_flight.json").read_text())
+    return [x for x in items if x["spec"]["trial_id"] not in told]
+
+
 def demo_fields(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """The fields of each record that one seed must reproduce (``DEMO_RECORD_FIELDS``)."""
     return [{k: r.get(k) for k in DEMO_RECORD_FIELDS} for r in records]

@@ -15,7 +15,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from harness import finish_demo, resolve_executable, ros_environment, start_demo
+from harness import cut_in_flight, finish_demo, resolve_executable, ros_environment, start_demo
 
 from tensegrity_qd.core import STATUS_OK, GridSpec, archives_from_records
 from tensegrity_qd.core.corrected import reeval_order
@@ -113,8 +113,7 @@ def test_a_fleet_killed_mid_reevaluation_resumes_its_reruns(tmp_path: Path) -> N
             os.killpg(first.pid, signal.SIGKILL)
         first.wait(10)
     before = trials.read_text().splitlines()
-    recorded = {json.loads(x)["trial_id"] for x in before}
-    cut = [x for x in json.loads(in_flight.read_text()) if x["spec"]["trial_id"] not in recorded]
+    cut = cut_in_flight(folder)
     assert any(x["spec"]["phase"] == "reevaluation" for x in cut), cut
     lines = finish_demo(start_demo(results, 5, "cut", FLEET), results, "cut")
     assert [json.dumps(x) for x in lines[: len(before)]] == [

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import psutil
 import pytest
-from harness import resolve_executable, ros_environment, wait_until
+from harness import cut_in_flight, resolve_executable, ros_environment, wait_until
 
 from tensegrity_bringup.graph import DOMAIN_LOCK_DIR
 
@@ -337,8 +337,7 @@ def test_a_killed_fleet_run_resumes_with_every_slot_once(tmp_path: Path) -> None
     finally:
         first.kill_all()
     before = (folder / "trials.jsonl").read_text().splitlines()
-    cut = {x["spec"]["trial_id"]: x for x in json.loads((folder / "in_flight.json").read_text())}
-    cut = {k: v for k, v in cut.items() if k not in {json.loads(x)["trial_id"] for x in before}}
+    cut = {x["spec"]["trial_id"]: x for x in cut_in_flight(folder)}
     assert cut, "no trial was in flight when the planner was killed"
 
     second = Demo(args, demo_env())

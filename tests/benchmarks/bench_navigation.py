@@ -105,9 +105,9 @@ def cached_repertoire(out: Path) -> Repertoire:
     folder = out / f"paper_repertoire_{ROBOT.name}"
     try:
         rep = load_repertoire(folder, "map_elites")
-        from tensegrity_qd.io import load_experiment
+        from tensegrity_qd.io import load_scheduler
 
-        if load_experiment(folder / "checkpoint.json").done:
+        if load_scheduler(folder / "checkpoint.json").done:
             return rep
     except RepertoireError:
         pass

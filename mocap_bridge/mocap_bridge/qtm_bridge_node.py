@@ -10,6 +10,13 @@ Frames are published as CDR bytes packed in one call by a per-session encoder
 the cost. Poses carry the float32 precision of QTM's RT data (``float32_precision``, see
 :func:`mocap_bridge.conversion.float32_pose`).
 
+A fleet's **shared bridge** (parameter ``robots``, e.g. ``[robot_1, robot_2]``, with each robot's
+``<robot>.bodies`` and ``<robot>.rename``): one QTM connection and one decode of every robot's
+bodies, published per robot exactly as that robot's own bridge would (``<robot>/mocap/rigid_bodies``,
+``<robot>/mocap/<body>/pose``, ``<robot>/diagnostics``, one stats file per robot with ``{robot}``
+in ``stats_file``), instead of N bridges each decoding the whole stream. Its death (or a stalled
+stream) is every robot's: each robot's diagnostics report the stream's state and interruptions.
+
 Until the first session streams, "QTM not listening yet" is expected (the lab or QTM may start
 after the bridge): it is logged at INFO for `startup_grace` seconds, then as an ERROR.
 """
@@ -19,8 +26,10 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import re
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +56,7 @@ from mocap_bridge.conversion import (
     TrackingStats,
     float32_pose,
     parse_rename_map,
+    select_bodies,
     topic_token,
 )
 from mocap_bridge.qtm_client import Frame, QtmStreamClient, Session, State, StreamConfig
@@ -71,6 +81,88 @@ _LEVEL = {
 RELIABLE_DEPTH = 10000  # frames a reliable /mocap/rigid_bodies writer keeps for slow readers
 
 TIME_SOURCES = ("qtm", "qtm_clock", "receive")  # see the time_source parameter (README)
+
+
+_ROBOT_TOKEN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def parse_robots(robots: Sequence[str]) -> tuple[str, ...]:
+    """A shared bridge's robot namespaces (relative: ``robot_1``, ``lab/robot_1``), checked.
+
+    BridgeConfigError names a robot that is not a relative ROS namespace or is listed twice.
+    """
+    out: list[str] = []
+    for raw in robots:
+        name = raw.strip().strip("/")
+        if not name:
+            continue
+        if not all(_ROBOT_TOKEN.match(t) for t in name.split("/")):
+            raise BridgeConfigError(f"robots entry {raw!r} is not a ROS namespace (robot_1)")
+        if name in out:
+            raise BridgeConfigError(f"robots lists {name!r} twice")
+        out.append(name)
+    return tuple(out)
+
+
+def check_fleet_bodies(views: Sequence[tuple[str, Sequence[str]]]) -> tuple[str, ...]:
+    """Every robot's QTM bodies, in robot order: the shared session's selection.
+
+    BridgeConfigError names a robot without bodies and a QTM body two robots name (one QTM body
+    is one robot's strut).
+    """
+    owner: dict[str, str] = {}
+    for robot, bodies in views:
+        if not bodies:
+            raise BridgeConfigError(f"robot {robot!r} of the shared bridge has no bodies "
+                                    f"(parameter {robot.replace('/', '.')}.bodies)")  # fmt: skip
+        for body in bodies:
+            if body in owner:
+                raise BridgeConfigError(f"QTM body {body!r} named by robots {owner[body]!r} and "
+                                        f"{robot!r}")  # fmt: skip
+            owner[body] = robot
+    return tuple(owner)
+
+
+class RobotView:
+    """One robot's outputs: its bodies of each frame, its topics, its diagnostics and stats.
+
+    A single robot's bridge has one view with no prefix (every selected body, today's topics);
+    a shared bridge one per robot, each under ``<robot>/`` with its own bodies and names.
+    """
+
+    def __init__(self, robot: str, bodies: Sequence[str], rename: dict[str, str]) -> None:
+        self.robot = robot  # "" for a single robot's bridge
+        self.prefix = f"{robot}/" if robot else ""
+        self.bodies = tuple(bodies)  # QTM names wanted ((): all, a single robot only)
+        self.rename = dict(rename)
+        self.array_pub: Any = None
+        self.diag_pub: Any = None
+        self.pose_pubs: dict[str, Any] = {}
+        self.names: tuple[str, ...] = ()
+        self.topics: tuple[str, ...] = ()
+        self.positions: tuple[int, ...] | None = None  # in the session's selection; None: all
+        self.encoder = RigidBodyArrayEncoder("", ())
+        self.tracking = TrackingStats(())
+        self.published = 0
+
+    def bind(self, session: Session, frame_id: str) -> bool:
+        """Take a new session's bodies (BridgeConfigError when QTM lacks one); True: new names."""
+        selection = session.selection
+        if self.robot:  # its bodies among the shared selection, in QTM's order (as its own bridge)
+            mine = select_bodies(session.parameters.body_names, self.bodies, self.rename)
+            where = {index: j for j, index in enumerate(selection.indices)}
+            positions: tuple[int, ...] | None = tuple(where[i] for i in mine.indices)
+            names = mine.names
+        else:
+            positions, names = None, selection.names
+        self.positions = positions
+        if names == self.names:
+            return False
+        self.names = names
+        self.topics = tuple(topic_token(n) for n in names)
+        self.tracking = TrackingStats(names)
+        self.encoder = RigidBodyArrayEncoder(frame_id, names)
+        return True
 
 
 class QtmBridgeNode(Node):
@@ -111,20 +203,32 @@ class QtmBridgeNode(Node):
         if p["startup_grace"] < 0:
             raise BridgeConfigError("startup_grace must be >= 0 s")
         self._startup_grace: float = p["startup_grace"]
-        self._stats_file: str = p["stats_file"]
+        self._stats_template: str = p["stats_file"]  # {robot}: a shared bridge's file per robot
         self._started = time.monotonic()
         self._streamed = False
         self._qos = qos
         self._publish_poses: bool = p["publish_poses"]
         self._float32: bool = bool(p["float32_precision"])
+        robots = parse_robots(p["robots"])
+        if robots:  # a shared bridge: one view per robot, the session selects all their bodies
+            if p["bodies"] or p["rename"]:
+                raise BridgeConfigError("a shared bridge (robots set) takes each robot's "
+                                        "<robot>.bodies and <robot>.rename, not bodies/rename")  # fmt: skip
+            self._views = [RobotView(r, p["robot_bodies"][r], parse_rename_map(p["robot_rename"][r]))
+                           for r in robots]  # fmt: skip
+            bodies = check_fleet_bodies([(v.robot, v.bodies) for v in self._views])
+            rename: dict[str, str] = {}
+        else:
+            bodies, rename = tuple(p["bodies"] or ()), parse_rename_map(p["rename"] or ())
+            self._views = [RobotView("", bodies, rename)]
         config = StreamConfig(
             host=p["host"],
             port=p["port"],
             version=p["version"],
             stream_rate=p["stream_rate"],
             component=p["component"],
-            bodies=tuple(p["bodies"] or ()),
-            rename=parse_rename_map(p["rename"] or ()),
+            bodies=bodies,
+            rename=rename,
             command_timeout=p["command_timeout"],
             first_frame_timeout=p["first_frame_timeout"],
             stall_timeout=p["stall_timeout"],
@@ -135,20 +239,18 @@ class QtmBridgeNode(Node):
         ).validate()
         self._config = config
 
-        self._array_pub = self.create_publisher(RigidBodyArray, "mocap/rigid_bodies", qos)
-        self._pose_pubs: dict[str, Any] = {}
+        for view in self._views:
+            view.array_pub = self.create_publisher(
+                RigidBodyArray, f"{view.prefix}mocap/rigid_bodies", qos
+            )
+            view.diag_pub = self.create_publisher(DiagnosticArray, f"{view.prefix}diagnostics", 10)
         self._pose_encoder = PoseStampedEncoder(self._frame_id)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
 
         self._lock = threading.Lock()
         self._mapper = TimestampMapper(max_drift_ns=int(p["max_clock_drift"] * 1e9))
         self._gaps = FrameGapTracker()
         self._latency = LatencyWindow()  # receipt -> published (s)
         self._stamp_lag = LatencyWindow()  # ROS now at publish - header stamp (s)
-        self._tracking = TrackingStats(())
-        self._names: tuple[str, ...] = ()
-        self._topics: tuple[str, ...] = ()
-        self._published = 0
         self._waiting_for_clock = 0
         self._last_diag_frames = 0
         self._last_diag_dropped = 0
@@ -161,7 +263,6 @@ class QtmBridgeNode(Node):
         self._interruption: tuple[float, float, str] | None = None
         self._last_logged: tuple[State, str] | None = None
         self._repeats = 0
-        self._encoder = RigidBodyArrayEncoder(self._frame_id, ())
 
         # The stall watch counts on the ROS clock too: a simulated lab holding its physics (its
         # /clock stands still) sends no frames without being stalled; real QTM: ROS = wall time.
@@ -170,10 +271,12 @@ class QtmBridgeNode(Node):
             clock=lambda: self._clock.now().nanoseconds * 1e-9,
         )  # fmt: skip
         self.create_timer(p["diagnostics_period"], self._publish_diagnostics)
+        fleet = (f", shared by {len(robots)} robots ({', '.join(robots)}): one connection"
+                 if robots else "")  # fmt: skip
         self.get_logger().info(
             f"qtm_bridge: QTM {config.host}:{config.port} protocol {config.version}, "
             f"{config.component} {config.stream_rate}, frame '{self._frame_id}', QoS {qos_name}, "
-            f"time source {self._time_source}"
+            f"time source {self._time_source}{fleet}"
         )
         self._client.start()
 
@@ -204,10 +307,18 @@ class QtmBridgeNode(Node):
         values = {
             name: self.declare_parameter(name, value).value for name, value in defaults.items()
         }
-        for name in ("bodies", "rename"):
+
+        def strings(name: str) -> list[str]:
             # [""] = empty (rclpy cannot infer a type from an empty list default)
             raw = self.declare_parameter(name, [""], _STRING_ARRAY).value or []
-            values[name] = [str(v) for v in raw if str(v).strip()]
+            return [str(v) for v in raw if str(v).strip()]
+
+        for name in ("bodies", "rename", "robots"):
+            values[name] = strings(name)
+        robots = parse_robots(values["robots"])
+        key = {r: r.replace("/", ".") for r in robots}  # lab/robot_1 -> lab.robot_1.bodies
+        values["robot_bodies"] = {r: strings(f"{key[r]}.bodies") for r in robots}
+        values["robot_rename"] = {r: strings(f"{key[r]}.rename") for r in robots}
         return values
 
     # ------------------------------------------------------------------ client callbacks
@@ -251,28 +362,26 @@ class QtmBridgeNode(Node):
             logger.info(message)
 
     def _on_session(self, session: Session) -> None:
-        names = session.selection.names
-        topics = tuple(topic_token(n) for n in names)
         with self._lock:
             self._mapper.reset()
             self._gaps.reset_sequence()
             self._gaps.expected_step = session.frame_step
-            if names != self._names:
-                self._names = names
-                self._topics = topics
-                self._tracking = TrackingStats(names)
-                self._encoder = RigidBodyArrayEncoder(self._frame_id, names)
+            for view in self._views:
+                view.bind(session, self._frame_id)  # BridgeConfigError: the session fails
         if self._publish_poses:
-            for name, token in zip(names, topics, strict=True):
-                if token not in self._pose_pubs:
-                    if token != name:
-                        self.get_logger().info(f"body '{name}' publishes on mocap/{token}/pose")
-                    self._pose_pubs[token] = self.create_publisher(
-                        PoseStamped, f"mocap/{token}/pose", self._qos
-                    )
+            for view in self._views:
+                for name, token in zip(view.names, view.topics, strict=True):
+                    if token not in view.pose_pubs:
+                        if token != name:
+                            self.get_logger().info(
+                                f"body '{name}' publishes on {view.prefix}mocap/{token}/pose"
+                            )
+                        view.pose_pubs[token] = self.create_publisher(
+                            PoseStamped, f"{view.prefix}mocap/{token}/pose", self._qos
+                        )
 
     def _on_frame(self, frame: Frame) -> None:
-        """Publish one frame: only what its messages need runs before the array is out."""
+        """Publish one frame: only what its messages need runs before the arrays are out."""
         now_ns = self._clock.now().nanoseconds
         if now_ns == 0:
             self._waiting_for_clock += 1  # use_sim_time and no /clock yet: no valid stamp
@@ -287,34 +396,37 @@ class QtmBridgeNode(Node):
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         bodies = frame.bodies
         if self._float32:
-            poses = [float32_pose(b.position, b.orientation) for b in bodies]
+            entries = [(*float32_pose(b.position, b.orientation), b.tracked, b.residual)
+                       for b in bodies]  # fmt: skip
         else:
-            poses = [(b.position, b.orientation) for b in bodies]
-        self._array_pub.publish(
-            self._encoder.encode(
-                sec, nanosec, frame.frame_number, max(0, frame.timestamp_us),
-                [(p, q, b.tracked, b.residual) for (p, q), b in zip(poses, bodies, strict=True)],
-            )
-        )  # fmt: skip
-        if self._publish_poses:
-            for token, body, pose in zip(self._topics, bodies, poses, strict=True):
-                if body.tracked:  # lost bodies get no PoseStamped in this frame
-                    position, orientation = pose
-                    self._pose_pubs[token].publish(
-                        self._pose_encoder.encode(sec, nanosec, position, orientation)
-                    )
+            entries = [(b.position, b.orientation, b.tracked, b.residual) for b in bodies]
+        frame_number, qtm_us = frame.frame_number, max(0, frame.timestamp_us)
+        published = []
+        for view in self._views:
+            positions = view.positions
+            mine = entries if positions is None else [entries[j] for j in positions]
+            view.array_pub.publish(view.encoder.encode(sec, nanosec, frame_number, qtm_us, mine))
+            if self._publish_poses:
+                pubs = view.pose_pubs
+                for token, (position, orientation, tracked, _) in zip(view.topics, mine,
+                                                                       strict=True):  # fmt: skip
+                    if tracked:  # lost bodies get no PoseStamped in this frame
+                        pubs[token].publish(
+                            self._pose_encoder.encode(sec, nanosec, position, orientation)
+                        )
+            published.append(mine)
         done = time.monotonic_ns()
         self._last_stamp_ns = stamp_ns
         with self._lock:  # the bookkeeping, once the frame is out
             self._gaps.update(frame.frame_number)
-            self._tracking.update([b.tracked for b in bodies])
-            self._published += 1
+            for view, mine in zip(self._views, published, strict=True):
+                view.tracking.update([e[2] for e in mine])
+                view.published += 1
             self._latency.add((done - frame.received_ns) * 1e-9)
             self._stamp_lag.add((now_ns - stamp_ns) * 1e-9)
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:
-        client = self._client
         now = time.monotonic()
         with self._lock:
             received, dropped = self._gaps.received, self._gaps.dropped
@@ -323,7 +435,7 @@ class QtmBridgeNode(Node):
             dropped_recent = dropped - self._last_diag_dropped
             self._last_diag_frames, self._last_diag_dropped = received, dropped
             self._last_diag_time = now
-            fractions = self._tracking.fractions()
+            fractions = [view.tracking.fractions() for view in self._views]
             lat50, lat99 = self._latency.percentiles(50, 99)
             lag50 = self._stamp_lag.percentile(50)
             drift = self._mapper.drift_ns
@@ -331,6 +443,20 @@ class QtmBridgeNode(Node):
             reanchors = self._mapper.reanchors
             restarts = self._gaps.restarts
             last_frame = self._gaps.last_frame
+        stamp = self.get_clock().now().to_msg()
+        for view, fraction in zip(self._views, fractions, strict=True):
+            array = DiagnosticArray(status=[self._status(
+                view, fraction, rate, received, dropped, dropped_recent, period, last_frame,
+                restarts, lat50, lat99, lag50, drift, offset, reanchors)])  # fmt: skip
+            array.header.stamp = stamp
+            view.diag_pub.publish(array)
+
+    def _status(self, view: RobotView, fractions: dict[str, float], rate: float, received: int,
+                dropped: int, dropped_recent: int, period: float, last_frame: int | None,
+                restarts: int, lat50: float, lat99: float, lag50: float, drift: int | None,
+                offset: int | None, reanchors: int) -> DiagnosticStatus:  # fmt: skip
+        """One robot's status of the stream (a single robot's bridge: the one it publishes)."""
+        client = self._client
         level = _LEVEL[client.state]
         message = client.message
         if client.state == State.STREAMING:
@@ -354,7 +480,7 @@ class QtmBridgeNode(Node):
             ("stream_rate", self._config.stream_rate),
             ("rate_hz", f"{rate:.1f}"),
             ("frames_received", str(received)),
-            ("frames_published", str(self._published)),
+            ("frames_published", str(view.published)),
             ("frames_dropped", str(dropped)),
             ("frames_dropped_recent", str(dropped_recent)),
             ("last_frame_number", str(last_frame)),
@@ -376,17 +502,16 @@ class QtmBridgeNode(Node):
             ("frames_waiting_for_clock", str(self._waiting_for_clock)),
             ("time_source", self._time_source),
         ]
+        if view.robot:  # a shared bridge: whose view this is, and how many share the stream
+            values += [("robot", view.robot), ("shared_by_robots", str(len(self._views)))]
         values += [(f"tracked_fraction/{name}", fmt(f)) for name, f in fractions.items()]
-        status = DiagnosticStatus(
+        return DiagnosticStatus(
             level=level,
             name="qtm_bridge: QTM stream",
             message=message,
             hardware_id=f"qtm@{self._config.host}:{self._config.port}",
             values=[KeyValue(key=k, value=v) for k, v in values],
         )
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
-        self._diag_pub.publish(array)
 
     def destroy_node(self) -> None:
         """Stop the QTM client before the publishers go away."""
@@ -400,17 +525,28 @@ class QtmBridgeNode(Node):
                 f"{self._config.stall_timeout:g} s); {client.stalls} stall(s), "
                 f"{self._interruptions} interruption(s)"
             )
-        if self._stats_file:
-            stats = {"frames": client.frames, "sessions": client.sessions,
-                     "stalls": client.stalls, "interruptions": self._interruptions,
-                     "stall_timeout_s": self._config.stall_timeout,
-                     "frames_dropped": self._gaps.dropped, **client.gaps.as_dict()}  # fmt: skip
-            try:
-                Path(self._stats_file).parent.mkdir(parents=True, exist_ok=True)
-                Path(self._stats_file).write_text(json.dumps(stats, indent=1))
-            except OSError as exc:
-                self.get_logger().error(f"cannot write {self._stats_file}: {exc}")
+        stats = {"frames": client.frames, "sessions": client.sessions,
+                 "stalls": client.stalls, "interruptions": self._interruptions,
+                 "stall_timeout_s": self._config.stall_timeout,
+                 "frames_dropped": self._gaps.dropped, **client.gaps.as_dict()}  # fmt: skip
+        template = self._stats_template
+        if template and not self._views[0].robot:
+            self._write_stats(template, stats)
+        elif template and "{robot}" in template:  # a shared bridge: a file per robot
+            for view in self._views:
+                self._write_stats(template.replace("{robot}", view.robot),
+                                  {**stats, "robot": view.robot, "frames_published": view.published})  # fmt: skip
+        elif template:  # a shared bridge's one file: its figures by robot
+            self._write_stats(template, {view.robot: {**stats, "frames_published": view.published}
+                                         for view in self._views})  # fmt: skip
         super().destroy_node()
+
+    def _write_stats(self, path: str, stats: dict[str, Any]) -> None:
+        try:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            Path(path).write_text(json.dumps(stats, indent=1))
+        except OSError as exc:
+            self.get_logger().error(f"cannot write {path}: {exc}")
 
 
 def main(args: list[str] | None = None) -> None:

@@ -17,7 +17,9 @@ the accelerated graph's 10 Hz stream; goal: 2 robots >= 1.3x one), ``rt`` (``--r
 goals: 2 robots >= 1.8x, 4 robots >= 3.5x) and ``rt/D`` (``--rtf 1`` with ``--mocap-divisor D``:
 QTM streams every D-th frame, 300/D Hz). The machine is shared: compare the columns of one run.
 ``--lab-priority N`` is passed to every demo (every node but sim_lab N nice levels below it;
-unset: the demo's default, 5 flat out and 0 in real time).
+unset: the demo's default, 5 flat out and 0 in real time). ``--mocap-bridge shared,per_robot``
+runs each fleet column once per bridge (``demo --mocap-bridge``; default: the demo's, shared): a
+shared bridge is no one robot's, its CPU is printed per robot trial beside each robot's own nodes.
 
     python tests/benchmarks/bench_fleet.py [--quick] [--robots 1,2,4] [--modes fast,rt,rt/10]
         [--n-shared N] [--n-arm N] [--duration S] [--cooldown S] [--lab-priority N] [--keep DIR]
@@ -46,8 +48,11 @@ NODES = ("sim_lab", "map_elites", "viz_publisher", "live_view", *ROBOT_NODES, "d
 ONE_ROBOT = "robot_1"  # a one-robot graph's nodes (no namespace) are its robot's
 
 
-def owner(proc: psutil.Process) -> tuple[str, str]:
-    """(robot or "shared", node name) of a graph process; a helper process is its parent's."""
+def owner(proc: psutil.Process, fleet: bool = False) -> tuple[str, str]:
+    """(robot or "shared", node name) of a graph process; a helper process is its parent's.
+
+    ``fleet``: a robot node without a namespace (the fleet's shared qtm_bridge) is "shared".
+    """
     try:
         cmd = proc.cmdline()
     except psutil.Error:
@@ -61,12 +66,12 @@ def owner(proc: psutil.Process) -> tuple[str, str]:
             parent = None
         if parent is None or parent.pid == 1:
             return "shared", "other"
-        robot, parent_node = owner(parent)
+        robot, parent_node = owner(parent, fleet)
         return robot, parent_node if parent_node != "demo" else "other"
     m = NS.search(" ".join(cmd))
     if m:
         return m.group(1), node
-    return (ONE_ROBOT if node in ROBOT_NODES else "shared"), node
+    return (ONE_ROBOT if node in ROBOT_NODES and not fleet else "shared"), node
 
 
 def parse_mode(text: str, divisor: int) -> tuple[str, float, int]:
@@ -89,9 +94,9 @@ def cpu_by_owner(pids: dict[int, tuple[tuple[str, str], float]]) -> dict[tuple[s
 
 
 def run_demo(robots: int, rtf: float, divisor: int, args: argparse.Namespace,
-             tmp: Path) -> dict[str, Any]:  # fmt: skip
+             tmp: Path, bridge: str = "") -> dict[str, Any]:  # fmt: skip
     """One demo; its trial rate and CPU per owner over the steady window."""
-    exp = f"bench-r{robots}-rtf{rtf:g}-d{divisor}"
+    exp = f"bench-r{robots}-rtf{rtf:g}-d{divisor}{f'-{bridge}' if bridge else ''}"
     argv = [str(resolve_executable("tensegrity_bringup", "demo")), "--robots", str(robots),
             "--rtf", str(rtf), "--n-shared", str(args.n_shared), "--n-arm", str(args.n_arm),
             "--duration", str(args.duration), "--cooldown", str(args.cooldown), "--seed", "0",
@@ -100,6 +105,8 @@ def run_demo(robots: int, rtf: float, divisor: int, args: argparse.Namespace,
         argv += ["--mocap-divisor", str(divisor)]
     if args.lab_priority is not None:
         argv += ["--lab-priority", str(args.lab_priority)]
+    if bridge:
+        argv += ["--mocap-bridge", bridge]
     env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
     load0 = os.getloadavg()[0]
     demo = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=env)
@@ -115,7 +122,7 @@ def run_demo(robots: int, rtf: float, divisor: int, args: argparse.Namespace,
         for proc in [root, *root.children(recursive=True)]:
             try:
                 times = proc.cpu_times()
-                key = cpu[proc.pid][0] if proc.pid in cpu else owner(proc)
+                key = cpu[proc.pid][0] if proc.pid in cpu else owner(proc, robots > 1)
                 cpu[proc.pid] = (key, times.user + times.system)
             except psutil.Error:
                 continue
@@ -157,6 +164,7 @@ def run_demo(robots: int, rtf: float, divisor: int, args: argparse.Namespace,
             if robot == "shared":
                 shared[node] = seconds - c0.get((robot, node), 0.0)
     return {"robots": robots, "rtf": rtf, "divisor": divisor, "code": demo.returncode,
+            "bridge": bridge,
             "trials": len(records), "robot_trials": sum(1 for r in records if r["status"] != 1),
             "rate": rate if rate > 0 else float("nan"), "per_robot": per_robot,
             "shared": shared, "window": window, "n_window": n_window,
@@ -168,7 +176,8 @@ def column_text(r: dict[str, Any], one: float) -> str:
     robots = r["per_robot"]
     rtfs = ", ".join(f"{v['rtf']:.2f}" for v in robots.values())
     counts = ", ".join(f"{k} {v['trials']}" for k, v in robots.items())
-    lines = [f"  {r['robots']} robot(s) [load {r['load'][0]:.1f} -> {r['load'][1]:.1f}]: exit "
+    bridge = f", mocap bridge {r['bridge']}" if r.get("bridge") else ""
+    lines = [f"  {r['robots']} robot(s){bridge} [load {r['load'][0]:.1f} -> {r['load'][1]:.1f}]: exit "
              f"{r['code']}, {r['trials']} trials ({counts}); "
              f"{r['rate']:.0f} trials/wall h = {r['rate'] / one:.2f}x one robot; real-time factor "
              f"kept per robot {rtfs}"]  # fmt: skip
@@ -181,6 +190,12 @@ def column_text(r: dict[str, Any], one: float) -> str:
         lines.append(f"    CPU s per trial of each robot's own nodes: {totals} (mean: "
                      + ", ".join(f"{k} {v:.2f}" for k, v in mean.items()) + ")")  # fmt: skip
     n = max(1, r["n_window"])
+    shared_bridge = r["shared"].get("qtm_bridge", 0.0)
+    if shared_bridge > 0 and own:  # the fleet's one bridge, per robot trial, beside the rest
+        rest = sum(sum(c.values()) for c in own) / len(own)
+        lines.append(f"    shared qtm_bridge (one for every robot): {shared_bridge / n:.2f} CPU s "
+                     f"per robot trial ({shared_bridge / max(r['window'], 1e-9):.2f} cores); a "
+                     f"robot's own nodes + its share of the bridge: {rest + shared_bridge / n:.2f}")  # fmt: skip
     window = max(r["window"], 1e-9)
     kept = [v["rtf"] for v in robots.values() if v["rtf"] == v["rtf"]]
     lab = r["shared"].get("sim_lab", 0.0) / window
@@ -206,6 +221,9 @@ def main() -> None:
     p.add_argument("--lab-priority", type=int, default=None,
                    help="demo --lab-priority (unset: the demo's default)")  # fmt: skip
     p.add_argument("--keep", type=Path, default=None, help="keep the experiments (logs) here")
+    p.add_argument("--mocap-bridge", default="",
+                   help="fleet columns once per demo --mocap-bridge in this list, e.g. "
+                        "per_robot,shared (default: the demo's)")  # fmt: skip
     args = p.parse_args()
     if args.quick:
         args.n_shared, args.n_arm, args.duration = 4, 4, 4.0
@@ -225,11 +243,13 @@ def main() -> None:
             priority = "" if args.lab_priority is None else f", --lab-priority {args.lab_priority}"
             print(f"\n{label} (--rtf {rtf:g}, QTM stream {rate} Hz{priority})", flush=True)
             one = float("nan")
+            bridges = [b for b in args.mocap_bridge.split(",") if b] or [""]
             for n in counts:
-                r = run_demo(n, rtf, divisor, args, Path(tmp))
-                if n == 1:
-                    one = r["rate"]
-                print(column_text(r, one), flush=True)
+                for bridge in bridges if n > 1 else [""]:
+                    r = run_demo(n, rtf, divisor, args, Path(tmp), bridge)
+                    if n == 1:
+                        one = r["rate"]
+                    print(column_text(r, one), flush=True)
     sys.exit(0)
 
 

@@ -129,3 +129,35 @@ def test_without_a_supervisor_the_planner_names_a_dead_driver(graph: Graph, tmp_
     assert last["status"] == 4 and last["status_detail"].startswith("driver: "), last
     assert planner.process.returncode == 1, planner.log()[-3000:]  # a part failed: not clean
     assert "experiment stopped: driver: " in planner.log()
+
+
+def test_a_fleets_shared_bridge_death_aborts_every_robots_trial(tmp_path: Path) -> None:
+    """`demo --robots 2` (one shared qtm_bridge): its SIGKILL mid-drive stops the graph, and the
+    trial in flight on every robot is recorded aborted naming the bridge (a robot's own bridge's
+    death would abort that robot's trial only: tests/integration/test_fleet_planner.py)."""
+    results = tmp_path / "results"
+    demo = Demo(["--robots", "2", "--n-shared", "4", "--n-arm", "2", "--duration", "6",
+                 "--cooldown", "0.5", "--rtf", "1", "--no-live-view", "--results", str(results),
+                 "--experiment-id", "abort-shared"], demo_env())  # fmt: skip
+    try:
+        assert wait_until(lambda: "[2/" in demo.text(), 240.0), demo.text()
+        time.sleep(2.0)
+        bridges = []
+        for pid in demo.graph_pids():
+            with contextlib.suppress(psutil.NoSuchProcess):
+                if any(part.endswith("/qtm_bridge") for part in psutil.Process(pid).cmdline()[:2]):
+                    bridges.append(pid)
+        assert len(bridges) == 1, demo.text()[-3000:]  # one bridge for both robots
+        os.kill(bridges[0], signal.SIGKILL)
+        demo.process.wait(120)
+        demo._reader.join(5)
+    finally:
+        demo.kill_all()
+    assert demo.process.returncode != 0, demo.text()
+    records = [json.loads(line) for line in
+               (results / "abort-shared" / "trials.jsonl").read_text().splitlines()]  # fmt: skip
+    last = {r["robot"]: r for r in records}  # each robot's last record
+    assert set(last) == {"robot_1", "robot_2"}, records
+    for robot, record in last.items():
+        assert record["status"] == 4, (robot, records)  # aborted, on every robot
+        assert record["status_detail"].startswith(CASES["qtm_bridge"]), record["status_detail"]

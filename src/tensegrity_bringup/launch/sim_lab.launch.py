@@ -4,7 +4,7 @@
         [emitter:=gaussian] [emitter_options:='{}'] [seed:=0] [rtf:=0] [mocap_divisor:=auto]
         [duration:=10] [cooldown:=2] [results:=results] [experiment_id:=NAME]
         [live_view:=true] [live_view_port:=8765] [qtm_port:=22223] [params_file:=EXTRA.yaml]
-        [robots:=1]
+        [robots:=1] [mocap_bridge:=shared]
 
 The launch arguments are `demo`'s flags (`ros2 launch tensegrity_bringup sim_lab.launch.py
 --show-args`); every one is checked, with the planner's own checks, before any node starts (a bad
@@ -14,7 +14,9 @@ confirmed at 0, bag closed), the lab last (tensegrity_bringup.launch_graph). Mir
 config/sim_graph.yaml, which the `graph` and `demo` executables run where `launch` is absent.
 `robots:=N` (N > 1, `demo --robots N`): one sim_lab hosting N robots, each robot's driver,
 bridge, descriptor and recorder under `/robot_i` (`tensegrity_bringup.fleet_graph`), the planner
-over all of them; one robot's node exiting does not end the graph.
+over all of them; one robot's node exiting does not end the graph. `mocap_bridge:=shared` (the
+default for a fleet): one `qtm_bridge` at the root for every robot (one QTM connection, each
+robot's bodies under `/robot_i`; its exit ends the graph); `per_robot`: one per robot.
 """
 
 import os
@@ -55,6 +57,7 @@ ARGUMENTS = [  # name, default, description (demo's flag)
     ("qtm_port", "22223", "port of the simulated QTM RT server on 127.0.0.1"),
     ("params_file", "", "an extra params file over config/sim_lab.yaml (any node's parameters)"),
     ("robots", "1", "simulated robots exploring one archive (robot_1..robot_N; 1: today's graph)"),
+    ("mocap_bridge", "shared", "robots > 1: one qtm_bridge for every robot (shared) or one each (per_robot)"),
 ]  # fmt: skip
 STOP_TIMEOUT = {"map_elites": "20", "sim_lab": "40"}  # s before SIGTERM (others: 20)
 
@@ -96,6 +99,9 @@ def graph(context: LaunchContext) -> list:
     domain = os.environ.get("ROS_DOMAIN_ID", "0")
     bus = f"unix:path=/tmp/tensegrity_qd_sim/domain{domain}/system_bus_socket"
     robots = checked("robots", arg["robots"], demo.positive_int)
+    if arg["mocap_bridge"] not in ("shared", "per_robot"):
+        raise LaunchArgumentError(f"mocap_bridge:={arg['mocap_bridge']!r}: shared or per_robot")
+    shared_bridge = arg["mocap_bridge"] == "shared"
     fleet = None
     if robots > 1:  # one params file: each robot's nodes keyed /robot_i/<node>, the lab's robots
         import tempfile
@@ -112,7 +118,8 @@ def graph(context: LaunchContext) -> list:
         one["qtm_bridge"]["ros__parameters"].update(
             {"port": qtm_port, "stream_rate": demo.mocap_stream_rate(rtf, divisor)})
         base = str(write_params(Path(folder) / "fleet_params.yaml",
-                                sim_fleet_params(one, fleet, fleet_file)))
+                                sim_fleet_params(one, fleet, fleet_file,
+                                                 bridge=arg["mocap_bridge"])))
 
     def node(package: str, executable: str, overrides: dict | None = None, **kw: object) -> Node:
         params = [base, *([overrides] if overrides else []), *extra]
@@ -135,13 +142,15 @@ def graph(context: LaunchContext) -> list:
             n for r in fleet.robots for n in (
                 node("tensegrity_driver", "motor_driver", namespace=r.name,
                      additional_env={"DBUS_SYSTEM_BUS_ADDRESS": bus}),
-                node("mocap_bridge", "qtm_bridge", namespace=r.name),
+                *(() if shared_bridge else (node("mocap_bridge", "qtm_bridge", namespace=r.name),)),
                 node("tensegrity_qd", "behavior_descriptor", namespace=r.name),
                 node("tensegrity_qd", "trial_recorder", namespace=r.name))
         ]  # fmt: skip
     views = [node("tensegrity_live", "viz_publisher")] if fleet is None else [
         node("tensegrity_live", "viz_publisher", namespace=r.name) for r in fleet.robots]  # fmt: skip
-    peers = [*robot_nodes, *views]
+    # the fleet's shared bridge is no one robot's: its exit ends the graph
+    bridges = [node("mocap_bridge", "qtm_bridge")] if fleet is not None and shared_bridge else []
+    peers = [*bridges, *robot_nodes, *views]
     if live_view:
         peers.append(node("tensegrity_live", "live_view", {"port": live_port}))
     map_elites = node("tensegrity_qd", "map_elites", planner)

@@ -310,6 +310,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help="with --robots N: one archive all robots explore (shared, the paper's "
                         "method: one repertoire of one robot design) or one per robot "
                         "(per_robot: each robot's own repertoire, Table I per robot)")  # fmt: skip
+    p.add_argument("--mocap-bridge", choices=("shared", "per_robot"), default="shared",
+                   help="with --robots N: one qtm_bridge for every robot (shared, the default: "
+                        "one QTM connection and one decode, each robot's bodies published under "
+                        "/robot_i; its death stops every robot) or one per robot (per_robot: "
+                        "each decodes the whole stream; a bridge's death is its robot's only)")  # fmt: skip
     p.add_argument("--no-live-view", action="store_true",
                    help="do not start live_view (the Foxglove WebSocket server)")  # fmt: skip
     p.add_argument("--live-view-port", type=port_number, default=8765,
@@ -657,9 +662,11 @@ def run_demo(
             base.setdefault(node, {}).setdefault("ros__parameters", {}).update(section["ros__parameters"])
         per_robot = {"qtm_bridge": {"stats_file": str(logs / "qtm_bridge_{robot}_stats.json")},
                      "motor_driver": {"stats_file": str(logs / "motor_driver_{robot}_stats.json")}}
-        write_params(override_file, sim_fleet_params(base, fleet, fleet_file, per_robot))
+        write_params(override_file, sim_fleet_params(base, fleet, fleet_file, per_robot,
+                                                     bridge=args.mocap_bridge))  # fmt: skip
         params_files = [override_file]
-        budget += f" on {args.robots} robots (fleet file {fleet_file})"
+        budget += (f" on {args.robots} robots (fleet file {fleet_file}; mocap bridge "
+                   f"{args.mocap_bridge.replace('_', '-')})")  # fmt: skip
     else:
         override_file.write_text(yaml.safe_dump(overrides))
     print(
@@ -682,7 +689,7 @@ def run_demo(
         if fleet is not None:
             from tensegrity_bringup.fleet_graph import fleet_nodes
 
-            nodes = fleet_nodes(nodes, fleet)
+            nodes = fleet_nodes(nodes, fleet, bridge=args.mocap_bridge)
         if args.no_live_view:
             nodes = [n for n in nodes if n.name != "live_view"]
         else:

@@ -53,9 +53,10 @@ trial_recorder:
       - sim/rigid_bodies:2
       - sim/robot_pose:2
     compression: zstd          # MCAP chunk compression: zstd | none
-    # zstd level 1..22. 16: 0.37 MB per 10 s trial at 300 Hz for ~0.3 CPU s per MB of chunk;
-    # 3: ten times cheaper (a recorder fed thousands of messages/s keeps up better), 13 % larger
-    compression_level: 16
+    # zstd level 1..22. 14: 0.37 MB per 10 s trial at 300 Hz (16's bag within 0.2 %) for ~0.2 CPU s
+    # per MB of chunk, 73 % of 16's; 3: a hundredth of 16's CPU (a recorder fed thousands of
+    # messages/s keeps up better), 11 % larger
+    compression_level: 14
     # s (wall): a chunk is closed and flushed to disk once this old, so a killed recorder loses at
     # most the last chunk_period s of its trial (resume repairs the bag and redoes the trial)
     chunk_period: 2.0

@@ -557,7 +557,10 @@ def header_stamp_ns(raw: bytes | memoryview) -> int:
 
 
 COMPRESSIONS = ("zstd", "none")
-DEFAULT_COMPRESSION_LEVEL = 16  # zstd level of the chunks (1..22)
+# zstd level of the chunks (1..22). 14: the bags of level 16 (+0.2 %: 3520 vs 3514 kB over 11
+# 300 Hz trial bags, level 15 -0.2 %) for 73 % of its compression CPU (2.10 vs 2.87 s), the
+# recorder's largest per-frame cost at 300 Hz; 13 is +4.4 %, 9 and below +9-11 % (issue 27).
+DEFAULT_COMPRESSION_LEVEL = 14
 DEFAULT_CHUNK_PERIOD = 2.0  # s (wall): a chunk is closed and on disk once this old
 # bytes of messages: a chunk is also closed once it holds this much (one compression stays short)
 DEFAULT_CHUNK_SIZE = 256 * 1024
@@ -623,9 +626,10 @@ class TrialBagWriter:
     chunk's messages are written topic by topic, each topic in arrival order (MCAP leaves the
     order inside a chunk free; rosbags, the `mcap` reader and `ros2 bag` yield log-time order
     from the chunk and message indexes), so zstd sees one regular stream at a time. The
-    defaults (level 16, 2 s chunks, grouped) were measured on 300 Hz trials of the simulated
-    lab: 0.38 MB per 10 s trial against 0.44 MB at level 3 with 0.5 s chunks; zstd's optimal
-    parser (levels >= 16 on any chunk size) codes the float32-valued poses best, and a longer
+    defaults (level 14, 2 s chunks, grouped) were measured on 300 Hz trials of the simulated
+    lab: 0.38 MB per 10 s trial against 0.44 MB at level 3 with 0.5 s chunks; zstd levels
+    14-16 code the float32-valued poses best (14: the bag of 16 within 0.2 %, a quarter less
+    compression CPU; 13 and below 4-11 % larger), and a longer
     chunk shares one compression context and one index entry per channel over more frames.
     """
 

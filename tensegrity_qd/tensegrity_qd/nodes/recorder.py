@@ -10,7 +10,7 @@ field a std_msgs/Header with a non-zero stamp) the header stamp, i.e. when the d
 published on the graph's clock; for any other message the receive time on the node's ROS clock
 (sim time under use_sim_time). A recorder whose own clock lags at speed therefore still records
 the stream's real pacing, and `replay` (which paces by log time) replays it as it was published.
-Chunks are zstd-compressed at `compression_level` (default 16) and closed and flushed to disk
+Chunks are zstd-compressed at `compression_level` (default 14) and closed and flushed to disk
 once they are `chunk_period` wall seconds old (default 2 s) or hold `chunk_size` bytes (256 KiB:
 one compression holds the recorder's thread ~0.1 s at most at any rate): a killed recorder loses at most the
 last `chunk_period` s of its trial (plus up to `watchdog_period` when the streams went quiet);

@@ -45,5 +45,8 @@ motor_driver:
 
     # --- interfaces ---
     max_drive_duration: 120.0        # s; longer drive goals are rejected
-    state_rate: 10.0                 # Hz of /motors/state (also published on every change)
+    state_rate: 10.0                 # Hz the driver checks its state: /motors/state goes out on
+                                     # every change (at once, or at the next check)
+    state_heartbeat: 1.0             # s: an unchanged /motors/state at most this often (0: every
+                                     # check, as before); <= 2 s (the planner waits 5 s)
     diagnostics_period: 1.0          # s between /diagnostics messages

@@ -1,7 +1,8 @@
 """`motor_driver` node: drives the BLE motor struts (bleak) safely.
 
 Interfaces: action /motors/drive (DriveMotors), topic /motors/command (MotorCommand, manual),
-service /motors/stop (std_srvs/Trigger), /motors/state (MotorState, state_rate Hz and on change),
+service /motors/stop (std_srvs/Trigger), /motors/state (MotorState: on every change, checked
+state_rate Hz, and at least every state_heartbeat s),
 /motors/telemetry (StrutTelemetry), /diagnostics. Safety: every strut is commanded to 0 at the
 end of a drive, on cancel, on /motors/stop, when a link drops (from inside the BLE loop), on any
 exception and at shutdown (SIGINT/SIGTERM). A drive starts only when every strut is connected.
@@ -20,6 +21,7 @@ DBUS_SYSTEM_BUS_ADDRESS only.
 from __future__ import annotations
 
 import contextlib
+import math
 import sys
 import threading
 import time
@@ -118,9 +120,18 @@ class MotorDriverNode(Node):
             raise ConfigError(f"name_scan_window must be >= 0, got {timing.name_scan_window}")
         self.max_duration = float(p("max_drive_duration", 120.0).value)
         state_rate = float(p("state_rate", 10.0).value)
+        # An unchanged state goes out at most every `state_heartbeat` s (0: every state_rate
+        # tick, as before): a MotorState to every reliable subscriber (planner, viz, recorder)
+        # 10 times a second was the driver's largest cost at real time, for the same content.
+        self.state_heartbeat = float(p("state_heartbeat", 1.0).value)
         diag_period = float(p("diagnostics_period", 1.0).value)
         if state_rate <= 0 or diag_period <= 0 or self.max_duration <= 0:
             raise ConfigError("state_rate, diagnostics_period and max_drive_duration must be > 0")
+        if not (0 <= self.state_heartbeat <= 2.0):
+            raise ConfigError(
+                f"state_heartbeat must be in [0, 2] s (the planner gives a drive up after 5 s "
+                f"without /motors/state), got {self.state_heartbeat:g}"
+            )
 
         self._lock = threading.Lock()
         self._driving = False
@@ -128,6 +139,9 @@ class MotorDriverNode(Node):
         self._stop_requested = False
         self._shutting_down = False
         self._wake = threading.Event()
+        self._state_lock = threading.Lock()
+        self._last_state: tuple[Any, ...] | None = None  # content of the last /motors/state
+        self._last_state_sent = -math.inf  # monotonic time it went out
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         # Simulated lab only: hold its physics at motors-on and motors-off, so a drive is as
@@ -196,7 +210,7 @@ class MotorDriverNode(Node):
         self.side = SideSpinner(self, "clock")
         relay_sim_clock(self, self.side.node)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
-        self.side.node.create_timer(1.0 / state_rate, self._publish_state, clock=wall)
+        self.side.node.create_timer(1.0 / state_rate, self._refresh_state, clock=wall)
         self.side.node.create_timer(diag_period, self._publish_diagnostics, clock=wall)
         self.context.on_shutdown(self._stop_nowait)
         self.side.start()
@@ -283,16 +297,40 @@ class MotorDriverNode(Node):
             self.get_logger().error(f"cannot write {self.stats_file}: {exc}")
 
     # ------------------------------------------------------------ publishing
-    def _publish_state(self) -> None:
+    def _refresh_state(self) -> None:
+        """The state_rate timer: publish the state if it changed (or the heartbeat is due)."""
+        self._publish_state(only_changed=True)
+
+    def _publish_state(self, only_changed: bool = False) -> None:
+        """Publish /motors/state (every change; unchanged only once the heartbeat is due).
+
+        Called on every change the bus reports, after a drive's start and end, and by the
+        state_rate timer, which also catches a change no callback announced.
+        """
         if self._shutting_down or not self.context.ok():
             return
         status = self.bus.status()
+        driving = self._driving
+        content = (
+            tuple((s.speed, int(s.state), s.address, s.confirmed, int(s.confirmed_by))
+                  for s in status),
+            driving,
+        )  # fmt: skip
+        with self._state_lock:
+            now = time.monotonic()
+            if (
+                only_changed
+                and content == self._last_state
+                and now - self._last_state_sent < self.state_heartbeat
+            ):
+                return
+            self._last_state, self._last_state_sent = content, now
         msg = MotorState()
         msg.names = self.names
         msg.speeds = [s.speed for s in status]
         msg.link_states = [int(s.state) for s in status]
         msg.addresses = [s.address for s in status]
-        msg.driving = self._driving
+        msg.driving = driving
         msg.all_connected = all(s.state == LinkState.CONNECTED for s in status)
         msg.confirmed_speeds = [-1 if s.confirmed is None else s.confirmed for s in status]
         msg.confirmed_by = [int(s.confirmed_by) for s in status]

@@ -313,3 +313,29 @@ def test_missing_strut_is_reported_and_blocks_drives_until_it_connects(
     response = client.stop()
     assert response.success, response.message
     assert "acknowledged" in response.message
+
+
+def test_state_goes_out_on_every_change_and_unchanged_only_at_the_heartbeat(
+    graph, dbus_address, lab_factory, client
+):
+    """/motors/state: a change at once, an unchanged state about every state_heartbeat (1 s).
+
+    At 10 Hz every tick (the old behaviour, state_heartbeat 0) 3 s idle were ~30 messages.
+    """
+    lab_factory(default_struts())
+    driver = start_driver(graph, dbus_address)
+    assert client.wait_connected(), driver.log()
+    time.sleep(1.5)  # connect-time changes settle
+    before = len(client.states)
+    time.sleep(3.0)
+    idle = client.states[before:]
+    assert 2 <= len(idle) <= 5, [(stamp_s(s.header.stamp), list(s.speeds)) for s in idle]
+    assert all(list(s.speeds) == [0, 0, 0] and s.all_connected for s in idle)
+    sent = time.monotonic()
+    client.command([30, 40, 50])
+    assert client.wait_for(
+        lambda: list(client.last_state().speeds) == [30, 40, 50], 0.8
+    ), "a change waited for the heartbeat"
+    assert time.monotonic() - sent < 0.8
+    assert client.stop().success
+    assert client.wait_for(lambda: list(client.last_state().speeds) == [0, 0, 0], 0.8)

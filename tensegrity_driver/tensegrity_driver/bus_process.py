@@ -22,9 +22,12 @@ the drive's final stop is not confirmed and the drive fails too.
 
 Messages (pickled over a socketpair): node -> child ("config", ...) once, ("call", id, method,
 args), ("ping",), ("close",); child -> node ("ready"|"state", statuses) (a change),
-("status", statuses) (every STATE_PERIOD_S: counters), ("telemetry", index, bytes),
-("lost", index, reason), ("reply", id, ok, value). One pipe each way keeps a state update ahead of
-the reply that follows it.
+("status", statuses) (checked every STATE_PERIOD_S, sent when it differs from the last sent:
+at once for a link's state or speed, at most every COUNTERS_PERIOD_S when only counters moved),
+("telemetry", index, bytes), ("lost", index, reason), ("reply", id, ok, value), and
+("batch", [messages]): what the child's sender found queued together, in order, in one send
+(the struts' telemetry arrives together). One pipe each way keeps a state update ahead of the
+reply that follows it.
 """
 
 from __future__ import annotations
@@ -56,7 +59,9 @@ from tensegrity_driver.strut_protocol import StrutConfig
 
 LOG = logging.getLogger("tensegrity_driver.bus_process")
 PING_PERIOD_S = 0.1  # s between two pings of the node (the child's lease)
-STATE_PERIOD_S = 0.1  # s between two status snapshots the child sends unasked
+STATE_PERIOD_S = 0.1  # s between two status snapshots the child checks (sent when changed)
+COUNTERS_PERIOD_S = 1.0  # s: a snapshot whose only news is counters goes out at most this often
+SEND_BATCH = 64  # messages the child's sender puts into one send at most
 START_TIMEOUT_S = 20.0  # s the child may take to import bleak and start its loop
 IPC_MARGIN_S = 2.0  # s a call may take on top of the bus's own timeout (a loaded machine)
 SELF_STALL_S = 0.25  # s between two turns of the child's own loop that mean it did not run
@@ -185,29 +190,34 @@ class MotorBusProcess:
                 msg = conn.recv()
             except (EOFError, OSError):
                 break
-            kind = msg[0]
-            try:
-                if kind in ("ready", "state", "status"):
-                    self._status = msg[1]
-                    if kind == "ready":
-                        self._ready.set()
-                    if kind != "status":  # a change (a "status" only refreshes the counters)
-                        self._on_state()
-                elif kind == "telemetry":
-                    self._on_telemetry(msg[1], msg[2])
-                elif kind == "lost":
-                    self._on_link_lost(msg[1], msg[2])
-                elif kind == "reply":
-                    with self._pending_lock:
-                        future = self._pending.pop(msg[1], None)
-                    if future is not None:
-                        if msg[2]:
-                            future.set_result(msg[3])
-                        else:
-                            future.set_exception(msg[3])
-            except Exception:
-                LOG.exception("BLE link process message %r failed", kind)
+            for one in msg[1] if msg[0] == "batch" else (msg,):
+                self._handle(one)
         self._child_gone()
+
+    def _handle(self, msg: tuple[Any, ...]) -> None:
+        """One message of the child (on the reader thread)."""
+        kind = msg[0]
+        try:
+            if kind in ("ready", "state", "status"):
+                self._status = msg[1]
+                if kind == "ready":
+                    self._ready.set()
+                if kind != "status":  # a change (a "status" only refreshes the counters)
+                    self._on_state()
+            elif kind == "telemetry":
+                self._on_telemetry(msg[1], msg[2])
+            elif kind == "lost":
+                self._on_link_lost(msg[1], msg[2])
+            elif kind == "reply":
+                with self._pending_lock:
+                    future = self._pending.pop(msg[1], None)
+                if future is not None:
+                    if msg[2]:
+                        future.set_result(msg[3])
+                    else:
+                        future.set_exception(msg[3])
+        except Exception:
+            LOG.exception("BLE link process message %r failed", kind)
 
     def _child_gone(self) -> None:
         code = None if self._process is None else self._process.poll()
@@ -250,7 +260,7 @@ class MotorBusProcess:
 
     # ------------------------------------------------------------ MotorBus API
     def status(self) -> list[StrutStatus]:
-        """Per-strut link snapshot (the child's latest, at most STATE_PERIOD_S old)."""
+        """Per-strut link snapshot (the child's, STATE_PERIOD_S late at most; counters 1 s)."""
         return list(self._status)
 
     def all_connected(self) -> bool:
@@ -315,9 +325,13 @@ class _Child:
         self.bus: MotorBus | None = None
         self.last_heard = time.monotonic()
         self.lease_stopped = False
+        self.sent: list[StrutStatus] = []  # the last snapshot posted to the node
+        self.sent_at = -COUNTERS_PERIOD_S
 
     def post(self, msg: tuple[Any, ...]) -> None:
         """Queue a message for the node (never blocks the BLE loop)."""
+        if msg[0] in ("ready", "state", "status"):
+            self.sent, self.sent_at = msg[1], time.monotonic()  # the node's snapshot, next
         if msg[0] == "telemetry":
             if self.telemetry_queued >= TELEMETRY_BACKLOG:
                 return  # the node does not read: telemetry is the one thing worth dropping
@@ -325,16 +339,26 @@ class _Child:
         self.out.put(msg)
 
     def sender(self) -> None:
-        while True:
+        """Send the queued messages in order; what is queued together goes in one send."""
+        done = False
+        while not done:
+            batch: list[tuple[Any, ...]] = []
             msg = self.out.get()
-            if msg is None:
-                return
-            if msg[0] == "telemetry":
-                self.telemetry_queued -= 1
-            try:
-                self.conn.send(msg)
-            except OSError:
-                return
+            while msg is not None:
+                batch.append(msg)
+                if len(batch) >= SEND_BATCH:
+                    break
+                try:
+                    msg = self.out.get_nowait()
+                except queue.Empty:
+                    break
+            done = msg is None
+            self.telemetry_queued -= sum(1 for m in batch if m[0] == "telemetry")
+            if batch:
+                try:
+                    self.conn.send(batch[0] if len(batch) == 1 else ("batch", batch))
+                except OSError:
+                    return
 
     def post_state(self, kind: str = "state") -> None:
         if self.bus is not None:
@@ -398,7 +422,12 @@ class _Child:
                     self.lease_expired(silent)
                 if now - last_state >= STATE_PERIOD_S:
                     last_state = now
-                    self.post_state("status")
+                    status = bus.status()
+                    if status != self.sent and (
+                        not same_but_counters(status, self.sent)
+                        or now - self.sent_at >= COUNTERS_PERIOD_S
+                    ):
+                        self.post(("status", status))
         finally:
             if reason != "closed by the node":
                 LOG.error("%s: stopping every strut", reason)
@@ -419,6 +448,14 @@ class _Child:
         if failed:
             reason += f"; NOT confirmed at 0: {failed}"
         self.post(("lost", -1, reason))
+
+
+def same_but_counters(a: Sequence[StrutStatus], b: Sequence[StrutStatus]) -> bool:
+    """True when two snapshots differ at most in their counters (writes, keep-alives, ...)."""
+    def rest(s: StrutStatus) -> tuple[Any, ...]:
+        return (s.name, s.state, s.address, s.speed, s.last_error, s.confirmed, s.confirmed_by)
+
+    return len(a) == len(b) and all(rest(x) == rest(y) for x, y in zip(a, b, strict=True))
 
 
 def child_main(argv: list[str]) -> int:

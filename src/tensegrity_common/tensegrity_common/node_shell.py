@@ -28,6 +28,7 @@ import inspect
 import logging
 import os
 import signal
+import struct
 import sys
 import threading
 from collections.abc import Callable
@@ -35,6 +36,7 @@ from typing import Any, NoReturn
 
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import ClockType
 from rclpy.context import Context
 from rclpy.executors import (
     Executor,
@@ -47,6 +49,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.service import Service
+from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 SPIN_STEP_S = 0.1  # the longest a stop request waits to be seen
@@ -132,6 +135,8 @@ class SideSpinner:
 
 
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)  # rclpy TimeSource's
+_CLOCK_CDR = struct.Struct("<iI")  # rosgraph_msgs/Clock after the CDR header (little endian)
+_CLOCK_CDR_BE = struct.Struct(">iI")  # ... from a big-endian writer (header 00 00)
 
 
 def relay_sim_clock(owner: Node, relay: Node) -> None:
@@ -149,10 +154,19 @@ def relay_sim_clock(owner: Node, relay: Node) -> None:
     time_source.detach_node()
     subscription: list[Any] = []
 
+    def on_clock(raw: bytes) -> None:
+        # TimeSource.clock_callback on the serialized message (CDR: 4-byte encapsulation
+        # header, int32 sec, uint32 nanosec): no message object built per /clock
+        sec, nanosec = (_CLOCK_CDR if raw[1] & 1 else _CLOCK_CDR_BE).unpack_from(raw, 4)
+        now = Time(seconds=sec, nanoseconds=nanosec, clock_type=ClockType.ROS_TIME)
+        time_source._last_time_set = now  # for a clock attached later, as rclpy keeps it
+        for clock in time_source._associated_clocks:
+            clock.set_ros_time_override(now)
+
     def follow(active: bool) -> None:
         if active and not subscription:
             subscription.append(
-                relay.create_subscription(ClockMsg, "/clock", time_source.clock_callback, CLOCK_QOS)
+                relay.create_subscription(ClockMsg, "/clock", on_clock, CLOCK_QOS, raw=True)
             )
         elif not active and subscription:
             relay.destroy_subscription(subscription.pop())

@@ -47,6 +47,7 @@ import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import InvalidHandle
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -61,6 +62,7 @@ from tensegrity_common import (
     LOCKSTEP_QOS,
     REST_TOPIC,
     SCHEDULED_TOPIC,
+    helper_node,
     init_without_signal_handlers,
     install_stop_handlers,
     make_executor,
@@ -103,6 +105,7 @@ PARALLEL_STEPS = 20  # owed steps per robot from which a fleet steps its worlds 
 LAB_SAMPLE_PERIOD = 1.0  # s: longest single MuJoCo call of an advance (physics.step chunks)
 CLOCK_REPEAT = 0.1  # wall s: a held lab repeats its /clock (best effort in every node) this often
 PLANNER_CHECK = 0.25  # wall s: a lab held at a scheduled start looks for the planner this often
+PACING_POLL_S = 0.001  # wall s: a lab waiting for the graph's mocap stream looks this often
 
 
 PR_SET_NAME = 15  # prctl: the calling thread's name in the OS (top -H, /proc/<pid>/task/*/comm)
@@ -211,6 +214,7 @@ class SimRobot:
     scheduler: frozenset[tuple[int, ...]] = frozenset()  # the publishers of its schedule
     mocap_stamp: float = math.nan  # newest stamp of this robot's graph mocap stream
     mocap_seen: float = 0.0  # monotonic time of its last message
+    pacing: Any = None  # the subscription to that stream (taken from, never spun)
     # the physics thread's state of this robot (the lab loop)
     owed: int = 0  # physics steps not taken yet
     applied: tuple[int, int, int] = (0, 0, 0)
@@ -406,16 +410,23 @@ class SimLabNode(Node):
         self.pacing_gave_up = 0  # pacing waits ended by a quiet stream, not by the graph
         self.clock_repeats = 0  # /clock repeated during a long hold
         self.snapshots = 0
-        self.mocap_event = threading.Event()  # set by every robot's /mocap/rigid_bodies message
+        # The lab reads only the newest stamp, when it checks (every 30th frame): each robot's
+        # subscription keeps its newest message (depth 1) on a helper node nobody spins, and the
+        # physics thread takes it then (`poll_mocap`). A callback for every message (300 Hz per
+        # robot at real time, 1200 for a fleet of 4) was most of the lab's main thread.
+        self.pacing_node = helper_node(self, "pacing")
         if self.max_mocap_lag > 0:
             # reliable on the sim graph (its bridge is): a lost sample (the newest stamp before
             # the lab waits) would hold the lab until the stream counts as quiet (1 s wall)
-            pacing = (QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-                      if pacing_qos == "reliable" else qos_profile_sensor_data)  # fmt: skip
+            pacing = QoSProfile(
+                depth=1,
+                reliability=ReliabilityPolicy.RELIABLE if pacing_qos == "reliable"
+                else qos_profile_sensor_data.reliability,
+            )  # fmt: skip
             for r in self.robots:
-                self.create_subscription(
+                r.pacing = self.pacing_node.create_subscription(
                     RigidBodyArray, r.layout.topic(ROBOT_TOPICS["mocap"]),
-                    self.robot_callback(self.on_mocap, r), pacing, raw=True,
+                    lambda _msg: None, pacing, raw=True,
                 )  # fmt: skip
         # Lockstep with the motor driver (its `sim_lockstep`, tensegrity_driver/sim_lockstep.py):
         # the physics holds where the driver asks (at motors-on before the start is written, at
@@ -515,12 +526,29 @@ class SimLabNode(Node):
             self.get_logger().info(f"stop requested during start-up ({step}): stopping")
             raise StartupInterrupted(step)
 
-    def on_mocap(self, robot: SimRobot, raw: bytes) -> None:
-        """Remember the header stamp of the newest mocap message (CDR: 4-byte header, sec, nsec)."""
-        sec, nanosec = struct.unpack_from("<iI", raw, 4)
-        robot.mocap_stamp = sec + nanosec * 1e-9
-        robot.mocap_seen = time.monotonic()
-        self.mocap_event.set()
+    def poll_mocap(self) -> None:
+        """Take every robot's newest mocap message: its header stamp and when it arrived.
+
+        CDR: 4-byte header, then header.stamp (int32 sec, uint32 nanosec). The arrival is the
+        middleware's reception time (system clock) carried over to the monotonic clock.
+        """
+        for robot in self.robots:
+            sub = robot.pacing
+            if sub is None:
+                continue
+            newest = None
+            with contextlib.suppress(InvalidHandle), sub.handle:
+                while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
+                    newest = taken
+            if newest is None:
+                continue
+            raw, info = newest
+            sec, nanosec = struct.unpack_from("<iI", raw, 4)
+            robot.mocap_stamp = sec + nanosec * 1e-9
+            now = time.monotonic()
+            received = info.get("received_timestamp", 0) if isinstance(info, dict) else 0
+            age = time.time() - received * 1e-9 if received > 0 else 0.0
+            robot.mocap_seen = now - min(max(age, 0.0), 1.0)
 
     def on_hold(self, robot: SimRobot, raw: bytes) -> None:
         """The driver's hold (rosgraph_msgs/Clock CDR: 4-byte header, sec, nanosec; 0: none)."""
@@ -681,7 +709,7 @@ class SimLabNode(Node):
         caught_up = False
         lagging: list[SimRobot] = []
         while not self.stop_event.is_set():
-            self.mocap_event.clear()  # before the check: a message after it wakes the wait
+            self.poll_mocap()
             lagging = [r for r in self.robots if not sim_time - r.mocap_stamp <= self.max_mocap_lag]
             if not lagging:
                 caught_up = True
@@ -698,7 +726,7 @@ class SimLabNode(Node):
                         f"{now - start:.3f} s): running on"
                     )
                 break
-            self.mocap_event.wait(0.01)
+            time.sleep(PACING_POLL_S)
         waited = time.monotonic() - start
         # waits the graph ended; one for an absent stream (the bridge reconnecting or stopped
         # first at the end of a run) counts in pacing_gave_up, one cut by the stop nowhere
@@ -1229,6 +1257,8 @@ class SimLabNode(Node):
         self.stop_event.set()
         if self.thread.is_alive():
             self.thread.join(timeout=5)
+        with contextlib.suppress(Exception):  # the physics thread (its only user) has stopped
+            self.pacing_node.destroy_node()
         if self.pool is not None:
             self.pool.shutdown(wait=False)
         for stop in (self.ble.stop, self.qtm.stop, self.dbus.stop):

@@ -46,6 +46,7 @@ NS = re.compile(r"__ns:=/(robot_\d+)")
 ROBOT_NODES = ("motor_driver", "qtm_bridge", "behavior_descriptor", "trial_recorder")
 NODES = ("sim_lab", "map_elites", "viz_publisher", "live_view", *ROBOT_NODES, "demo")
 ONE_ROBOT = "robot_1"  # a one-robot graph's nodes (no namespace) are its robot's
+PROVISIONAL = ("demo", "other", "?")  # an owner looked up again until the process is a node
 
 
 def owner(proc: psutil.Process, fleet: bool = False) -> tuple[str, str]:
@@ -122,7 +123,11 @@ def run_demo(robots: int, rtf: float, divisor: int, args: argparse.Namespace,
         for proc in [root, *root.children(recursive=True)]:
             try:
                 times = proc.cpu_times()
-                key = cpu[proc.pid][0] if proc.pid in cpu else owner(proc, robots > 1)
+                key = cpu[proc.pid][0] if proc.pid in cpu else ("shared", "?")
+                if key[1] in PROVISIONAL and proc.pid != root.pid:
+                    # first seen between fork and exec it had the demo's command line (booked
+                    # "demo" or "other" for good: 0.4 cores of robot nodes at 4 robots): again
+                    key = owner(proc, robots > 1)
                 cpu[proc.pid] = (key, times.user + times.system)
             except psutil.Error:
                 continue

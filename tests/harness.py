@@ -212,6 +212,16 @@ LAB_NODES: tuple[tuple[str, str], ...] = (
 )
 
 
+def spin_executor_until(executor: Any, predicate: Callable[[], bool], timeout: float) -> bool:
+    """Spin ``executor`` (50 ms steps) until ``predicate()`` or ``timeout`` s; its last value."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+        if predicate():
+            return True
+    return bool(predicate())
+
+
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that nothing listens on right now."""
     import socket

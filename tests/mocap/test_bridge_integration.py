@@ -5,11 +5,12 @@ from __future__ import annotations
 import math
 import threading
 import time
+from functools import partial
 from typing import Any
 
 import numpy as np
 import pytest
-from harness import Graph
+from harness import Graph, spin_executor_until
 from scipy.spatial.transform import Rotation
 
 from mocap_bridge.conversion import quaternion_angle
@@ -80,13 +81,7 @@ def test_bridge_publishes_ground_truth_and_reconnects(graph: Graph, rclpy_contex
     executor = SingleThreadedExecutor(context=rclpy_context)
     executor.add_node(node)
 
-    def spin_until(predicate: Any, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-            if predicate():
-                return True
-        return bool(predicate())
+    spin_until = partial(spin_executor_until, executor)
 
     try:
         assert spin_until(lambda: len(arrays) > 150, 30.0), bridge.log()

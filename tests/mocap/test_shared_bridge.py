@@ -13,13 +13,14 @@ import json
 import signal
 import threading
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 import yaml
-from harness import Graph
+from harness import Graph, spin_executor_until
 from scipy.spatial.transform import Rotation
 
 from tensegrity_sim.qtm_server import QtmServer
@@ -115,13 +116,7 @@ def test_shared_bridge_publishes_each_robot_as_its_own_bridge(
     executor = SingleThreadedExecutor(context=rclpy_context)
     executor.add_node(node)
 
-    def spin_until(predicate: Any, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-            if predicate():
-                return True
-        return bool(predicate())
+    spin_until = partial(spin_executor_until, executor)
 
     try:
         assert spin_until(lambda: all(len(v) > 200 for v in raw.values()), 60.0), (

@@ -18,11 +18,13 @@ ROS-free on the physics (tensegrity_nav.physics_robot, reset-free within an epis
 row persists across its episodes, as it would on a robot that stays damaged). The repertoire is
 the ``map_elites`` arm of the paper's full protocol (100 shared + 400 + 400 trials) run on the
 simulated robot by tensegrity_qd's scheduler; it is generated once and cached under ``--out``
-(``paper_repertoire_<robot>/checkpoint.json``; ``--robot``, default the default robot). ``--graph`` adds one episode through the whole ROS graph
-(the fixture repertoire, the same target and start as the ROS-free row it is compared with).
+(``paper_repertoire_<robot>/checkpoint.json``; ``--robot``, default the default robot;
+``--repertoire-seed S``: the experiment of seed S, cached as ``paper_repertoire_<robot>_seed<S>``).
+``--graph`` adds one episode through the whole ROS graph (the fixture repertoire, the same target
+and start as the ROS-free row it is compared with).
 
     python tests/benchmarks/bench_navigation.py [--targets 20] [--damage 1,0,1] [--friction 1.0]
-        [--graph] [--quick] [--extended] [--corrected K]
+        [--graph] [--quick] [--extended] [--corrected K] [--repertoire-seed S]
     python tests/benchmarks/bench_navigation.py --make-fixture tests/nav/fixtures/repertoire
 """
 
@@ -100,9 +102,17 @@ def build_repertoire(
     save_experiment(folder / "checkpoint.json", exp)
 
 
-def cached_repertoire(out: Path) -> Repertoire:
-    """The full-protocol repertoire of the robot, built once into ``out/paper_repertoire_<robot>``."""
-    folder = out / f"paper_repertoire_{ROBOT.name}"
+def repertoire_tag(seed: int) -> str:
+    """The cache name of the robot's paper-protocol repertoire of experiment seed ``seed``."""
+    return ROBOT.name if seed == 0 else f"{ROBOT.name}_seed{seed}"
+
+
+def cached_repertoire(out: Path, seed: int = 0) -> Repertoire:
+    """The full-protocol repertoire of experiment seed ``seed``, built once into ``out``.
+
+    Its folder is ``paper_repertoire_<robot>`` (seed 0) or ``paper_repertoire_<robot>_seed<S>``.
+    """
+    folder = out / f"paper_repertoire_{repertoire_tag(seed)}"
     try:
         rep = load_repertoire(folder, "map_elites")
         from tensegrity_qd.io import load_scheduler
@@ -113,21 +123,21 @@ def cached_repertoire(out: Path) -> Repertoire:
         pass
     print(f"building the paper-protocol repertoire (900 trials) into {folder} ...", flush=True)
     tmp = folder.with_name(folder.name + ".partial")
-    build_repertoire(tmp, 100, 400)
+    build_repertoire(tmp, 100, 400, seed=seed)
     if folder.exists():
         shutil.rmtree(folder)
     tmp.rename(folder)
     return load_repertoire(folder, "map_elites")
 
 
-def corrected_repertoire(rep: Repertoire, k: int, out: Path) -> Repertoire:
+def corrected_repertoire(rep: Repertoire, k: int, out: Path, seed: int = 0) -> Repertoire:
     """``rep`` re-run ``k`` times per elite on the intact physics (cached), at the re-runs' medians."""
     import json
 
     from tensegrity_qd.core import Archive, GridSpec
     from tensegrity_qd.core.corrected import correct, median_behavior
 
-    cache = out / f"corrected_{ROBOT.name}_k{k}_{len(rep)}.json"
+    cache = out / f"corrected_{repertoire_tag(seed)}_k{k}_{len(rep)}.json"
     runs: dict[str, list[list[float] | None]] = json.loads(cache.read_text()) if cache.exists() else {}
     physics = TensegrityPhysics(ROBOT.config, ROBOT.noise, 0)
     start = time.monotonic()
@@ -278,7 +288,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "bench_navigation")
     parser.add_argument("--targets", type=int, default=20)
-    parser.add_argument("--seed", type=int, default=2026)
+    parser.add_argument("--seed", type=int, default=2026, help="seed of the random targets")
+    parser.add_argument("--repertoire-seed", type=int, default=0, metavar="S",
+                        help="experiment seed of the paper-protocol repertoire (cached per seed)")  # fmt: skip
     parser.add_argument("--damage", default="0,1,1", help="motor gains of the damaged robot")
     parser.add_argument("--friction", type=float, default=1.0, help="floor friction factor")
     parser.add_argument("--graph", action="store_true", help="add one through-the-graph episode")
@@ -304,7 +316,10 @@ def main() -> None:
         return
     args.out.mkdir(parents=True, exist_ok=True)
     fixture = ROOT / "tests" / "nav" / "fixtures" / "repertoire"
-    rep = load_repertoire(fixture) if args.quick or args.fixture else cached_repertoire(args.out)
+    if args.quick or args.fixture:
+        rep = load_repertoire(fixture)
+    else:
+        rep = cached_repertoire(args.out, args.repertoire_seed)
     distances = (0.3, 1.0) if args.extended else (0.4, 0.8)
     targets = make_targets(5 if args.quick else args.targets, args.seed, distances)
     gains = tuple(float(v) for v in args.damage.split(","))
@@ -326,7 +341,7 @@ def main() -> None:
         rows.append(run_row("intact, whole margin (before)", rep, targets, Damage(), adapt=True,
                             planner=PlannerSettings(edge_from_target=False)))  # fmt: skip
     if args.corrected:
-        fixed = corrected_repertoire(rep, args.corrected, args.out)
+        fixed = corrected_repertoire(rep, args.corrected, args.out, args.repertoire_seed)
         rows.append(run_row("damaged, no adapt., corrected", fixed, targets, damage, adapt=False))
     graph = graph_episode(targets[0], args.out) if args.graph else None
     n = len(targets)

@@ -602,6 +602,66 @@ def zstd_compressor(level: int) -> Callable[[bytes], bytes]:
     return compress_chunk
 
 
+class LibyamlSafeYAML:
+    """Stand-in for ruamel's ``YAML(typ="safe")`` in rosbags' bag writer: libyaml's C emitter.
+
+    rosbags dumps every connection's offered QoS (at ``add_connection``) and, at ``close``, the
+    whole metadata twice with ruamel's pure-Python emitter: 50 of the recorder's 77 CPU ms per
+    flat-out trial bag (issue 27). The same documents from libyaml parse to the same data (keys
+    sorted, block style, unicode as is, as ruamel's safe dumper writes them); only the layout of
+    a plain scalar too long for the line differs (ruamel moves it to the next line).
+    """
+
+    def __init__(self, typ: str = "safe", **_: Any) -> None:
+        if typ != "safe":
+            msg = f"only the safe dumper is replaced, got typ={typ!r}"
+            raise ValueError(msg)
+        self.default_flow_style: bool | None = False
+
+    def dump(self, data: Any, stream: Any) -> None:
+        """Write ``data`` as one YAML document to the text ``stream``."""
+        import yaml
+
+        stream.write(yaml.dump(data, Dumper=yaml.CSafeDumper, allow_unicode=True, sort_keys=True,
+                               default_flow_style=self.default_flow_style))  # fmt: skip
+
+
+@lru_cache(maxsize=1)
+def use_libyaml_in_rosbags_writer() -> bool:
+    """Let rosbags' bag writer emit its YAML with libyaml (:class:`LibyamlSafeYAML`).
+
+    Returns False (rosbags left as it is) when PyYAML has no libyaml or this rosbags version's
+    writer does not use ruamel's ``YAML`` as a module name.
+    """
+    import yaml
+    from rosbags.rosbag2 import writer
+
+    if not getattr(yaml, "__with_libyaml__", False) or not hasattr(writer, "YAML"):
+        return False
+    if writer.YAML is not LibyamlSafeYAML:
+        if getattr(writer.YAML, "__module__", "").split(".")[0] != "ruamel":
+            return False
+        writer.YAML = LibyamlSafeYAML  # type: ignore[misc,assignment]
+    return True
+
+
+_MSGDEFS: dict[tuple[int, str], tuple[Any, str, str]] = {}  # (id(store), type): (store, def, hash)
+
+
+def message_definition(store: Any, msgtype: str) -> tuple[str, str]:
+    """(ros2msg definition, RIHS01 hash) of ``msgtype`` in ``store``, as rosbags embeds them.
+
+    Generated once per typestore and type (rosbags' writer generates both at every connection:
+    every topic of every trial bag).
+    """
+    key = (id(store), msgtype)
+    cached = _MSGDEFS.get(key)
+    if cached is None or cached[0] is not store:
+        msgdef, _ = store.generate_msgdef(msgtype, ros_version=2)
+        cached = _MSGDEFS[key] = (store, msgdef, store.hash_rihs01(msgtype))
+    return cached[1], cached[2]
+
+
 def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
@@ -647,6 +707,7 @@ class TrialBagWriter:
         from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
         check_writer_options(compression, chunk_period, compression_level, path, chunk_size)
+        use_libyaml_in_rosbags_writer()
         self.path = check_bag_path(path)
         self.metadata: dict[str, str] = {str(k): str(v) for k, v in metadata.items()}
         self._store = store if store is not None else typestore()
@@ -695,8 +756,9 @@ class TrialBagWriter:
         store = self._store if store is None else store
         if msgtype not in store.fielddefs:
             raise BagError(self.path, f"type {msgtype} of {topic} is unknown to the typestore")
+        msgdef, rihs01 = message_definition(store, msgtype)
         self._connections[topic] = self._writer.add_connection(
-            topic, msgtype, typestore=store, offered_qos_profiles=list(qos)
+            topic, msgtype, msgdef=msgdef, rihs01=rihs01, offered_qos_profiles=list(qos)
         )
         self.counts[topic] = 0
         if self._pending is not None:
@@ -786,7 +848,9 @@ def _write_provisional_metadata(path: Path, custom: dict[str, str]) -> None:
         "custom_data": {**custom, "state": "recording"}, "ros_distro": "jazzy",
     }  # fmt: skip
     tmp = path / "metadata.yaml.tmp"
-    tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
+    dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml's emitter when there is one
+    tmp.write_text(yaml.dump({"rosbag2_bagfile_information": info}, Dumper=dumper,
+                             sort_keys=False))  # fmt: skip
     tmp.replace(path / "metadata.yaml")
 
 

@@ -151,6 +151,36 @@ class PauseStats:
                 "over_1_s": self.over_one}  # fmt: skip
 
 
+class ListenerCheck:
+    """Whether a publisher has subscribers, asked of the middleware at most every ``period`` s.
+
+    The ground truth goes out at 50 Hz of sim time per robot, 1000 messages a wall second flat
+    out; nobody may be listening (the live view, a test): then they are not built at all.
+    ``count`` returns the publisher's subscription count (rclpy: ``get_subscription_count``).
+    """
+
+    def __init__(self, count: Callable[[], int], period: float = 0.25) -> None:
+        self.count = count
+        self.period = period
+        self._checked = -math.inf
+        self._listened = True
+
+    def __call__(self, now: float) -> bool:
+        """True when the publisher had a subscriber at the last check (monotonic ``now``)."""
+        if now - self._checked >= self.period:
+            self._checked = now
+            try:
+                self._listened = self.count() > 0
+            except Exception:  # the context is shutting down: publishing would fail anyway
+                self._listened = True
+        return self._listened
+
+
+def subscription_count(*publishers: Any) -> Callable[[], int]:
+    """The subscriptions of ``publishers`` together, counted when called."""
+    return lambda: sum(int(p.get_subscription_count()) for p in publishers)
+
+
 class StartupInterrupted(Exception):
     """SIGINT/SIGTERM arrived while the lab was starting (its servers are stopped again)."""
 
@@ -231,6 +261,7 @@ class SimRobot:
     reset_pending: bool = False  # a new schedule: back at the start pose on a stream frame
     pubs: dict[str, Any] = dataclasses.field(default_factory=dict)
     offset: np.ndarray | None = None  # m, added to every position it reports (None: at 0)
+    truth_listened: Callable[[float], bool] = lambda _now: True  # its ground truth has readers
 
     @property
     def label(self) -> str:
@@ -393,6 +424,7 @@ class SimLabNode(Node):
             r.pubs["pose"] = self.create_publisher(
                 PoseStamped, t(ROBOT_TOPICS["pose"]), qos_profile_sensor_data
             )
+            r.truth_listened = ListenerCheck(subscription_count(r.pubs["truth"], r.pubs["pose"]))
             r.pubs["faults"] = self.create_publisher(
                 String, t(ROBOT_TOPICS["faults"]), QoSProfile(depth=10)
             )
@@ -1003,8 +1035,11 @@ class SimLabNode(Node):
                 qtm.skip_frame()
             on_stream = qtm.on_every_stream()
             if truth:
+                now = time.monotonic()
                 for r in robots:
-                    self.publish_truth(r, sim_time, frame, self.tracked(r))
+                    bodies = self.tracked(r)  # always: one robot's tracking noise draws per call
+                    if r.truth_listened(now):
+                        self.publish_truth(r, sim_time, frame, bodies)
             if sim_time >= next_clock and (
                 not self.clock_wall_period or time.monotonic() >= next_clock_wall
             ):

@@ -353,8 +353,11 @@ class GraphLab(Node):
         """Wait for the previous trial's bag to be closed (also while stopping)."""
         future, self.pending_close = self.pending_close, None
         deadline = time.monotonic() + timeout
-        while future is not None and not future.done() and time.monotonic() < deadline:
-            time.sleep(0.02)
+        if future is not None and not future.done():  # woken by the answer, not a 20 ms poll
+            closed = threading.Event()
+            future.add_done_callback(lambda _f: closed.set())
+            while not future.done() and (left := deadline - time.monotonic()) > 0:
+                closed.wait(min(left, 0.1))
         if future is None or not future.done():
             if future is not None:
                 self.get_logger().error(f"trial_recorder close: no answer within {timeout:.0f} s")

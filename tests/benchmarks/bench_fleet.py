@@ -13,7 +13,10 @@ all robots; planner; demo) in CPU s per robot trial and in cores, between the co
 last record.
 
 Modes (``--modes``, comma-separated, run in that order): ``fast`` (``--rtf 0``, deterministic,
-the accelerated graph's 10 Hz stream; goal: 2 robots >= 1.3x one), ``rt`` (``--rtf 1``, 300 Hz;
+the accelerated graph's 10 Hz stream; goal: 2 robots >= 1.3x one), ``fastwall`` (``--rtf 0
+--wall-clock-starts``: flat out without the deterministic mode's schedule, so a fleet runs no
+lockstep rounds and tells each result as it comes; behaviors still exact against the physics,
+runs not reproducible), ``rt`` (``--rtf 1``, 300 Hz;
 goals: 2 robots >= 1.8x, 4 robots >= 3.5x) and ``rt/D`` (``--rtf 1`` with ``--mocap-divisor D``:
 QTM streams every D-th frame, 300/D Hz). The machine is shared: compare the columns of one run.
 ``--lab-priority N`` is passed to every demo (every node but sim_lab N nice levels below it;
@@ -21,7 +24,7 @@ unset: the demo's default, 5 flat out and 0 in real time). ``--mocap-bridge shar
 runs each fleet column once per bridge (``demo --mocap-bridge``; default: the demo's, shared): a
 shared bridge is no one robot's, its CPU is printed per robot trial beside each robot's own nodes.
 
-    python tests/benchmarks/bench_fleet.py [--quick] [--robots 1,2,4] [--modes fast,rt,rt/10]
+    python tests/benchmarks/bench_fleet.py [--quick] [--robots 1,2,4] [--modes fast,fastwall,rt,rt/10]
         [--n-shared N] [--n-arm N] [--duration S] [--cooldown S] [--lab-priority N] [--keep DIR]
 """
 
@@ -75,15 +78,15 @@ def owner(proc: psutil.Process, fleet: bool = False) -> tuple[str, str]:
     return (ONE_ROBOT if node in ROBOT_NODES and not fleet else "shared"), node
 
 
-def parse_mode(text: str, divisor: int) -> tuple[str, float, int]:
-    """(label, rtf, mocap divisor; 0 = the mode's default) of a ``--modes`` entry."""
-    if text == "fast":
-        return "fast", 0.0, 0
+def parse_mode(text: str, divisor: int) -> tuple[str, float, int, bool]:
+    """(label, rtf, mocap divisor (0 = the mode's default), wall-clock starts) of a mode."""
+    if text in ("fast", "fastwall"):
+        return text, 0.0, 0, text == "fastwall"
     if text == "rt":
-        return ("rt" if not divisor else f"rt/{divisor}"), 1.0, divisor
+        return ("rt" if not divisor else f"rt/{divisor}"), 1.0, divisor, False
     if text.startswith("rt/") and text[3:].isdigit() and int(text[3:]) >= 1:
-        return text, 1.0, int(text[3:])
-    raise SystemExit(f"bench_fleet: unknown mode {text!r} (fast, rt or rt/D with D >= 1)")
+        return text, 1.0, int(text[3:]), False
+    raise SystemExit(f"bench_fleet: unknown mode {text!r} (fast, fastwall, rt or rt/D with D >= 1)")
 
 
 def cpu_by_owner(pids: dict[int, tuple[tuple[str, str], float]]) -> dict[tuple[str, str], float]:
@@ -95,9 +98,10 @@ def cpu_by_owner(pids: dict[int, tuple[tuple[str, str], float]]) -> dict[tuple[s
 
 
 def run_demo(robots: int, rtf: float, divisor: int, args: argparse.Namespace,
-             tmp: Path, bridge: str = "") -> dict[str, Any]:  # fmt: skip
+             tmp: Path, bridge: str = "", wall: bool = False) -> dict[str, Any]:  # fmt: skip
     """One demo; its trial rate and CPU per owner over the steady window."""
-    exp = f"bench-r{robots}-rtf{rtf:g}-d{divisor}{f'-{bridge}' if bridge else ''}"
+    exp = (f"bench-r{robots}-rtf{rtf:g}-d{divisor}{f'-{bridge}' if bridge else ''}"
+           f"{'-wall' if wall else ''}")  # fmt: skip
     argv = [str(resolve_executable("tensegrity_bringup", "demo")), "--robots", str(robots),
             "--rtf", str(rtf), "--n-shared", str(args.n_shared), "--n-arm", str(args.n_arm),
             "--duration", str(args.duration), "--cooldown", str(args.cooldown), "--seed", "0",
@@ -108,6 +112,8 @@ def run_demo(robots: int, rtf: float, divisor: int, args: argparse.Namespace,
         argv += ["--lab-priority", str(args.lab_priority)]
     if bridge:
         argv += ["--mocap-bridge", bridge]
+    if wall:
+        argv += ["--wall-clock-starts"]
     env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
     load0 = os.getloadavg()[0]
     demo = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=env)
@@ -217,7 +223,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="a small budget (4 + 2 x 4 trials of 4 s)")
     p.add_argument("--robots", default="1,2", help="robot counts, e.g. 1,2,4")
-    p.add_argument("--modes", default="fast,rt", help="fast, rt, rt/D (real time, divisor D)")
+    p.add_argument("--modes", default="fast,rt",
+                   help="fast, fastwall, rt, rt/D (real time, divisor D)")  # fmt: skip
     p.add_argument("--mocap-divisor", type=int, default=0, help="divisor of the plain rt mode")
     p.add_argument("--n-shared", type=int, default=10)
     p.add_argument("--n-arm", type=int, default=20)
@@ -243,15 +250,16 @@ def main() -> None:
         if args.keep is not None:  # a fresh folder per run: an experiment id met again resumes
             tmp = str(args.keep / time.strftime("%Y%m%dT%H%M%S", time.gmtime()))
             Path(tmp).mkdir(parents=True)
-        for label, rtf, divisor in modes:
+        for label, rtf, divisor, wall in modes:
             rate = 300 // divisor if divisor else (300 if rtf == 1.0 else 10)
             priority = "" if args.lab_priority is None else f", --lab-priority {args.lab_priority}"
-            print(f"\n{label} (--rtf {rtf:g}, QTM stream {rate} Hz{priority})", flush=True)
+            starts = ", --wall-clock-starts" if wall else ""
+            print(f"\n{label} (--rtf {rtf:g}, QTM stream {rate} Hz{priority}{starts})", flush=True)
             one = float("nan")
             bridges = [b for b in args.mocap_bridge.split(",") if b] or [""]
             for n in counts:
                 for bridge in bridges if n > 1 else [""]:
-                    r = run_demo(n, rtf, divisor, args, Path(tmp), bridge)
+                    r = run_demo(n, rtf, divisor, args, Path(tmp), bridge, wall)
                     if n == 1:
                         one = r["rate"]
                     print(column_text(r, one), flush=True)

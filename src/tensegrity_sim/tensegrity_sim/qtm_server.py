@@ -41,8 +41,10 @@ import numpy as np
 
 __all__ = [
     "COMPONENT_TYPES",
+    "FrameRows",
     "QtmFaults",
     "QtmServer",
+    "encode_rows",
     "euler_from_rotation",
     "rotation_to_wire_matrix",
 ]
@@ -73,7 +75,6 @@ _KNOWN_OTHER_COMPONENTS = {
 _HEADER = struct.Struct("<II")
 _DATA_HEADER = struct.Struct("<qII")
 _COMPONENT_6D_HEADER = struct.Struct("<IIihh")  # size, type, body count, drop rate, out-of-sync
-_Rows = list[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], float] | None]
 _MIN_VERSION = (1, 8)
 _MAX_VERSION = (1, 25)
 _MAX_COMMAND_BYTES = 1 << 20
@@ -107,6 +108,103 @@ def euler_from_rotation(rotation: np.ndarray) -> tuple[float, float, float]:
         roll = math.atan2(r[2, 1], r[1, 1])
         yaw = 0.0
     return math.degrees(roll), math.degrees(pitch), math.degrees(yaw)
+
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+class FrameRows:
+    """One frame's bodies as the 6DOF components send them, for every component at once.
+
+    ``wire`` holds per body position (mm) and the nine matrix elements in wire order
+    (float64, NaN for a lost body); the rotations of the tracked bodies (``rotations``, rows
+    ``tracked``) give Euler angles only when a client streams an Euler component, and the
+    residuals (``residuals_mm``, default 0.0) only for a residual one. The floats on the wire are
+    these float64 values rounded to float32, as ``struct``'s ``f`` rounds them (and raises
+    OverflowError where it did).
+    """
+
+    __slots__ = ("big", "count", "lost", "residuals_mm", "rotations", "tracked", "wire")
+
+    def __init__(self, wire: np.ndarray, lost: np.ndarray, tracked: np.ndarray,
+                 rotations: np.ndarray, residuals_mm: Sequence[float] | None,
+                 big: bool) -> None:  # fmt: skip
+        self.wire = wire
+        self.lost = lost
+        self.tracked = tracked  # indices of the tracked bodies, in order
+        self.rotations = rotations  # (len(tracked), 3, 3)
+        self.residuals_mm = residuals_mm
+        self.big = big  # a float beyond float32's range: check for overflow
+        self.count = int(wire.shape[0])
+
+    def component_floats(self, kind: str) -> bytes:
+        """The little-endian float32 body data of component ``kind`` (6d, 6dres, 6deuler, ...)."""
+        euler = kind in ("6deuler", "6deulerres")
+        residual = kind in ("6dres", "6deulerres")
+        values = self.wire
+        if euler:
+            angles = np.full((self.count, 3), np.nan)
+            for j, i in enumerate(self.tracked):
+                angles[i] = euler_from_rotation(self.rotations[j])
+            values = np.concatenate([values[:, :3], angles], axis=1)
+        if residual:
+            column = np.full((self.count, 1), np.nan)
+            given = self.residuals_mm
+            for i in self.tracked:
+                column[i, 0] = 0.0 if given is None else float(given[i])
+            values = np.concatenate([values, column], axis=1)
+        with np.errstate(over="ignore"):
+            floats = values.astype("<f4")
+        if (self.big or euler or residual) and np.isinf(floats).any() and not (
+            np.isinf(values).any()
+        ):
+            raise OverflowError("float too large to pack with f format")  # as struct.pack
+        return floats.tobytes()
+
+
+def _stack(items: Sequence[object], shape: tuple[int, ...]) -> np.ndarray:
+    """float64 array of ``len(items)`` items of ``shape`` (each item reshaped like numpy would)."""
+    try:
+        return np.array(items, dtype=np.float64).reshape(len(items), *shape)
+    except ValueError:  # ragged (e.g. (3, 1) next to (3,)): item by item
+        return np.array([np.asarray(v, dtype=np.float64).reshape(shape) for v in items])
+
+
+def encode_rows(
+    bodies: Sequence[tuple[np.ndarray, np.ndarray] | None],
+    occluded: Sequence[bool],
+    residuals_mm: Sequence[float] | None = None,
+) -> FrameRows:
+    """A frame's :class:`FrameRows`: metres to mm, matrices in wire (column-major) order.
+
+    A body that is None, occluded or not finite is lost (all NaN on the wire). Residuals default
+    to 0.0 mm for a tracked body.
+    """
+    n = len(bodies)
+    present = [i for i in range(n) if bodies[i] is not None and not occluded[i]]
+    if not present:
+        return FrameRows(np.full((n, 12), np.nan), np.ones(n, dtype=bool), np.zeros(0, dtype=int),
+                         np.zeros((0, 3, 3)), residuals_mm, False)  # fmt: skip
+    chosen = [bodies[i] for i in present]
+    pos = _stack([b[0] for b in chosen], (3,)) * 1000.0  # type: ignore[index]
+    rot = _stack([b[1] for b in chosen], (3, 3))  # type: ignore[index]
+    matrix = rot.transpose(0, 2, 1).reshape(len(present), 9)
+    rows = np.concatenate([pos, matrix], axis=1)
+    if math.isfinite(float(rows.sum())):  # every one finite (a NaN or inf would show)
+        tracked = np.asarray(present)
+    else:
+        finite = np.isfinite(rows).all(axis=1)
+        tracked = np.asarray(present)[finite]
+        rows, rot = rows[finite], rot[finite]
+    if len(tracked) == n:
+        wire = rows
+    else:
+        wire = np.full((n, 12), np.nan)
+        wire[tracked] = rows
+    lost = np.ones(n, dtype=bool)
+    lost[tracked] = False
+    big = bool(rows.size) and float(np.abs(rows).max()) > _FLOAT32_MAX
+    return FrameRows(wire, lost, tracked, rot, residuals_mm, big)
 
 
 def _packet(packet_type: int, payload: bytes) -> bytes:
@@ -177,7 +275,7 @@ class QtmServer:
         self._clients: set[_Client] = set()
         self._client_count = 0
         self._divisors: tuple[int, ...] = ()  # stream divisors of the streaming clients
-        self._pending: list[tuple[int, int, _Rows]] = []  # frames batched for the next flush
+        self._pending: list[tuple[int, int, FrameRows]] = []  # frames batched for the next flush
         self.frames_published = 0
         self.frames_dropped = 0
 
@@ -392,26 +490,7 @@ class QtmServer:
             if flush:
                 self.flush()
             return frame  # no client streams this frame number
-        rows: _Rows = []
-        for index, (name, body) in enumerate(zip(self.body_names, bodies, strict=True)):
-            if body is None or name in faults_occluded:
-                rows.append(None)
-                continue
-            position, rotation = body
-            pos = np.asarray(position, dtype=np.float64).reshape(3) * 1000.0
-            rot = np.asarray(rotation, dtype=np.float64).reshape(3, 3)
-            if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(rot))):
-                rows.append(None)
-                continue
-            residual = 0.0 if residuals_mm is None else float(residuals_mm[index])
-            rows.append(
-                (
-                    tuple(pos.tolist()),
-                    rotation_to_wire_matrix(rot),
-                    euler_from_rotation(rot),
-                    residual,
-                )
-            )
+        rows = encode_rows(bodies, [n in faults_occluded for n in self.body_names], residuals_mm)
         self.frames_published += 1
         self._pending.append((int(timestamp_us), frame, rows))
         if flush:
@@ -429,31 +508,14 @@ class QtmServer:
                 loop.call_soon_threadsafe(self._broadcast, batch)
 
     @staticmethod
-    def _component(
-        kind: str,
-        rows: Sequence[
-            tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], float] | None
-        ],
-    ) -> bytes:
-        nan = math.nan
-        euler = kind in ("6deuler", "6deulerres")
-        residual = kind in ("6dres", "6deulerres")
-        n_floats = (6 if euler else 12) + (1 if residual else 0)
-        values: list[float] = []
-        for row in rows:
-            if row is None:
-                values.extend([nan] * n_floats)
-                continue
-            pos, matrix, angles, res = row
-            values.extend(pos)
-            values.extend(angles if euler else matrix)
-            if residual:
-                values.append(res)
-        body_bytes = struct.pack(f"<{len(values)}f", *values)
+    def _component(kind: str, rows: FrameRows) -> bytes:
+        """One 6DOF component of a frame (its header and every body's floats)."""
+        body_bytes = rows.component_floats(kind)
         size = _COMPONENT_6D_HEADER.size + len(body_bytes)
-        return _COMPONENT_6D_HEADER.pack(size, COMPONENT_TYPES[kind], len(rows), 0, 0) + body_bytes
+        return (_COMPONENT_6D_HEADER.pack(size, COMPONENT_TYPES[kind], rows.count, 0, 0)
+                + body_bytes)  # fmt: skip
 
-    def _broadcast(self, batch: Sequence[tuple[int, int, _Rows]]) -> None:
+    def _broadcast(self, batch: Sequence[tuple[int, int, FrameRows]]) -> None:
         cache: dict[tuple[int, str], bytes] = {}  # (frame, component) -> bytes, across clients
         for client in list(self._clients):
             stream = client.stream

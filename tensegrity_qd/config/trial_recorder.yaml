@@ -41,6 +41,13 @@ trial_recorder:
     max_trial_seconds: 120.0   # s (steady clock): no CLOSE by then -> bag closed as aborted; 0 = off
     planner_node: /map_elites  # bag closed as aborted when this node leaves the graph; "" = off
     drain_limit: 500           # messages taken per callback from a backlog (burst amortisation)
+    # The streams taken every poll_period s (steady) from their queues instead of a wake-up per
+    # message (0.05 cores less per 300 Hz topic), at once before an OPEN and a CLOSE, every
+    # wait_poll_period s while one waits for the stream; poll_period 0: every topic on callbacks
+    polled_topics: [mocap/rigid_bodies, mocap/strut_1/pose, mocap/strut_2/pose, mocap/strut_3/pose,
+                    sim/rigid_bodies, sim/robot_pose, motors/telemetry]
+    poll_period: 0.05
+    wait_poll_period: 0.002
     watchdog_period: 0.5       # s (steady clock): period of the timeout / planner checks
     service: /recorder/trial     # a fleet robot's recorder serves recorder/trial (fleet file)
     # "topic:hz": recorded at most this often (log time). Derived /viz/* restate the mocap stream

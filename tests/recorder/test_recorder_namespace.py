@@ -38,9 +38,15 @@ def test_a_fleet_robots_recorder_subscribes_its_own_topics(
     assert proc.wait_for_log(READY, 30.0), proc.log()
     node = rclpy.create_node("namespace_probe", context=rclpy_context)
     try:
+        # the streams are polled from the recorder's hidden helper node (tensegrity_common.polling)
+        recorder_nodes = ("trial_recorder", "_trial_recorder_polled")
+
+        def subscribers(topic: str) -> list[Any]:
+            return [i for i in node.get_subscriptions_info_by_topic(topic)
+                    if i.node_name in recorder_nodes and i.node_namespace == "/robot_1"]  # fmt: skip
+
         def reliability(topic: str) -> list[Any]:
-            return [i.qos_profile.reliability for i in node.get_subscriptions_info_by_topic(topic)
-                    if i.node_name == "trial_recorder"]  # fmt: skip
+            return [i.qos_profile.reliability for i in subscribers(topic)]
 
         want = {
             "/robot_1/sim/rigid_bodies": ReliabilityPolicy.BEST_EFFORT,
@@ -57,6 +63,10 @@ def test_a_fleet_robots_recorder_subscribes_its_own_topics(
         assert wait_until(lambda: all(reliability(t) for t in want), 30.0), {
             t: reliability(t) for t in want}  # fmt: skip
         assert {t: reliability(t) for t in want} == {t: [q] for t, q in want.items()}
+        polled = {t for t in want if subscribers(t)[0].node_name == "_trial_recorder_polled"}
+        assert polled == {"/robot_1/sim/rigid_bodies", "/robot_1/sim/robot_pose",
+                          "/robot_1/motors/telemetry", "/robot_1/mocap/strut_1/pose",
+                          "/robot_1/mocap/rigid_bodies"}  # fmt: skip
         roots = ["/viz/markers", "/viz/struts", "/sim/rigid_bodies", "/motors/state"]
         if archive_scope == "per_robot":
             roots.append("/viz/archive_image")  # no viz_publisher sends the shared one then

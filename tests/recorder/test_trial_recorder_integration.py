@@ -330,6 +330,8 @@ def test_shipped_config_matches_defaults(graph: Graph) -> None:
     params = yaml.safe_load(config.read_text())["trial_recorder"]["ros__parameters"]
     assert params["topics"] == trn.DEFAULT_TOPICS
     assert params["best_effort_topics"] == trn.DEFAULT_BEST_EFFORT
+    assert params["polled_topics"] == trn.DEFAULT_POLLED
+    assert params["poll_period"] == trn.DEFAULT_POLL_PERIOD
     assert params["compression_level"] == bag_io.DEFAULT_COMPRESSION_LEVEL
     assert params["chunk_period"] == bag_io.DEFAULT_CHUNK_PERIOD
     assert params["group_by_topic"] is True

@@ -24,6 +24,7 @@ from tensegrity_common.node_shell import (
     shutdown_executor,
     spin_until_stopped,
 )
+from tensegrity_common.polling import PolledSubscription
 
 __all__ = [
     "EXECUTOR_ENV",
@@ -34,6 +35,7 @@ __all__ = [
     "REST_TOPIC",
     "SCHEDULED_TOPIC",
     "SPIN_STEP_S",
+    "PolledSubscription",
     "SideSpinner",
     "answer_coroutines",
     "executor_kind",

@@ -9,8 +9,12 @@ rate of the stream actually received (a divided stream is expected at its own ra
 holding fewer than ``min_frame_fraction`` of its expected frames fails. Each computed behavior is
 also published on ``/behavior`` (tensegrity_msgs/Behavior).
 
-One thread: frames are taken in bursts (one executor wake-up drains what is queued) and the
-service is a coroutine that yields to the executor while the stream catches up with ``end``.
+One thread: frames wait in the middleware's queue and a steady timer takes them all every
+``poll_period`` (20 Hz: no wake-up per frame, see :mod:`tensegrity_common.polling`), every
+``wait_poll_period`` while a compute waits for the stream to pass its ``end``; ``poll_period`` 0
+takes them with a callback per wake-up as before. The service is a coroutine that yields to the
+executor while the stream catches up with ``end``. The frames, their order and the behaviors are
+the same either way.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 
-from tensegrity_common import answer_coroutines
+from tensegrity_common import PolledSubscription, answer_coroutines
 from tensegrity_msgs.msg import Behavior, RigidBodyArray, TrialRecord
 from tensegrity_msgs.srv import ComputeBehavior
 from tensegrity_qd.core import FITTED, compute_behavior
@@ -49,6 +53,9 @@ class BehaviorDescriptorNode(Node):
         topic: str = self.declare_parameter("rigid_bodies_topic", "mocap/rigid_bodies").value
         reliable = bool(self.declare_parameter("reliable", False).value)
         self.drain_limit = int(self.declare_parameter("drain_limit", 500).value)
+        # s, steady clock; 0: a callback per executor wake-up (every frame at real time)
+        self.poll_period = float(self.declare_parameter("poll_period", 0.05).value)
+        self.wait_poll_period = float(self.declare_parameter("wait_poll_period", 0.002).value)
         if self.yaw_reference != FITTED and self.yaw_reference not in self.body_names:
             raise ValueError(
                 f"parameter yaw_reference={self.yaw_reference!r} is neither 'fitted' nor one of "
@@ -58,6 +65,9 @@ class BehaviorDescriptorNode(Node):
             raise ValueError(f"min_tracking_quality must be in 0..1, got {self.min_quality}")
         if not 0.0 <= self.min_frame_fraction <= 1.0:
             raise ValueError(f"min_frame_fraction must be in 0..1, got {self.min_frame_fraction}")
+        if self.poll_period < 0 or (self.poll_period > 0 and not self.wait_poll_period > 0):
+            raise ValueError(f"poll_period must be >= 0 and wait_poll_period > 0, got "
+                             f"{self.poll_period} and {self.wait_poll_period}")  # fmt: skip
         # capacity from the camera rate: the largest stream a divided one can be
         # the one RigidBodyArray decoder
         self.store = FrameStore(self.body_names, max(1000, int(buffer_seconds * rate_hz * 1.2)))
@@ -70,21 +80,21 @@ class BehaviorDescriptorNode(Node):
         self.group = ReentrantCallbackGroup()
         # Best effort like the sensor-data profile (or reliable, when the bridge offers it), with a
         # deep queue: every frame of a burst is kept.
-        self.subscription = self.create_subscription(
-            RigidBodyArray,
-            topic,
-            self.on_frame,
-            QoSProfile(
-                depth=int(self.declare_parameter("queue_depth", 2000).value),
-                reliability=ReliabilityPolicy.RELIABLE
-                if reliable
-                else ReliabilityPolicy.BEST_EFFORT,
-                durability=DurabilityPolicy.VOLATILE,
-                history=HistoryPolicy.KEEP_LAST,
-            ),
-            raw=True,
-            callback_group=self.group,
+        qos = QoSProfile(
+            depth=int(self.declare_parameter("queue_depth", 2000).value),
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.VOLATILE,
+            history=HistoryPolicy.KEEP_LAST,
         )
+        self.polled: PolledSubscription | None = None
+        if self.poll_period > 0:  # the queue (queue_depth frames) holds many poll periods
+            self.polled = PolledSubscription(self, RigidBodyArray, topic, qos, role="mocap")
+            self.create_timer(self.poll_period, self.poll, callback_group=self.group,
+                              clock=self.steady)  # fmt: skip
+        else:
+            self.subscription = self.create_subscription(
+                RigidBodyArray, topic, self.on_frame, qos, raw=True, callback_group=self.group
+            )
         self.behavior_pub = self.create_publisher(Behavior, "behavior", QoSProfile(depth=10))
         answer_coroutines(self, self.create_service(
             ComputeBehavior, "behavior/compute", self.on_compute, callback_group=self.group
@@ -93,11 +103,23 @@ class BehaviorDescriptorNode(Node):
             f"behavior_descriptor ready: bodies={self.body_names} yaw_reference="
             f"{self.yaw_reference} min_tracking_quality={self.min_quality} "
             f"min_frame_fraction={self.min_frame_fraction} topic={topic} "
-            f"({'reliable' if reliable else 'best effort'})"
+            f"({'reliable' if reliable else 'best effort'}, "
+            f"{f'polled every {self.poll_period:g} s' if self.polled else 'a callback per wake-up'})"
         )
 
+    def poll(self) -> None:
+        """Store every frame queued since the last poll (the timers' callback)."""
+        if self.polled is None:
+            return
+        try:
+            taken = self.polled.drain(self.add)
+        except Exception:  # subscription or context gone at shutdown
+            return
+        if taken:
+            self.received()
+
     def on_frame(self, raw: bytes) -> None:
-        """Store this frame and whatever else is queued (one wake-up per burst)."""
+        """Store this frame and whatever else is queued (``poll_period`` 0: one wake-up a burst)."""
         self.add(raw)
         handle = self.subscription.handle
         try:
@@ -109,6 +131,10 @@ class BehaviorDescriptorNode(Node):
                     self.add(taken[0])
         except Exception:  # subscription destroyed at shutdown
             return
+        self.received()
+
+    def received(self) -> None:
+        """After new frames: the first one is logged, computes waiting for them go on."""
         latest = self.store.latest
         if not self.receiving and latest is not None:
             self.receiving = True  # once: a user (or a test) sees the stream arrive
@@ -134,6 +160,7 @@ class BehaviorDescriptorNode(Node):
 
     async def wait_for_stream(self, end: float) -> None:
         """Until the stream passed `end` or `wait_timeout` (steady clock) elapsed."""
+        self.poll()  # what is queued already
         latest = self.store.latest
         if latest is not None and latest >= end:
             return
@@ -146,10 +173,15 @@ class BehaviorDescriptorNode(Node):
             callback_group=self.group,
             clock=self.steady,
         )
+        timers = [timer]
+        if self.polled is not None:  # the frames up to `end` as soon as they are queued
+            timers.append(self.create_timer(self.wait_poll_period, self.poll,
+                                            callback_group=self.group, clock=self.steady))  # fmt: skip
         try:
             await future
         finally:
-            self.destroy_timer(timer)
+            for t in timers:
+                self.destroy_timer(t)
             self.waiters.remove(entry)
 
     async def on_compute(

@@ -16,7 +16,12 @@ one compression holds the recorder's thread ~0.1 s at most at any rate): a kille
 last `chunk_period` s of its trial (plus up to `watchdog_period` when the streams went quiet);
 with `group_by_topic` (default) a chunk holds its messages topic by topic (smaller; every reader
 yields log-time order from the MCAP indexes);
-`repair_bag` / resume recovers the rest and marks the trial aborted. CLOSE waits up
+`repair_bag` / resume recovers the rest and marks the trial aborted. The streams
+(`polled_topics`, default the best-effort ones: mocap at 300 Hz, ground truth, telemetry) wait in
+the middleware's queue and are taken every `poll_period` (steady s, 20 Hz) instead of a wake-up
+per message (:mod:`tensegrity_common.polling`), at once before an OPEN (what came before it is
+dropped, as before) and before a CLOSE, and every `wait_poll_period` while OPEN or CLOSE waits
+for the stream; the bag holds the same messages. CLOSE waits up
 to `close_timeout` (steady clock) for the trial's TrialRecord on /qd/trial and for the mocap
 stream written to reach the record's last frame used (a queue lagging at speed drains into the
 bag), then closes the bag with the request's status in its metadata.
@@ -52,7 +57,7 @@ from rclpy.qos import (
 from rclpy.serialization import deserialize_message
 from rclpy.task import Future
 
-from tensegrity_common import answer_coroutines
+from tensegrity_common import PolledSubscription, answer_coroutines, helper_node
 from tensegrity_msgs.msg import TrialRecord
 from tensegrity_msgs.srv import RecordTrial
 from tensegrity_qd.io import bag_io
@@ -104,6 +109,10 @@ DEFAULT_BEST_EFFORT = [
     "sim/robot_pose",
     "motors/telemetry",
 ]
+
+# Taken in batches every poll_period (tensegrity_common.polling): the streams (300 Hz mocap).
+DEFAULT_POLLED = list(DEFAULT_BEST_EFFORT)
+DEFAULT_POLL_PERIOD = 0.05  # s, steady clock
 
 
 @dataclass(frozen=True)
@@ -244,6 +253,16 @@ class TrialRecorder(Node):
                        self.declare_parameter("best_effort_topics", DEFAULT_BEST_EFFORT).value}
         self.queue_depth = int(self.declare_parameter("queue_depth", 1000).value)
         self.drain_limit = int(self.declare_parameter("drain_limit", 500).value)
+        polled = {bag_topic(t) for t in
+                  self.declare_parameter("polled_topics", DEFAULT_POLLED).value if t}  # fmt: skip
+        # s, steady clock; 0: every topic on callbacks (a wake-up per message at real time)
+        self.poll_period = float(self.declare_parameter("poll_period", DEFAULT_POLL_PERIOD).value)
+        self.wait_poll_period = float(self.declare_parameter("wait_poll_period", 0.002).value)
+        if self.poll_period < 0 or (self.poll_period > 0 and not self.wait_poll_period > 0):
+            raise ValueError(f"poll_period must be >= 0 and wait_poll_period > 0, got "
+                             f"{self.poll_period} and {self.wait_poll_period}")  # fmt: skip
+        if self.poll_period == 0:
+            polled = set()
         self.close_timeout = float(self.declare_parameter("close_timeout", 2.0).value)
         self.open_timeout = float(self.declare_parameter("open_timeout", 2.0).value)
         self.compression = str(self.declare_parameter("compression", "zstd").value)
@@ -303,6 +322,11 @@ class TrialRecorder(Node):
         self._data_group = ReentrantCallbackGroup()
         self._service_group = MutuallyExclusiveCallbackGroup()
 
+        # (topic, subscription, writer, reliable) of the polled streams
+        self._polled: list[tuple[str, PolledSubscription, Callable[[OpenTrial, bytes], bool], bool]] = []
+        self._polled_seen: set[str] = set()  # polled topics that delivered (their QoS matched)
+        self._qos_warned: set[str] = set()
+        poll_node = helper_node(self, "polled") if polled & seen else None
         for spec in self.specs:
             reliable = spec.topic not in best_effort
             qos = QoSProfile(
@@ -313,8 +337,14 @@ class TrialRecorder(Node):
                 else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.VOLATILE,
             )
+            writer = self._make_writer(spec)
+            if poll_node is not None and spec.topic in polled:
+                self._polled.append((spec.topic, PolledSubscription(
+                    self, spec.msg_class, spec.subscribe or spec.topic, qos, helper=poll_node),
+                    writer, reliable))  # fmt: skip
+                continue
             holder: list[Any] = []  # the Subscription, for draining its queue
-            callback = self._make_callback(spec, holder)
+            callback = self._make_callback(holder, writer, spec.msg_class)
             subscription = self.create_subscription(
                 spec.msg_class,
                 spec.subscribe or spec.topic,
@@ -336,8 +366,14 @@ class TrialRecorder(Node):
         self.create_timer(
             watchdog_period, self._watchdog, callback_group=self._data_group, clock=self.steady
         )
+        if self._polled:
+            self.create_timer(self.poll_period, self._poll, callback_group=self._data_group,
+                              clock=self.steady)  # fmt: skip
+            self.create_timer(max(2.0, watchdog_period), self._check_polled_qos,
+                              callback_group=self._data_group, clock=self.steady)  # fmt: skip
         self.get_logger().info(
-            f"trial_recorder ready: {service_name}, {len(self.specs)} topics, "
+            f"trial_recorder ready: {service_name}, {len(self.specs)} topics "
+            f"({len(self._polled)} polled every {self.poll_period:g}s), "
             f"close_timeout={self.close_timeout}s, max_trial_seconds={self.max_trial_seconds}s, "
             f"chunks {self.compression}"
             f"{f' level {self.compression_level}' if self.compression == 'zstd' else ''} "
@@ -354,16 +390,78 @@ class TrialRecorder(Node):
             return []
         return [to_rosbags_qos(info.qos_profile) for info in infos]
 
-    def _make_callback(self, spec: TopicSpec, holder: list[Any]) -> Callable[[bytes], None]:
-        """The raw-CDR callback of one topic.
+    def _poll(self) -> None:
+        """Write what every polled stream queued since the last poll (dropped with no bag open)."""
+        for topic, polled, writer, _ in self._polled:
+
+            def take(raw: bytes, writer: Callable[[OpenTrial, bytes], bool] = writer) -> None:
+                trial = self.trial  # an OPEN or an abort in between: from then on
+                if trial is not None:
+                    writer(trial, raw)
+
+            try:
+                taken = polled.drain(take)
+            except Exception:  # the context shut down under it
+                continue
+            if taken and topic not in self._polled_seen:
+                self._polled_seen.add(topic)
+
+    def _check_polled_qos(self) -> None:
+        """The incompatible-QoS warning of a reliable polled topic (its helper is not spun).
+
+        A reliable subscription gets nothing from a best-effort publisher: warned once per topic
+        when one offers best effort and the topic never delivered.
+        """
+        for topic, polled, _, reliable in self._polled:
+            if not reliable or topic in self._polled_seen or topic in self._qos_warned:
+                continue
+            try:
+                infos = self.get_publishers_info_by_topic(polled.topic)
+            except Exception:
+                continue
+            if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos):
+                self._qos_warned.add(topic)
+                self.get_logger().warning(
+                    f"{topic}: a publisher offers a QoS incompatible with the recorder's "
+                    f"subscription (best effort, the recorder's is reliable); list the topic in "
+                    f"best_effort_topics"
+                )
+
+    def _make_callback(self, holder: list[Any], write: Callable[[OpenTrial, bytes], bool],
+                       msg_class: Any) -> Callable[[bytes], None]:  # fmt: skip
+        """The raw-CDR callback of one topic that is not polled.
 
         After the message the executor handed over, it drains what else is already queued on the
         subscription (at most `drain_limit`), so a burst costs one executor wake-up, not one each.
         """
-        topic, msgtype, msg_class = spec.topic, spec.msgtype, spec.msg_class
+        drain_limit = self.drain_limit
+
+        def callback(raw: bytes) -> None:
+            trial = self.trial
+            if trial is not None and not write(trial, raw):
+                return
+            if not holder or drain_limit <= 0:
+                return
+            handle = holder[0].handle
+            try:
+                with handle:  # between trials the backlog is taken and dropped
+                    for _ in range(drain_limit):
+                        taken = handle.take_message(msg_class, True)
+                        if taken is None:
+                            break
+                        trial = self.trial  # an OPEN while the backlog drains: record from then
+                        if trial is not None and not write(trial, taken[0]):
+                            break
+            except Exception:  # subscription destroyed at shutdown
+                return
+
+        return callback
+
+    def _make_writer(self, spec: TopicSpec) -> Callable[[OpenTrial, bytes], bool]:
+        """Writes one raw message of ``spec``'s topic to a trial's bag (False: it failed)."""
+        topic, msgtype = spec.topic, spec.msgtype
         is_trial_topic = topic == TRIAL_TOPIC
         is_frames_topic = topic == bag_io.RIGID_BODIES_TOPIC
-        drain_limit = self.drain_limit
         stamped = bag_io.is_stamped(self.store, msgtype)
         clock = self._ros_clock
         min_gap = self.min_gap_ns.get(topic, 0)
@@ -398,26 +496,7 @@ class TrialRecorder(Node):
                     waiter.set_result(True)
             return True
 
-        def callback(raw: bytes) -> None:
-            trial = self.trial
-            if trial is not None and not write(trial, raw):
-                return
-            if not holder or drain_limit <= 0:
-                return
-            handle = holder[0].handle
-            try:
-                with handle:  # between trials the backlog is taken and dropped
-                    for _ in range(drain_limit):
-                        taken = handle.take_message(msg_class, True)
-                        if taken is None:
-                            break
-                        trial = self.trial  # an OPEN while the backlog drains: record from then
-                        if trial is not None and not write(trial, taken[0]):
-                            break
-            except Exception:  # subscription destroyed at shutdown
-                return
-
-        return callback
+        return write
 
     def _on_trial_record(self, trial: OpenTrial, raw: bytes) -> None:
         try:
@@ -462,6 +541,7 @@ class TrialRecorder(Node):
         return response
 
     def _open(self, request: Any, response: Any) -> None:
+        self._poll()  # what the streams queued before this OPEN (into the bag open till now)
         if self.trial is not None:
             self._abort(
                 f"new OPEN for trial {request.trial_id} of {request.experiment_id!r} "
@@ -516,6 +596,7 @@ class TrialRecorder(Node):
         )
 
     async def _close(self, request: Any, response: Any) -> None:
+        self._poll()  # what the streams queued before this CLOSE goes into its bag
         trial = self.trial
         response.bag_path = request.bag_path
         if trial is None:
@@ -595,11 +676,16 @@ class TrialRecorder(Node):
                 waiter.set_result(False)
 
         timer = self.create_timer(timeout, expire, callback_group=self._data_group, clock=self.steady)
+        timers = [timer]
+        if self._polled:  # the polled streams as they arrive while something waits for them
+            timers.append(self.create_timer(self.wait_poll_period, self._poll,
+                                            callback_group=self._data_group, clock=self.steady))  # fmt: skip
         try:
             await waiter
         finally:
-            timer.cancel()
-            self.destroy_timer(timer)
+            for t in timers:
+                t.cancel()
+                self.destroy_timer(t)
 
     # ---------------------------------------------------------------- closing / aborting
 

@@ -172,6 +172,7 @@ def main() -> None:
             if out.exists():
                 print("\n".join(summarise(out, args.top)))
                 if args.keep:
+                    args.keep.mkdir(parents=True, exist_ok=True)
                     (args.keep / f"{name}.txt").write_text(out.read_text())
             else:
                 print((results / f"{name}.spy.log").read_text()[-800:])

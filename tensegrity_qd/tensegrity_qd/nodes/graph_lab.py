@@ -48,6 +48,9 @@ from tensegrity_qd.lab.port import COMPONENTS, PLANNER_INTERRUPTED
 
 PART_SILENT_S = 3.0  # a part whose status topic is silent this long counts as failed
 DRIVER_SILENT_S = 5.0  # a drive is given up when /motors/state is silent this long
+# A wait loop that did not run this long: this process itself was stopped (SIGSTOP) or starved;
+# what the parts sent meanwhile is still queued, so their silence counts from its resumption.
+STALL_S = 1.0
 STOP_REPORT_ENV = "TQD_STOP_REPORT"  # file in which the supervisor names the node that exited
 #: the simulated lab's assistant resets (sim_lab); relative, like ``sim/faults``: a fleet's robot
 #: client hears its own robot's (``/robot_1/lab/interventions``), one robot at the root as before
@@ -129,6 +132,7 @@ class GraphLab(Node):
         self.create_subscription(MotorState, "motors/state", self.on_motor_state, 10)
         # Health of the parts, for abort causes: last /motors/state, last bridge diagnostics.
         self.motor_state_seen = math.nan  # monotonic time of the last /motors/state
+        self.awake_since = -math.inf  # monotonic time this process last resumed after a stall
         self.bridge_seen, self.bridge_seen_ros, self.bridge_status = math.nan, math.nan, (0, "")
         # The bridge's stream interruptions (ROS s from, to; why), to mark the trial one cut.
         self.bridge_interruptions: dict[int, tuple[float, float, str]] = {}
@@ -220,16 +224,32 @@ class GraphLab(Node):
             f" (while waiting for the {what})"
         )
 
+    def silent(self, seen: float, now: float) -> float:
+        """Wall s a part has been silent since ``seen`` (NaN: never heard, never silent).
+
+        Counted from this process's last resumption (:meth:`note_awake`) when that is later: a
+        planner stopped or starved for seconds has the parts' messages still in its queues.
+        """
+        return now - max(seen, self.awake_since) if not math.isnan(seen) else math.nan
+
+    def note_awake(self, last: float) -> float:
+        """A wait loop's tick: ``last`` tick more than STALL_S ago means this process stalled."""
+        now = time.monotonic()
+        if now - last > STALL_S:
+            self.awake_since = now
+        return now
+
     def failed_part(self, silent_after: float = PART_SILENT_S) -> str:
         """The first part that is gone or silent ("" when every part looks up)."""
         now = time.monotonic()
         if not self.drive_client.server_is_ready():
             return "driver: the /motors/drive action server is gone"
-        if now - self.motor_state_seen > silent_after:
+        if self.silent(self.motor_state_seen, now) > silent_after:
             return f"driver: no /motors/state for {now - self.motor_state_seen:.1f} s"
         # The bridge's diagnostics timer runs on the ROS clock: silent in wall AND ROS time (a
         # slow simulated lab is not a dead bridge).
-        if now - self.bridge_seen > silent_after and self.now() - self.bridge_seen_ros > silent_after:
+        if (self.silent(self.bridge_seen, now) > silent_after
+                and self.now() - self.bridge_seen_ros > silent_after):  # fmt: skip
             return f"mocap bridge: no qtm_bridge diagnostics for {now - self.bridge_seen:.1f} s"
         level, message = self.bridge_status
         if level >= 2:  # DiagnosticStatus.ERROR
@@ -273,8 +293,10 @@ class GraphLab(Node):
         executor, done = self.executor, threading.Event()
         future = request() if executor is None else self._in_executor(executor, request)
         future.add_done_callback(lambda _f: done.set())
-        deadline = time.monotonic() + timeout
+        deadline = tick = time.monotonic()
+        deadline += timeout
         while not done.wait(0.05):
+            tick = self.note_awake(tick)
             if self.stop_event.is_set():
                 raise LabStopped(self.stop_cause(what))
             if cancel is not None and cancel.is_set():
@@ -282,7 +304,7 @@ class GraphLab(Node):
             if time.monotonic() > deadline:
                 part = self.failed_part() or f"{component}: no answer within {timeout:.0f} s"
                 raise TimeoutError(f"{part} (while waiting for the {what})")
-            if watch_driver and time.monotonic() - self.motor_state_seen > DRIVER_SILENT_S:
+            if watch_driver and self.silent(self.motor_state_seen, tick) > DRIVER_SILENT_S:
                 raise LabStopped(self.stop_cause(what))  # a dead driver never answers
         return future.result()
 

@@ -92,14 +92,18 @@ def test_a_fleet_killed_mid_reevaluation_resumes_its_reruns(tmp_path: Path) -> N
     first = start_demo(results, 5, "cut", FLEET)
     trials, in_flight = folder / "trials.jsonl", folder / "in_flight.json"
 
-    def cut_now() -> bool:  # a re-run recorded and one running
+    def has_bag(trial_id: int) -> bool:  # its recorder has begun the trial's MCAP file
+        return any((folder / "bags" / f"trial_{trial_id:05d}").glob("*.mcap"))
+
+    def cut_now() -> bool:  # a re-run recorded and one running with its bag open
         try:
             lines = [json.loads(x) for x in trials.read_text().splitlines()]
             running = json.loads(in_flight.read_text() or "[]")
         except (OSError, ValueError):
             return False
         return any(x["phase"] == "reevaluation" for x in lines) and any(
-            x["spec"]["phase"] == "reevaluation" for x in running)  # fmt: skip
+            x["spec"]["phase"] == "reevaluation" and has_bag(x["spec"]["trial_id"])
+            for x in running)  # fmt: skip
 
     try:
         deadline = time.monotonic() + 300
@@ -115,6 +119,10 @@ def test_a_fleet_killed_mid_reevaluation_resumes_its_reruns(tmp_path: Path) -> N
     before = trials.read_text().splitlines()
     cut = cut_in_flight(folder)
     assert any(x["spec"]["phase"] == "reevaluation" for x in cut), cut
+    # A trial dispatched but cut before its recorder opened a bag has none (it never drove);
+    # one cut with its bag open (at least one: cut_now) has it repaired.
+    bagless = [x for x in cut if not has_bag(x["spec"]["trial_id"])]
+    assert len(bagless) < len(cut), cut
     lines = finish_demo(start_demo(results, 5, "cut", FLEET), results, "cut")
     assert [json.dumps(x) for x in lines[: len(before)]] == [
         json.dumps(json.loads(x)) for x in before]  # nothing recorded so far changed  # fmt: skip
@@ -130,7 +138,7 @@ def test_a_fleet_killed_mid_reevaluation_resumes_its_reruns(tmp_path: Path) -> N
         (retry,) = [x for x in lines if x["slot"] == spec["slot"] and x["status"] == STATUS_OK]
         assert retry["parameters"] == spec["parameters"] and retry["attempt"] > spec["attempt"]
     bags = [b for b in iter_experiment_bags(folder) if not isinstance(b, BagError)]
-    assert len(bags) == len(lines)  # every trial's bag readable (the cut ones repaired)
+    assert len(bags) == len(lines) - len(bagless)  # every bag readable (cut ones repaired)
     out = (results.parent / "cut.out").read_text()
     assert f"Experiment complete ({search + BUDGET} of {search + BUDGET} budget slots)" in out, out[-3000:]
     print(f"cut with {len(before)} records and {len(cut)} in flight; resumed to {len(lines)}")

@@ -42,10 +42,13 @@ def test_bridge_publishes_ground_truth_and_reconnects(graph: Graph, rclpy_contex
     occluded = threading.Event()
     stop = threading.Event()
 
+    fed: list[float] = []  # wall time of every frame fed (the feeder's own rate under load)
+
     def feed() -> None:
         k = 0
         while not stop.is_set():
             k += 1
+            fed.append(time.monotonic())
             bodies: list[tuple[np.ndarray, np.ndarray] | None] = list(truth(k))
             if occluded.is_set():
                 bodies[1] = None
@@ -126,7 +129,10 @@ def test_bridge_publishes_ground_truth_and_reconnects(graph: Graph, rclpy_contex
         status = diags[-1].status[0]
         values = {kv.key: kv.value for kv in status.values}
         assert values["state"] == "streaming"
-        assert float(values["rate_hz"]) > 100
+        # the stream's rate as fed: 300 Hz nominal, less on a loaded machine (94 Hz seen in CI)
+        recent = [t for t in fed if t > fed[-1] - 2.0]
+        fed_hz = len(recent) / max(recent[-1] - recent[0], 1e-3)
+        assert fed_hz / 3 < float(values["rate_hz"]) < fed_hz * 3, (values["rate_hz"], fed_hz)
         assert values["frames_dropped"] == "0"
         assert "tracked_fraction/strut_2" in values
 
@@ -136,7 +142,7 @@ def test_bridge_publishes_ground_truth_and_reconnects(graph: Graph, rclpy_contex
             lambda: any(d.status[0].level == DiagnosticStatus.ERROR for d in diags[-3:]), 5.0
         )
         time.sleep(0.3)
-        executor.spin_once(timeout_sec=0.05)
+        spin_until(lambda: False, 0.3)  # take what was sent before QTM went away (a backlog)
         count = len(arrays)
         spin_until(lambda: False, 0.5)
         assert len(arrays) == count  # never stale poses while QTM is away
